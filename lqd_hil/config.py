@@ -1,0 +1,304 @@
+"""Typed settings of lqd-hil, with Table 1 of Kim & Rock (2009) as the defaults.
+
+One frozen dataclass per TOML section; :func:`load_config` reads a TOML file, rejects unknown keys,
+wrong types and physically meaningless values with a :class:`ConfigError` that names the key.
+Angles are degrees in the file (``*_deg`` keys) and radians everywhere inside (the ``*_rad``
+properties). Every key is documented in the README's configuration table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range.
+
+    ``key`` is the dotted TOML key (``estimator.initial_covariance``); ``str(err)`` is one line
+    that names it and says what is wrong.
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        self.message = message
+        super().__init__(f"{key}: {message}")
+
+
+def _positive(key: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(key, f"must be a finite number > 0, got {value!r}")
+
+
+def _nonnegative(key: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ConfigError(key, f"must be a finite number >= 0, got {value!r}")
+
+
+def _diag_pd(key: str, values: tuple[float, ...], n: int, *, semi: bool = False) -> None:
+    """A diagonal covariance or weight given as its diagonal must be positive (semi)definite."""
+    if len(values) != n:
+        raise ConfigError(key, f"must have {n} entries (the diagonal), got {len(values)}")
+    for i, v in enumerate(values):
+        ok = math.isfinite(v) and (v >= 0.0 if semi else v > 0.0)
+        if not ok:
+            kind = "positive semidefinite" if semi else "positive definite"
+            raise ConfigError(key, f"is not {kind}: entry {i} is {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """The rover (Table 1). Rear-wheel steering; the model point is the front axle."""
+
+    wheelbase_m: float = 0.335
+    max_steer_deg: float = 16.0
+    design_speed_m_s: float = 0.3
+    speed_time_constant_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        _positive("vehicle.wheelbase_m", self.wheelbase_m)
+        _positive("vehicle.design_speed_m_s", self.design_speed_m_s)
+        _positive("vehicle.speed_time_constant_s", self.speed_time_constant_s)
+        if not (0.0 < self.max_steer_deg < 89.0):
+            raise ConfigError("vehicle.max_steer_deg", f"must be in (0, 89) deg, got {self.max_steer_deg!r}")
+
+    @property
+    def max_steer_rad(self) -> float:
+        return math.radians(self.max_steer_deg)
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig:
+    """Where the camera can see the target (Table 1: 30 deg half-view angle)."""
+
+    half_view_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.half_view_deg < 90.0):
+            raise ConfigError("camera.half_view_deg", f"must be in (0, 90) deg, got {self.half_view_deg!r}")
+
+    @property
+    def half_view_rad(self) -> float:
+        return math.radians(self.half_view_deg)
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    """Square-root EKF on x = [rho, beta, psi, V] (Table 1 noise and initial covariance).
+
+    ``process_noise`` is the continuous spectral density Q_e (per second);
+    ``measurement_noise`` the per-sample variances R_e of z = [beta - psi, psi, V] in rad^2, rad^2,
+    (m/s)^2; ``initial_covariance`` the diagonal of P_0 in m^2, rad^2, rad^2, (m/s)^2.
+    """
+
+    process_noise: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 1e-5)
+    measurement_noise: tuple[float, ...] = (0.0012, 3.0462e-4, 1e-4)
+    initial_covariance: tuple[float, ...] = (2.25, 0.0076, 0.0003, 0.01)
+    initial_range_m: float = 5.0
+    range_floor_m: float = 0.3
+
+    def __post_init__(self) -> None:
+        _diag_pd("estimator.process_noise", self.process_noise, 4, semi=True)
+        _diag_pd("estimator.measurement_noise", self.measurement_noise, 3)
+        _diag_pd("estimator.initial_covariance", self.initial_covariance, 4)
+        _positive("estimator.initial_range_m", self.initial_range_m)
+        _positive("estimator.range_floor_m", self.range_floor_m)
+
+    @property
+    def Q(self) -> np.ndarray:  # noqa: N802 - the paper's symbol
+        return np.diag(self.process_noise)
+
+    @property
+    def R(self) -> np.ndarray:  # noqa: N802
+        return np.diag(self.measurement_noise)
+
+    @property
+    def P0(self) -> np.ndarray:  # noqa: N802
+        return np.diag(self.initial_covariance)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """LQD (eqs. 31-33) or the certainty-equivalence LQR baseline.
+
+    ``state_weight`` is diag Q_c on [rho, beta, psi, V]; ``control_weight`` diag R_c on [delta, V_c];
+    the uncertainty weight W_c follows from Q_c by eq. 19.
+    """
+
+    kind: Literal["lqd", "ce"] = "lqd"
+    state_weight: tuple[float, ...] = (9.0, 1.0, 1.0, 1.0)
+    control_weight: tuple[float, ...] = (100.0, 100.0)
+    rate_hz: float = 20.0
+    final_heading_deg: float = 0.0
+    min_linearisation_range_m: float = 0.5
+    care_shift: float = 1e-3
+    lambda_ss: Literal["filter_are", "zero"] = "filter_are"
+    pn_feedforward: bool = True
+    pn_gain: float = 3.0
+    pn_range_m: float = 1.5
+
+    def __post_init__(self) -> None:
+        _diag_pd("controller.state_weight", self.state_weight, 4, semi=True)
+        _diag_pd("controller.control_weight", self.control_weight, 2)
+        _positive("controller.rate_hz", self.rate_hz)
+        if not (math.isfinite(self.final_heading_deg) and abs(self.final_heading_deg) <= 180.0):
+            raise ConfigError("controller.final_heading_deg", "must be in [-180, 180] deg")
+        _positive("controller.min_linearisation_range_m", self.min_linearisation_range_m)
+        _nonnegative("controller.care_shift", self.care_shift)
+        _nonnegative("controller.pn_gain", self.pn_gain)
+        _nonnegative("controller.pn_range_m", self.pn_range_m)
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def final_heading_rad(self) -> float:
+        return math.radians(self.final_heading_deg)
+
+
+@dataclass(frozen=True, slots=True)
+class DockingConfig:
+    """The docking supervisor: stopping zone, stop rule, limits and failsafes."""
+
+    stopping_zone_m: float = 0.5
+    stop_range_m: float = 0.2
+    camera_in_zone: bool = True
+    max_duration_s: float = 60.0
+    target_lost_timeout_s: float = 1.0
+    telemetry_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive("docking.stopping_zone_m", self.stopping_zone_m)
+        _nonnegative("docking.stop_range_m", self.stop_range_m)
+        if self.stop_range_m >= self.stopping_zone_m:
+            raise ConfigError("docking.stop_range_m", "must be smaller than docking.stopping_zone_m")
+        _positive("docking.max_duration_s", self.max_duration_s)
+        _positive("docking.target_lost_timeout_s", self.target_lost_timeout_s)
+        _positive("docking.telemetry_timeout_s", self.telemetry_timeout_s)
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """All settings of one run. ``Config()`` is the paper's Table 1 set-up."""
+
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    docking: DockingConfig = field(default_factory=DockingConfig)
+
+    def replace(self, **sections: Mapping[str, Any]) -> Config:
+        """A copy with some keys changed: ``cfg.replace(controller={"kind": "ce"})``.
+
+        Values are validated exactly as in a file.
+        """
+        merged = to_dict(self)
+        for name, values in sections.items():
+            if name not in merged:
+                raise ConfigError(name, "unknown section")
+            merged[name] = {**merged[name], **dict(values)}
+        return from_dict(merged)
+
+
+def _convert(key: str, value: Any, hint: Any) -> Any:
+    """Check ``value`` from TOML against the field type ``hint``; return the typed value."""
+    origin = get_origin(hint)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"must be true or false, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(key, f"must be a number, got {type(value).__name__} {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f"must be an integer, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f"must be a string, got {value!r}")
+        return value
+    if origin is Literal:
+        allowed = get_args(hint)
+        if value not in allowed:
+            raise ConfigError(key, f"must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(key, f"must be a list of numbers, got {value!r}")
+        (item,) = get_args(hint)[:1]
+        return tuple(_convert(f"{key}[{i}]", v, item) for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(key, value, args[0])
+    raise TypeError(f"unsupported config type {hint!r} for {key}")  # pragma: no cover
+
+
+def _build(cls: type, key: str, values: Mapping[str, Any]) -> Any:
+    if not isinstance(values, Mapping):
+        raise ConfigError(key, f"must be a table, got {values!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in values:
+        if k not in names:
+            raise ConfigError(f"{key}.{k}" if key else k, f"unknown key (known: {', '.join(sorted(names))})")
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in values:
+            continue
+        sub = f"{key}.{f.name}" if key else f.name
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[f.name] = _build(hint, sub, values[f.name])  # type: ignore[arg-type]
+        else:
+            kwargs[f.name] = _convert(sub, values[f.name], hint)
+    return cls(**kwargs)
+
+
+def from_dict(values: Mapping[str, Any]) -> Config:
+    """Build a validated :class:`Config` from nested mappings (missing keys take defaults)."""
+    return typing.cast(Config, _build(Config, "", values))
+
+
+def to_dict(cfg: Config) -> dict[str, dict[str, Any]]:
+    """The config as nested plain dicts (lists for tuples): what a log records, TOML-shaped."""
+    out: dict[str, dict[str, Any]] = {}
+    for f in dataclasses.fields(cfg):
+        section = getattr(cfg, f.name)
+        out[f.name] = {
+            g.name: list(v) if isinstance(v := getattr(section, g.name), tuple) else v
+            for g in dataclasses.fields(section)
+        }
+    return out
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read a TOML config file; ``None`` gives the defaults.
+
+    Raises :class:`ConfigError` (key ``<file>`` for unreadable or malformed files).
+    """
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot read config file: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), f"not valid TOML: {exc}") from None
+    return from_dict(data)

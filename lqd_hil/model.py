@@ -1,0 +1,177 @@
+"""The docking model of Kim & Rock (2009), eqs. 34 and 36, in the dock frame.
+
+State ``x = [rho, beta, psi, V]`` (m, rad, rad, m/s): range to the dock, line-of-sight bearing,
+heading (both counter-clockwise from the dock's +x axis) and speed. Input ``u = [delta, V_c]``
+(rad, m/s): rear-wheel steering angle and speed command. Measurement ``z = [beta - psi, psi, V]``.
+
+Eq. 34::
+
+    rho_dot  = -V cos(beta - psi)
+    beta_dot = (V / rho) sin(beta - psi)
+    psi_dot  = -(V / l_a) tan(delta)
+    V_dot    = -(V - V_c) / T_v
+
+Eq. 36: ``z = h(x) = H x`` with ``H = [[0, 1, -1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]`` (linear).
+
+Everything here is pure and allocation-light: it runs on every control tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from lqd_hil.config import Config
+
+#: Measurement matrix of eq. 36 (constant: z is linear in x).
+H = np.array([[0.0, 1.0, -1.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+N_X = 4
+N_U = 2
+N_Z = 3
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def sinc(e: float) -> float:
+    """sin(e)/e, with its limit 1 at 0 (smooth to machine precision)."""
+    if abs(e) < 1e-4:
+        return 1.0 - e * e / 6.0
+    return math.sin(e) / e
+
+
+@dataclass(frozen=True, slots=True)
+class DockingModel:
+    """Eq. 34 with its parameters: wheelbase ``l_a`` (m), speed time constant ``T_v`` (s).
+
+    ``rho_floor`` (m) bounds 1/rho in the Jacobians (NOTES: the 1/rho^2 term near the dock blows
+    up the covariance prediction otherwise); f itself uses the true rho.
+    """
+
+    wheelbase_m: float
+    speed_time_constant_s: float
+    rho_floor_m: float = 0.3
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> DockingModel:
+        return cls(
+            cfg.vehicle.wheelbase_m, cfg.vehicle.speed_time_constant_s, cfg.estimator.range_floor_m
+        )
+
+    def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Eq. 34: x_dot = f(x, u); shapes (4,), (2,) -> (4,)."""
+        rho, beta, psi, v = x
+        e = beta - psi
+        rho_c = max(rho, 1e-6)
+        return np.array(
+            [
+                -v * math.cos(e),
+                v / rho_c * math.sin(e),
+                -v / self.wheelbase_m * math.tan(u[0]),
+                -(v - u[1]) / self.speed_time_constant_s,
+            ]
+        )
+
+    def jac_x(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """F = df/dx at (x, u), (4, 4), with rho floored at ``rho_floor_m``."""
+        rho, beta, psi, v = x
+        e = beta - psi
+        r = max(rho, self.rho_floor_m)
+        s, c = math.sin(e), math.cos(e)
+        return np.array(
+            [
+                [0.0, v * s, -v * s, -c],
+                [-v * s / (r * r), v * c / r, -v * c / r, s / r],
+                [0.0, 0.0, 0.0, -math.tan(u[0]) / self.wheelbase_m],
+                [0.0, 0.0, 0.0, -1.0 / self.speed_time_constant_s],
+            ]
+        )
+
+    def jac_u(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """G = df/du at (x, u), (4, 2)."""
+        v = x[3]
+        sec2 = 1.0 / math.cos(u[0]) ** 2
+        return np.array(
+            [
+                [0.0, 0.0],
+                [0.0, 0.0],
+                [-v / self.wheelbase_m * sec2, 0.0],
+                [0.0, 1.0 / self.speed_time_constant_s],
+            ]
+        )
+
+    def jac_x_derivatives(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Derivatives of F (as returned by :meth:`jac_x`) with respect to x and u.
+
+        Returns ``(dF_dx, dF_du)`` of shapes (4, 4, 4) and (2, 4, 4): ``dF_dx[k] = dF/dx_k``.
+        Below the rho floor F does not depend on rho, so its rho-derivative is zero there.
+        These feed the analytic Jacobian of the uncertainty dynamics (eq. 24).
+        """
+        rho, beta, psi, v = x
+        e = beta - psi
+        floored = rho < self.rho_floor_m
+        r = max(rho, self.rho_floor_m)
+        s, c = math.sin(e), math.cos(e)
+        d = np.zeros((N_X, N_X, N_X))
+        # d/d rho (only row beta depends on rho)
+        if not floored:
+            d[0, 1] = [2.0 * v * s / r**3, -v * c / r**2, v * c / r**2, -s / r**2]
+        # d/d e, then d/d beta = d/de, d/d psi = -d/de
+        de = np.array(
+            [
+                [0.0, v * c, -v * c, s],
+                [-v * c / (r * r), -v * s / r, v * s / r, c / r],
+                [0.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 0.0],
+            ]
+        )
+        d[1] = de
+        d[2] = -de
+        # d/d V
+        d[3, 0] = [0.0, s, -s, 0.0]
+        d[3, 1] = [-s / (r * r), c / r, -c / r, 0.0]
+        du = np.zeros((N_U, N_X, N_X))
+        du[0, 2, 3] = -1.0 / (self.wheelbase_m * math.cos(u[0]) ** 2)
+        return d, du
+
+    def sdc(self, x: np.ndarray, rho_min_m: float, v_min_m_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """State-dependent-coefficient factorisation f(x, u) = A(x) x + B(x) u.
+
+        Used for the x rows of the controller's linear model (NOTES, "raw Jacobians make the gain
+        chatter"): ``sin(e) = sinc(e) e`` removes the range-to-steering coupling that flips sign with
+        the bearing; ``tan(delta) ~ delta`` about the straight-ahead input. Linearised at
+        ``rho >= rho_min_m`` and ``V >= v_min_m_s`` (CARE has no solution at V = 0). The heading is
+        taken relative to the desired final heading by the caller. Shapes (4, 4), (4, 2).
+        """
+        rho, beta, psi, v = x
+        e = beta - psi
+        r = max(rho, rho_min_m)
+        vl = max(v, v_min_m_s)
+        k = vl / r * sinc(e)
+        a = np.array(
+            [
+                [0.0, 0.0, 0.0, -math.cos(e)],
+                [0.0, k, -k, 0.0],
+                [0.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, -1.0 / self.speed_time_constant_s],
+            ]
+        )
+        b = np.array(
+            [
+                [0.0, 0.0],
+                [0.0, 0.0],
+                [-vl / self.wheelbase_m, 0.0],
+                [0.0, 1.0 / self.speed_time_constant_s],
+            ]
+        )
+        return a, b
+
+
+def h(x: np.ndarray) -> np.ndarray:
+    """Eq. 36: z = [beta - psi, psi, V] (angles not wrapped; compare innovations wrapped)."""
+    return H @ x
