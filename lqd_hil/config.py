@@ -114,15 +114,15 @@ class EstimatorConfig:
         _positive("estimator.range_floor_m", self.range_floor_m)
 
     @property
-    def Q(self) -> np.ndarray:  # noqa: N802 - the paper's symbol
+    def Q(self) -> np.ndarray:
         return np.diag(self.process_noise)
 
     @property
-    def R(self) -> np.ndarray:  # noqa: N802
+    def R(self) -> np.ndarray:
         return np.diag(self.measurement_noise)
 
     @property
-    def P0(self) -> np.ndarray:  # noqa: N802
+    def P0(self) -> np.ndarray:
         return np.diag(self.initial_covariance)
 
 

@@ -39,7 +39,7 @@ class Estimate:
     camera_in_view: bool = True
 
     @property
-    def P(self) -> np.ndarray:  # noqa: N802 - the paper's symbol
+    def P(self) -> np.ndarray:
         return self.S @ self.S.T
 
     @property
