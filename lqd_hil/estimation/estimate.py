@@ -29,8 +29,8 @@ def sqrt_from_lam(lam: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """x_hat = [rho, beta, psi, V] (m, rad, rad, m/s); S with S S^T = P, lower-triangular with
-    positive diagonal; ``t_s`` the time it refers to; ``camera_in_view`` whether the target was
-    inside the camera's half-view angle at the last update (the controller's model of the
+    positive diagonal; ``t_s`` the time it refers to; ``camera_in_view`` whether the estimated line
+    of sight is inside the camera's half-view angle (the controller's model of the
     information it will get)."""
 
     x: np.ndarray

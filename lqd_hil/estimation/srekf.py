@@ -1,0 +1,181 @@
+"""Square-root extended Kalman filter for the docking model (paper Sec. IV.C-D, eqs. 22-23).
+
+The covariance is carried as its lower-triangular square root S (P = S S^T, positive diagonal), the
+form whose entries are the LQD uncertainty state lambda (eq. 17). Between samples the filter
+predicts with the discretised eq. 23 without its measurement term, ``P' = Phi P Phi^T + Q_e dt``,
+in square-root form by one QR factorisation of ``[Phi S, sqrt(Q_e dt)]``; each sample then updates
+with a square-root (QR) measurement update. NOTES.md explains why: turning the per-sample R_e into
+a continuous density makes eqs. 23/27 stiff (explicit integration at dt = 0.05 s loses positive
+definiteness), while the discrete update at each camera sample is exact for the linear measurement
+z = H x of eq. 36 and stays positive definite by construction.
+
+Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite is rejected (its
+row is dropped and counted), never propagated. The functions are pure: an :class:`Estimate` in,
+a new one out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from lqd_hil.config import Config
+from lqd_hil.estimation.estimate import Estimate
+from lqd_hil.model import DockingModel, H, wrap_angle
+
+_ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
+
+
+class EstimatorError(RuntimeError):
+    """The filter cannot continue (a non-finite state or a singular square root)."""
+
+
+def _tria(a: np.ndarray) -> np.ndarray:
+    """Lower-triangular L with positive diagonal and L L^T = a a^T (a is n x k, k >= n)."""
+    r: np.ndarray = np.linalg.qr(a.T, mode="r")  # type: ignore[assignment]
+    n = a.shape[0]
+    l_mat = r[:n, :n].T
+    signs = np.sign(np.diag(l_mat))
+    signs[signs == 0.0] = 1.0
+    return l_mat * signs  # flip columns so the diagonal is positive
+
+
+@dataclass(frozen=True, slots=True)
+class UpdateInfo:
+    """What one measurement update used: the rows applied, those rejected, the innovation."""
+
+    used: tuple[bool, bool, bool]
+    rejected: int
+    innovation: tuple[float | None, float | None, float | None]
+
+
+@dataclass(frozen=True, slots=True)
+class SquareRootEKF:
+    """The filter's fixed parameters: model, process noise density Q_e (4,) per second, per-sample
+    measurement variances R_e (3,), the camera half-view angle (rad)."""
+
+    model: DockingModel
+    process_noise: np.ndarray
+    measurement_sd: np.ndarray
+    half_view_rad: float
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> SquareRootEKF:
+        return cls(
+            model=DockingModel.from_config(cfg),
+            process_noise=np.asarray(cfg.estimator.process_noise, dtype=float),
+            measurement_sd=np.sqrt(np.asarray(cfg.estimator.measurement_noise, dtype=float)),
+            half_view_rad=cfg.camera.half_view_rad,
+        )
+
+    def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0) -> Estimate:
+        """Prior N(x0, diag(p0_diag)) as an Estimate with S = sqrt(P0)."""
+        x = np.asarray(x0, dtype=float).copy()
+        s0 = np.diag(np.sqrt(np.asarray(p0_diag, dtype=float)))
+        return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x))
+
+    def in_view(self, x: np.ndarray) -> bool:
+        """Whether the estimated line of sight lies inside the camera's half-view angle."""
+        return abs(wrap_angle(x[1] - x[2])) < self.half_view_rad
+
+    def predict(
+        self,
+        est: Estimate,
+        u: np.ndarray,
+        dt_s: float,
+        yaw_rate_dock_rad_s: float | None = None,
+    ) -> Estimate:
+        """Propagate mean and square root over ``dt_s`` with the input held.
+
+        Mean: one RK4 step of eq. 34. When ``yaw_rate_dock_rad_s`` is given (a measured turn rate,
+        counter-clockwise positive, from the autopilot) the heading follows it instead of the
+        steering model, and F's heading row is dropped accordingly (the heading is then driven by a
+        measured input, not by delta). Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with
+        ``Phi = I + F dt + (F dt)^2 / 2`` at the prior mean.
+        """
+        m = self.model
+        x = est.x
+        if yaw_rate_dock_rad_s is None:
+            def fx(y: np.ndarray) -> np.ndarray:
+                return m.f(y, u)
+        else:
+            r = float(yaw_rate_dock_rad_s)
+
+            def fx(y: np.ndarray) -> np.ndarray:
+                d = m.f(y, u)
+                d[2] = r
+                return d
+        k1 = fx(x)
+        k2 = fx(x + 0.5 * dt_s * k1)
+        k3 = fx(x + 0.5 * dt_s * k2)
+        k4 = fx(x + dt_s * k3)
+        x_new = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        f_jac = m.jac_x(x, u)
+        if yaw_rate_dock_rad_s is not None:
+            f_jac[2, :] = 0.0
+        fdt = f_jac * dt_s
+        phi = np.eye(4) + fdt + 0.5 * (fdt @ fdt)
+        s_new = _tria(np.hstack((phi @ est.S, np.diag(np.sqrt(self.process_noise * dt_s)))))
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
+            raise EstimatorError("prediction produced a non-finite state")
+        return Estimate(x=x_new, S=s_new, t_s=est.t_s + dt_s, camera_in_view=self.in_view(x_new))
+
+    def update(
+        self, est: Estimate, z: tuple[float | None, float | None, float | None]
+    ) -> tuple[Estimate, UpdateInfo]:
+        """Square-root measurement update with z = [beta - psi, psi, V] (eq. 36); None = not measured.
+
+        The camera row is used only while the measured bearing is inside the half-view angle.
+        Pre-array ``[[R^1/2, H S], [0, S]]`` is triangularised; its lower-right block is the new S,
+        the lower-left ``K_bar`` gives the mean correction ``K_bar R_e^-1/2 nu`` with the wrapped
+        innovation nu (eq. 22's gain in square-root form).
+        """
+        used: list[bool] = []
+        rejected = 0
+        nu_all: list[float | None] = []
+        x = est.x
+        pred = H @ x
+        rows: list[int] = []
+        nus: list[float] = []
+        for i in range(3):
+            zi = z[i]
+            if zi is None:
+                used.append(False)
+                nu_all.append(None)
+                continue
+            zf = float(zi)
+            if not math.isfinite(zf):
+                rejected += 1
+            if not math.isfinite(zf) or (i == 0 and abs(zf) >= self.half_view_rad):
+                used.append(False)
+                nu_all.append(None)
+                continue
+            nu = zf - pred[i]
+            if _ANGLE_ROWS[i]:
+                nu = wrap_angle(nu)
+            rows.append(i)
+            nus.append(nu)
+            used.append(True)
+            nu_all.append(nu)
+        if not rows:
+            new = Estimate(x=x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view)
+            return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]
+        m_rows = len(rows)
+        hm = H[rows]
+        pre = np.zeros((m_rows + 4, m_rows + 4))
+        pre[:m_rows, :m_rows] = np.diag(self.measurement_sd[rows])
+        pre[:m_rows, m_rows:] = hm @ est.S
+        pre[m_rows:, m_rows:] = est.S
+        post = _tria(pre)
+        re_sqrt = post[:m_rows, :m_rows]
+        k_bar = post[m_rows:, :m_rows]
+        s_new = post[m_rows:, m_rows:]
+        # x+ = x + K_bar Re^-1/2 nu, with Re^1/2 lower-triangular: solve instead of inverting.
+        w = np.linalg.solve(re_sqrt, np.asarray(nus))
+        x_new = x + k_bar @ w
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
+            raise EstimatorError("measurement update produced a non-finite state")
+        new = Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new))
+        return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]

@@ -1,0 +1,74 @@
+"""Config: Table 1 defaults, TOML loading, and one clear error per kind of bad input."""
+
+import dataclasses
+
+import pytest
+
+from lqd_hil.config import Config, ConfigError, from_dict, load_config, to_dict
+
+
+def test_defaults_are_table_1():
+    c = Config()
+    assert c.vehicle.wheelbase_m == 0.335 and c.vehicle.max_steer_deg == 16.0
+    assert c.vehicle.design_speed_m_s == 0.3 and c.vehicle.speed_time_constant_s == 0.2
+    assert c.camera.half_view_deg == 30.0
+    assert c.controller.state_weight == (9.0, 1.0, 1.0, 1.0)
+    assert c.controller.control_weight == (100.0, 100.0)
+    assert c.estimator.process_noise == (1e-5,) * 4
+    assert c.estimator.measurement_noise == (0.0012, 3.0462e-4, 1e-4)
+    assert c.estimator.initial_covariance == (2.25, 0.0076, 0.0003, 0.01)
+
+
+def test_round_trip_through_dict_and_toml(tmp_path):
+    c = Config().replace(controller={"kind": "ce", "rate_hz": 10}, docking={"stop_range_m": 0.1})
+    assert from_dict(to_dict(c)) == c
+    f = tmp_path / "c.toml"
+    f.write_text('[controller]\nkind = "ce"\nrate_hz = 10\n[docking]\nstop_range_m = 0.1\n')
+    assert load_config(f) == c
+    assert load_config(None) == Config()
+
+
+def test_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        Config().vehicle.wheelbase_m = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "words"),
+    [
+        ("[controller]\nkindd = 'ce'\n", "controller.kindd", "unknown key"),
+        ("[nonsense]\nx = 1\n", "nonsense", "unknown key"),
+        ("[controller]\nkind = 'pid'\n", "controller.kind", "must be one of"),
+        ("[vehicle]\nwheelbase_m = 'long'\n", "vehicle.wheelbase_m", "must be a number"),
+        ("[vehicle]\nwheelbase_m = true\n", "vehicle.wheelbase_m", "must be a number"),
+        ("[vehicle]\nspeed_time_constant_s = -0.2\n", "vehicle.speed_time_constant_s", "> 0"),
+        ("[vehicle]\nmax_steer_deg = 0.28\n", "", ""),  # accepted: a small angle is valid
+        ("[vehicle]\nmax_steer_deg = 120\n", "vehicle.max_steer_deg", "deg"),
+        ("[estimator]\ninitial_covariance = [2.25, -0.1, 0.0003, 0.01]\n",
+         "estimator.initial_covariance", "not positive definite"),
+        ("[estimator]\ninitial_covariance = [2.25, 0.0076]\n", "estimator.initial_covariance", "4 entries"),
+        ("[estimator]\nmeasurement_noise = [0.0012, 0.0, 1e-4]\n", "estimator.measurement_noise",
+         "not positive definite"),
+        ("[estimator]\nprocess_noise = [1e-5, 1e-5, 1e-5, 'x']\n", "estimator.process_noise[3]", "number"),
+        ("[docking]\nstop_range_m = 0.6\n", "docking.stop_range_m", "smaller than"),
+        ("controller = 3\n", "controller", "must be a table"),
+        ("[controller\n", "", "not valid TOML"),
+    ],
+)
+def test_config_errors_name_the_key(tmp_path, text, key, words):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    if not words:
+        load_config(f)
+        return
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert words in msg
+    assert msg.startswith((key or str(f)) + ":")
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "nope.toml")

@@ -1,0 +1,109 @@
+"""Square-root EKF: differential test against a plain EKF, invariants of S, bad measurements."""
+
+import math
+
+import numpy as np
+import pytest
+
+from lqd_hil.config import Config
+from lqd_hil.estimation.srekf import SquareRootEKF
+from lqd_hil.model import H, wrap_angle
+
+CFG = Config()
+EKF = SquareRootEKF.from_config(CFG)
+DT = 0.05
+
+
+def _plain_ekf_step(x, p, u, z_rows, z_vals):
+    """Textbook EKF with the same discretisation (Phi to 2nd order, Q dt), Joseph-form update."""
+    m = EKF.model
+    f_jac = m.jac_x(x, u)
+    fdt = f_jac * DT
+    phi = np.eye(4) + fdt + 0.5 * fdt @ fdt
+    k1 = m.f(x, u)
+    k2 = m.f(x + 0.5 * DT * k1, u)
+    k3 = m.f(x + 0.5 * DT * k2, u)
+    k4 = m.f(x + DT * k3, u)
+    x = x + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    p = phi @ p @ phi.T + np.diag(EKF.process_noise) * DT
+    hm = H[z_rows]
+    r = np.diag(EKF.measurement_sd[z_rows] ** 2)
+    k = p @ hm.T @ np.linalg.inv(hm @ p @ hm.T + r)
+    nu = np.asarray(z_vals) - hm @ x
+    for j, i in enumerate(z_rows):
+        if i < 2:
+            nu[j] = wrap_angle(nu[j])
+    x = x + k @ nu
+    a = np.eye(4) - k @ hm
+    p = a @ p @ a.T + k @ r @ k.T
+    return x, p
+
+
+def _swerving_inputs(n):
+    t = np.arange(n) * DT
+    return np.stack([0.2 * np.sin(0.8 * t), np.full(n, 0.3)], axis=1)
+
+
+def test_square_root_filter_equals_plain_ekf_over_swerving_path():
+    rng = np.random.default_rng(7)
+    n = int(12.0 / DT)
+    est = EKF.initial(np.array([5.0, 0.0, 0.0, 0.0]), np.array(CFG.estimator.initial_covariance))
+    x_ref, p_ref = est.x.copy(), est.P.copy()
+    truth = np.array([6.0, 0.0, 0.0, 0.0])
+    worst = 0.0
+    in_view_count = 0
+    for k, u in enumerate(_swerving_inputs(n)):
+        truth = truth + DT * EKF.model.f(truth, u)
+        z_true = H @ truth
+        in_view = abs(z_true[0]) < CFG.camera.half_view_rad - 0.02
+        rows = [0, 1, 2] if (k % 3 and in_view) else [1, 2]  # camera every third sample missing
+        in_view_count += 0 in rows
+        zv = z_true[rows] + rng.normal(0, 0.01, len(rows))
+        z = [None, None, None]
+        for i, v in zip(rows, zv, strict=True):
+            z[i] = float(v)
+        est = EKF.predict(est, u, DT)
+        est, info = EKF.update(est, tuple(z))
+        assert info.used == tuple(i in rows for i in range(3))
+        x_ref, p_ref = _plain_ekf_step(x_ref, p_ref, u, rows, zv)
+        worst = max(worst, float(np.max(np.abs(est.P - p_ref)) / np.max(np.abs(p_ref))))
+        assert np.allclose(est.x, x_ref, rtol=1e-8, atol=1e-10)
+        s = est.S
+        assert np.all(np.triu(s, 1) == 0.0), "S must stay lower-triangular"
+        assert np.all(np.diag(s) > 0.0), "S must keep a positive diagonal"
+    assert worst < 1e-8
+    assert in_view_count > n // 2
+    # The path swerved: range became observable and its variance fell far below P0's 2.25 m^2.
+    assert est.P[0, 0] < 0.2
+
+
+def test_camera_row_only_inside_half_view():
+    est = EKF.initial(np.array([5.0, 0.0, 0.0, 0.3]), np.array(CFG.estimator.initial_covariance))
+    outside = CFG.camera.half_view_rad + 0.01
+    _, info = EKF.update(est, (outside, 0.0, 0.3))
+    assert info.used == (False, True, True) and info.rejected == 0
+    _, info = EKF.update(est, (0.01, 0.0, 0.3))
+    assert info.used == (True, True, True)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_measurements_are_rejected_and_counted(bad):
+    est = EKF.initial(np.array([5.0, 0.0, 0.0, 0.3]), np.array(CFG.estimator.initial_covariance))
+    new, info = EKF.update(est, (bad, bad, 0.3))
+    assert info.rejected == 2 and info.used == (False, False, True)
+    assert np.all(np.isfinite(new.x)) and np.all(np.isfinite(new.S))
+
+
+def test_heading_innovation_is_wrapped():
+    x0 = np.array([5.0, math.pi - 0.01, math.pi - 0.01, 0.3])
+    est = EKF.initial(x0, np.array(CFG.estimator.initial_covariance))
+    new, info = EKF.update(est, (None, -math.pi + 0.01, None))
+    assert info.innovation[1] == pytest.approx(0.02, abs=1e-12)
+    assert abs(new.x[2] - x0[2]) < 0.03
+
+
+def test_measured_yaw_rate_drives_heading():
+    est = EKF.initial(np.array([5.0, 0.0, 0.0, 0.3]), np.array(CFG.estimator.initial_covariance))
+    # Commanded steering says turn hard right; the measured rate says turn left at 0.1 rad/s.
+    new = EKF.predict(est, np.array([0.28, 0.3]), DT, yaw_rate_dock_rad_s=0.1)
+    assert new.x[2] == pytest.approx(0.1 * DT, rel=1e-12)
