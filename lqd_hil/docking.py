@@ -1,0 +1,122 @@
+"""Docking supervisor: phases, stop rule, failure reasons and the result codes they map to.
+
+Shared by the offline simulator, the live runtime and replay. The supervisor is a pure state
+machine: :func:`supervise` takes the previous :class:`SupervisorState` and what this tick knows,
+and returns the next state, whose :class:`Phase` tells the tick what to do:
+
+``APPROACH``       estimator and controller as designed (LQD or CE).
+``STOPPING_ZONE``  entered when the estimated range falls below ``docking.stopping_zone_m``: the
+                   gain is frozen and the probing term K_lambda dropped (NOTES item 7); the camera is
+                   used only if ``docking.camera_in_zone`` (otherwise dead reckoning on compass and
+                   speed, as in the paper).
+``DOCKED``         the estimated range fell below ``docking.stop_range_m``: the command is stop.
+``STOPPED``        the run ended without docking and without a failure (the time limit).
+``ABORTED``        a failure (:class:`Reason`): the command is stop, the reason is reported.
+
+The live runtime adds ``WAIT_LINK`` and ``WAIT_TARGET`` before ``APPROACH``.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, replace
+
+from lqd_hil.config import DockingConfig
+
+
+class Phase(enum.StrEnum):
+    WAIT_LINK = "WAIT_LINK"
+    WAIT_TARGET = "WAIT_TARGET"
+    APPROACH = "APPROACH"
+    STOPPING_ZONE = "STOPPING_ZONE"
+    DOCKED = "DOCKED"
+    STOPPED = "STOPPED"
+    ABORTED = "ABORTED"
+
+    @property
+    def terminal(self) -> bool:
+        return self in (Phase.DOCKED, Phase.STOPPED, Phase.ABORTED)
+
+    @property
+    def moving(self) -> bool:
+        """Whether the controller commands motion in this phase."""
+        return self in (Phase.APPROACH, Phase.STOPPING_ZONE)
+
+
+class Reason(enum.StrEnum):
+    """Why a run stopped or aborted. Each maps to one process exit code (:data:`EXIT_CODES`)."""
+
+    NONE = "none"
+    TIMEOUT = "timeout"
+    TARGET_LOST = "target_lost"
+    TELEMETRY_STALE = "telemetry_stale"
+    LINK_LOST = "link_lost"
+    SOLVER_FAILURE = "solver_failure"
+    ESTIMATOR_FAILURE = "estimator_failure"
+    INTERRUPTED = "interrupted"
+    DEADLINE_MISSED = "deadline_missed"
+    AUTOPILOT_REFUSED = "autopilot_refused"
+
+
+#: Process exit code per outcome; 0 only for DOCKED. 2 is reserved for usage and config errors.
+EXIT_CODES: dict[tuple[Phase, Reason], int] = {
+    (Phase.DOCKED, Reason.NONE): 0,
+    (Phase.STOPPED, Reason.TIMEOUT): 3,
+    (Phase.ABORTED, Reason.TARGET_LOST): 4,
+    (Phase.ABORTED, Reason.TELEMETRY_STALE): 5,
+    (Phase.ABORTED, Reason.LINK_LOST): 6,
+    (Phase.ABORTED, Reason.SOLVER_FAILURE): 7,
+    (Phase.ABORTED, Reason.ESTIMATOR_FAILURE): 8,
+    (Phase.ABORTED, Reason.INTERRUPTED): 9,
+    (Phase.ABORTED, Reason.DEADLINE_MISSED): 10,
+    (Phase.ABORTED, Reason.AUTOPILOT_REFUSED): 11,
+    (Phase.ABORTED, Reason.TIMEOUT): 3,
+}
+
+
+def exit_code(phase: Phase, reason: Reason) -> int:
+    """The process exit code of a finished run (1 for a combination without its own code)."""
+    return EXIT_CODES.get((phase, reason), 1)
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorState:
+    """Phase, why it was entered, and when (seconds on the run's clock)."""
+
+    phase: Phase
+    reason: Reason = Reason.NONE
+    t_phase_s: float = 0.0
+    t_start_s: float = 0.0
+
+    def to(self, phase: Phase, t_s: float, reason: Reason = Reason.NONE) -> SupervisorState:
+        if phase == self.phase and reason == self.reason:
+            return self
+        return replace(self, phase=phase, reason=reason, t_phase_s=t_s)
+
+
+def start(t_s: float, phase: Phase = Phase.APPROACH) -> SupervisorState:
+    """The supervisor at the start of a run (the simulator starts in APPROACH)."""
+    return SupervisorState(phase=phase, t_phase_s=t_s, t_start_s=t_s)
+
+
+def supervise(cfg: DockingConfig, state: SupervisorState, t_s: float, rho_hat_m: float) -> SupervisorState:
+    """The range-driven transitions: APPROACH -> STOPPING_ZONE -> DOCKED, and the time limit.
+
+    Failures are entered with :func:`abort` by whoever detects them; terminal phases never change.
+    """
+    if state.phase.terminal or not state.phase.moving:
+        return state
+    if t_s - state.t_start_s > cfg.max_duration_s:
+        return state.to(Phase.STOPPED, t_s, Reason.TIMEOUT)
+    if rho_hat_m < cfg.stop_range_m:
+        return state.to(Phase.DOCKED, t_s)
+    if state.phase == Phase.APPROACH and rho_hat_m < cfg.stopping_zone_m:
+        return state.to(Phase.STOPPING_ZONE, t_s)
+    return state
+
+
+def abort(state: SupervisorState, t_s: float, reason: Reason) -> SupervisorState:
+    """Enter ABORTED with ``reason`` (a terminal phase is kept as it is)."""
+    if state.phase.terminal:
+        return state
+    return state.to(Phase.ABORTED, t_s, reason)

@@ -1,0 +1,1 @@
+"""Offline closed-loop simulation and Monte Carlo: no sockets, no clocks."""

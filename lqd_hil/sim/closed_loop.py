@@ -1,0 +1,222 @@
+"""One offline docking run: truth, sensors, the docking core, and the run's figures.
+
+Costs are reported two ways over a fixed horizon ``T`` (default ``docking.max_duration_s``) with the
+control period ``dt``; after the vehicle stops, the remaining time is charged at the final state
+with u = 0, so stopping short keeps costing:
+
+* true-state cost  ``J_true = sum_k (x_k^T Q_c x_k + u_k^T R_c u_k) dt`` with the true state
+  x = [rho, beta - psi_f, psi - psi_f, V] (what happened);
+* eq. 14 cost      ``J_14 = sum_k (x_hat_k^T Q_c x_hat_k + u_k^T R_c u_k + tr(Q_c P_k)) dt``
+  (what the controller believed).
+
+"Docked": the supervisor reached DOCKED, the vehicle stopped with true range <= 0.5 m, it never
+passed the dock plane (X >= 0), and its final heading error is within 10 deg.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from lqd_hil.config import Config
+from lqd_hil.docking import Phase
+from lqd_hil.model import wrap_angle
+from lqd_hil.sim.world import Rover, Sensors, TruePose
+from lqd_hil.tick import DockingCore
+
+ScenarioName = Literal["fig8", "range-offset"]
+SCENARIOS: tuple[ScenarioName, ...] = ("fig8", "range-offset")
+DOCKED_RANGE_M = 0.5
+DOCKED_HEADING_DEG = 10.0
+TRACE_TIMES_S = (0.0, 5.0, 10.0, 15.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """Start of a run. The filter always starts at ``filter_range_m`` on the centreline; the true
+    range is fixed or drawn from N(mean, sd^2) (clipped to ``[1.5, 10]`` m); the true heading is
+    drawn from the prior N(0, P0_psi)."""
+
+    name: ScenarioName
+    filter_range_m: float = 5.0
+    true_range_mean_m: float = 5.0
+    true_range_sd_m: float = 0.0
+
+    @classmethod
+    def named(cls, name: str) -> Scenario:
+        if name == "fig8":
+            return cls("fig8", 5.0, 5.0, 1.5)
+        if name == "range-offset":
+            return cls("range-offset", 5.0, 6.0, 0.0)
+        raise ValueError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})")
+
+    def draw_truth(self, cfg: Config, rng: np.random.Generator) -> TruePose:
+        rho = self.true_range_mean_m + self.true_range_sd_m * rng.standard_normal()
+        rho = min(max(rho, 1.5), 10.0)
+        psi = math.sqrt(cfg.estimator.initial_covariance[2]) * rng.standard_normal()
+        return TruePose(-rho, 0.0, psi, 0.0, 0.0)
+
+
+@dataclass(slots=True)
+class Trace:
+    """Per-tick arrays of one run, for plots (times in s, SI units)."""
+
+    t: list[float] = field(default_factory=list)
+    truth: list[tuple[float, float, float, float]] = field(default_factory=list)  # X, Y, theta, V
+    x_hat: list[np.ndarray] = field(default_factory=list)
+    trace_p: list[float] = field(default_factory=list)
+    sigma_rho: list[float] = field(default_factory=list)
+    u: list[np.ndarray] = field(default_factory=list)
+    phase: list[str] = field(default_factory=list)
+    compute_ms: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    """The figures of one run (see the module docstring for the definitions)."""
+
+    seed: int
+    run_index: int
+    controller: str
+    scenario: str
+    true_initial_range_m: float
+    phase: str
+    reason: str
+    docked: bool
+    collision: bool
+    cost_true: float
+    cost_eq14: float
+    final_position_error_m: float
+    final_heading_error_deg: float
+    max_lateral_offset_m: float
+    final_range_estimate_error_m: float
+    trace_p_at: tuple[float, ...]
+    solver_fallbacks: int
+    rejected_measurements: int
+    duration_s: float
+    median_step_ms: float
+    ticks: int
+
+
+def run_once(
+    cfg: Config,
+    scenario: Scenario,
+    seed: int,
+    run_index: int = 0,
+    horizon_s: float | None = None,
+    keep_trace: bool = False,
+) -> tuple[RunResult, Trace | None]:
+    """Simulate one docking with the generator ``default_rng([seed, run_index])``."""
+    rng = np.random.default_rng([seed, run_index])
+    dt = cfg.controller.dt_s
+    horizon = cfg.docking.max_duration_s if horizon_s is None else horizon_s
+    rover = Rover(cfg.vehicle.wheelbase_m, cfg.vehicle.speed_time_constant_s, cfg.vehicle.max_steer_rad)
+    sd = np.sqrt(np.asarray(cfg.estimator.measurement_noise))
+    sensors = Sensors(cfg.camera.half_view_rad, float(sd[0]), float(sd[1]), float(sd[2]))
+    q = np.asarray(cfg.estimator.process_noise, dtype=float)
+    pose = scenario.draw_truth(cfg, rng)
+    rho0 = pose.range_m
+    core = DockingCore(cfg, np.array([scenario.filter_range_m, 0.0, 0.0, 0.0]), 0.0)
+    qc = np.asarray(cfg.controller.state_weight)
+    rc = np.asarray(cfg.controller.control_weight)
+    psi_f = cfg.controller.final_heading_rad
+    trace = Trace() if keep_trace else None
+
+    cost_true = cost_14 = 0.0
+    collision = False
+    max_lat = 0.0
+    fallbacks = 0
+    steps_ms: list[float] = []
+    trace_p_at: dict[float, float] = {}
+    t = 0.0
+    k = 0
+    stopped_at: float | None = None
+    res = None
+    last_x = np.zeros(4)
+    last_tp = 0.0
+    n_max = int(round(horizon / dt))
+    while k < n_max:
+        t = k * dt
+        z = sensors.measure(pose, rng)
+        res = core.tick(t, z)
+        u = res.u
+        est = res.estimate
+        if res.control is not None:
+            fallbacks += int(res.control.fallback is not None)
+            steps_ms.append(res.compute_s * 1e3)
+        x_true = np.array([pose.range_m, wrap_angle(pose.bearing_rad - psi_f),
+                           wrap_angle(pose.theta_rad - psi_f), pose.speed_m_s])
+        x_hat = est.x.copy()
+        x_hat[1] = wrap_angle(x_hat[1] - psi_f)
+        x_hat[2] = wrap_angle(x_hat[2] - psi_f)
+        p = est.P
+        tr_qp = float(qc @ np.diag(p))
+        u_cost = float(rc @ (u * u))
+        cost_true += (float(qc @ (x_true * x_true)) + u_cost) * dt
+        cost_14 += (float(qc @ (x_hat * x_hat)) + u_cost + tr_qp) * dt
+        last_x, last_tp = x_true, tr_qp
+        for tt in TRACE_TIMES_S:
+            if tt not in trace_p_at and t >= tt - 1e-9:
+                trace_p_at[tt] = est.trace_p
+        max_lat = max(max_lat, abs(pose.y_m))
+        if trace is not None:
+            trace.t.append(t)
+            trace.truth.append((pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s))
+            trace.x_hat.append(est.x.copy())
+            trace.trace_p.append(est.trace_p)
+            trace.sigma_rho.append(math.sqrt(max(p[0, 0], 0.0)))
+            trace.u.append(u.copy())
+            trace.phase.append(str(res.phase))
+            trace.compute_ms.append(res.compute_s * 1e3)
+        if res.phase.terminal:
+            stopped_at = t if stopped_at is None else stopped_at
+            if pose.speed_m_s < 0.005 or t - stopped_at > 3.0:
+                k += 1
+                break
+        pose = rover.step(pose, float(u[0]), float(u[1]), dt, q, rng)
+        collision = collision or pose.x_m >= 0.0
+        k += 1
+    assert res is not None
+    # Charge the rest of the horizon at the final state with u = 0 (stopping short keeps costing).
+    remaining = max(n_max - k, 0) * dt
+    cost_true += float(qc @ (last_x * last_x)) * remaining
+    x_hat_end = res.estimate.x.copy()
+    x_hat_end[1:3] = [wrap_angle(x_hat_end[1] - psi_f), wrap_angle(x_hat_end[2] - psi_f)]
+    cost_14 += (float(qc @ (x_hat_end * x_hat_end)) + last_tp) * remaining
+    for tt in TRACE_TIMES_S:
+        trace_p_at.setdefault(tt, res.estimate.trace_p)
+    heading_err = math.degrees(abs(wrap_angle(pose.theta_rad - psi_f)))
+    final_range = pose.range_m
+    docked = (
+        res.phase == Phase.DOCKED
+        and not collision
+        and final_range <= DOCKED_RANGE_M
+        and heading_err <= DOCKED_HEADING_DEG
+    )
+    result = RunResult(
+        seed=seed,
+        run_index=run_index,
+        controller=cfg.controller.kind,
+        scenario=scenario.name,
+        true_initial_range_m=rho0,
+        phase=str(res.phase),
+        reason=str(res.reason),
+        docked=docked,
+        collision=collision,
+        cost_true=cost_true,
+        cost_eq14=cost_14,
+        final_position_error_m=final_range,
+        final_heading_error_deg=heading_err,
+        max_lateral_offset_m=max_lat,
+        final_range_estimate_error_m=abs(float(res.estimate.x[0]) - final_range),
+        trace_p_at=tuple(trace_p_at[tt] for tt in TRACE_TIMES_S),
+        solver_fallbacks=fallbacks,
+        rejected_measurements=core.rejected_measurements,
+        duration_s=t,
+        median_step_ms=float(np.median(steps_ms)) if steps_ms else 0.0,
+        ticks=k,
+    )
+    return result, trace

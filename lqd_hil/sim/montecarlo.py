@@ -1,0 +1,130 @@
+"""Monte Carlo over seeds on worker processes, and the aggregate figures of a campaign.
+
+Run ``i`` of a campaign with seed ``S`` uses the generator ``default_rng([S, i])`` whatever the number
+of workers, so results do not depend on how runs are spread. Each worker pins BLAS to one thread
+(the matrices are 14 x 14: threads only cost).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from lqd_hil.config import Config
+from lqd_hil.sim.closed_loop import TRACE_TIMES_S, RunResult, Scenario, run_once
+
+
+def pin_blas_threads() -> None:
+    """Limit BLAS/OpenMP to one thread in this process (call before heavy numpy work)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
+def _worker_init() -> None:
+    pin_blas_threads()
+
+
+def _run(args: tuple[Config, Scenario, int, int, float | None]) -> RunResult:
+    cfg, scenario, seed, index, horizon = args
+    return run_once(cfg, scenario, seed, index, horizon)[0]
+
+
+class Progress:
+    """A one-line progress bar on stderr (silent when stderr is not a terminal and CI is unset)."""
+
+    def __init__(self, total: int, label: str, enabled: bool | None = None) -> None:
+        self.total = total
+        self.label = label
+        self.done = 0
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+
+    def update(self, n: int = 1) -> None:
+        self.done += n
+        if self.enabled:
+            width = 30
+            filled = int(width * self.done / max(self.total, 1))
+            bar = "#" * filled + "." * (width - filled)
+            end = "\n" if self.done >= self.total else ""
+            print(f"\r{self.label} [{bar}] {self.done}/{self.total}", end=end, file=sys.stderr, flush=True)
+
+
+def run_many(
+    cfg: Config,
+    scenario: Scenario,
+    runs: int,
+    seed: int,
+    workers: int | None = None,
+    horizon_s: float | None = None,
+    progress: bool | None = None,
+) -> list[RunResult]:
+    """``runs`` seeded runs, in run order, on ``workers`` processes (default: all cores)."""
+    if runs < 1:
+        raise ValueError("runs must be >= 1")
+    workers = workers or os.cpu_count() or 1
+    jobs = [(cfg, scenario, seed, i, horizon_s) for i in range(runs)]
+    bar = Progress(runs, f"{cfg.controller.kind}/{scenario.name}", progress)
+    if workers == 1:
+        pin_blas_threads()
+        out = []
+        for job in jobs:
+            out.append(_run(job))
+            bar.update()
+        return out
+    results: list[RunResult] = []
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+        for r in pool.map(_run, jobs, chunksize=max(1, runs // (4 * workers))):
+            results.append(r)
+            bar.update()
+    return results
+
+
+def _mean_sd(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0}
+
+
+def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = None) -> dict[str, Any]:
+    """Campaign figures; every cost is given with its formula, dt and horizon."""
+    horizon = cfg.docking.max_duration_s if horizon_s is None else horizon_s
+    n = len(results)
+    tp = np.array([r.trace_p_at for r in results])
+    return {
+        "controller": results[0].controller,
+        "scenario": results[0].scenario,
+        "runs": n,
+        "seed": results[0].seed,
+        "docked_rate": sum(r.docked for r in results) / n,
+        "collision_rate": sum(r.collision for r in results) / n,
+        "cost_true": {
+            **_mean_sd([r.cost_true for r in results]),
+            "formula": "sum_k (x_k^T Q_c x_k + u_k^T R_c u_k) dt, true state, rest of horizon at final state",
+        },
+        "cost_eq14": {
+            **_mean_sd([r.cost_eq14 for r in results]),
+            "formula": "sum_k (x_hat_k^T Q_c x_hat_k + u_k^T R_c u_k + tr(Q_c P_k)) dt (eq. 14)",
+        },
+        "dt_s": cfg.controller.dt_s,
+        "horizon_s": horizon,
+        "final_position_error_m": {"median": float(np.median([r.final_position_error_m for r in results]))},
+        "final_heading_error_deg": {
+            "median": float(np.median([r.final_heading_error_deg for r in results])),
+            "mean": float(np.mean([r.final_heading_error_deg for r in results])),
+        },
+        "trace_p_mean_at_s": {f"{t:g}": float(v) for t, v in zip(TRACE_TIMES_S, tp.mean(axis=0), strict=True)},
+        "max_lateral_offset_m": {"median": float(np.median([r.max_lateral_offset_m for r in results]))},
+        "final_range_estimate_error_m": {
+            "rms": math.sqrt(float(np.mean([r.final_range_estimate_error_m**2 for r in results])))
+        },
+        "solver_fallbacks": sum(r.solver_fallbacks for r in results),
+        "runs_aborted": sum(r.phase == "ABORTED" for r in results),
+        "rejected_measurements": sum(r.rejected_measurements for r in results),
+        "median_step_ms": float(np.median([r.median_step_ms for r in results])),
+        "per_run": [dataclasses.asdict(r) for r in results],
+    }

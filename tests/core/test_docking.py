@@ -1,0 +1,47 @@
+"""Supervisor transitions and the result-code table."""
+
+import pytest
+
+from lqd_hil.config import DockingConfig
+from lqd_hil.docking import EXIT_CODES, Phase, Reason, abort, exit_code, start, supervise
+
+CFG = DockingConfig()
+
+
+def test_range_driven_phases():
+    s = start(0.0)
+    assert s.phase == Phase.APPROACH
+    s = supervise(CFG, s, 1.0, 3.0)
+    assert s.phase == Phase.APPROACH
+    s = supervise(CFG, s, 2.0, CFG.stopping_zone_m - 0.01)
+    assert s.phase == Phase.STOPPING_ZONE and s.t_phase_s == 2.0
+    s = supervise(CFG, s, 3.0, CFG.stopping_zone_m - 0.02)
+    assert s.phase == Phase.STOPPING_ZONE and s.t_phase_s == 2.0
+    s = supervise(CFG, s, 4.0, CFG.stop_range_m - 0.01)
+    assert s.phase == Phase.DOCKED
+    assert supervise(CFG, s, 5.0, 4.0).phase == Phase.DOCKED  # terminal
+
+
+def test_time_limit_stops():
+    s = supervise(CFG, start(10.0), 10.0 + CFG.max_duration_s + 0.1, 3.0)
+    assert (s.phase, s.reason) == (Phase.STOPPED, Reason.TIMEOUT)
+
+
+def test_abort_is_terminal_and_keeps_first_reason():
+    s = abort(start(0.0), 1.0, Reason.TARGET_LOST)
+    assert s.phase == Phase.ABORTED and s.reason == Reason.TARGET_LOST
+    assert abort(s, 2.0, Reason.LINK_LOST).reason == Reason.TARGET_LOST
+
+
+def test_exit_codes_distinct_and_zero_only_for_docked():
+    codes = {k: v for k, v in EXIT_CODES.items() if k[1] != Reason.TIMEOUT or k[0] == Phase.STOPPED}
+    assert len(set(codes.values())) == len(codes)
+    assert [k for k, v in EXIT_CODES.items() if v == 0] == [(Phase.DOCKED, Reason.NONE)]
+    assert 2 not in EXIT_CODES.values()  # reserved for usage/config errors
+    assert exit_code(Phase.DOCKED, Reason.NONE) == 0
+    assert exit_code(Phase.ABORTED, Reason.NONE) == 1
+
+
+@pytest.mark.parametrize("phase", list(Phase))
+def test_terminal_and_moving_are_exclusive(phase):
+    assert not (phase.terminal and phase.moving)
