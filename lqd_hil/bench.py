@@ -28,7 +28,8 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
         for i in range(runs):
             _, tr = run_once(c, scenario, seed, i, keep_trace=True)
             assert tr is not None
-            times.extend(m for m, ph in zip(tr.compute_ms, tr.phase, strict=True) if ph in ("APPROACH", "STOPPING_ZONE"))
+            moving = ("APPROACH", "STOPPING_ZONE")
+            times.extend(m for m, ph in zip(tr.compute_ms, tr.phase, strict=True) if ph in moving)
         a = np.asarray(times)
         figures[kind] = {
             "median_ms": float(np.median(a)),
@@ -42,7 +43,8 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
             "control step (estimator + supervisor + controller), BLAS 1 thread, fig8 runs",
             f"{'controller':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'steps':>7}",
             *(
-                f"{k.upper():<10} {v['median_ms']:>10.3f} {v['p90_ms']:>8.3f} {v['p99_ms']:>8.3f} {v['steps']:>7d}"
+                f"{k.upper():<10} {v['median_ms']:>10.3f} {v['p90_ms']:>8.3f} {v['p99_ms']:>8.3f} "
+                f"{v['steps']:>7d}"
                 for k, v in figures.items()
             ),
             f"LQD/CE median ratio: {ratio:.2f}",

@@ -26,7 +26,8 @@ def _print_campaign(agg: dict[str, Any]) -> None:
     c, e = agg["cost_true"], agg["cost_eq14"]
     tp = agg["trace_p_mean_at_s"]
     print(f"{agg['controller'].upper()} on {agg['scenario']}: {agg['runs']} runs, seed {agg['seed']}")
-    print(f"  docked                 {agg['docked_rate'] * 100:5.1f} %   collisions {agg['collision_rate'] * 100:.1f} %")
+    print(f"  docked                 {agg['docked_rate'] * 100:5.1f} %   "
+          f"collisions {agg['collision_rate'] * 100:.1f} %")
     print(f"  true-state cost        {c['mean']:8.1f} ± {c['sd']:.1f}   ({c['formula']})")
     print(f"  eq. 14 cost            {e['mean']:8.1f} ± {e['sd']:.1f}   ({e['formula']})")
     print(f"                         dt = {agg['dt_s']} s, horizon = {agg['horizon_s']} s")
@@ -129,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--runs", type=int, default=20)
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    s.add_argument("--horizon", type=float, default=None, help="cost horizon in s (default docking.max_duration_s)")
+    s.add_argument("--horizon", type=float, default=None,
+                   help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")
     s.add_argument("--json", action="store_true", help="print the figures as JSON")
     s.add_argument("--per-run", action="store_true", help="include every run's figures in the JSON")

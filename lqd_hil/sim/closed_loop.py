@@ -137,7 +137,7 @@ def run_once(
     res = None
     last_x = np.zeros(4)
     last_tp = 0.0
-    n_max = int(round(horizon / dt))
+    n_max = round(horizon / dt)
     while k < n_max:
         t = k * dt
         z = sensors.measure(pose, rng)

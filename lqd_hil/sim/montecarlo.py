@@ -117,7 +117,9 @@ def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = N
             "median": float(np.median([r.final_heading_error_deg for r in results])),
             "mean": float(np.mean([r.final_heading_error_deg for r in results])),
         },
-        "trace_p_mean_at_s": {f"{t:g}": float(v) for t, v in zip(TRACE_TIMES_S, tp.mean(axis=0), strict=True)},
+        "trace_p_mean_at_s": {
+            f"{t:g}": float(v) for t, v in zip(TRACE_TIMES_S, tp.mean(axis=0), strict=True)
+        },
         "max_lateral_offset_m": {"median": float(np.median([r.max_lateral_offset_m for r in results]))},
         "final_range_estimate_error_m": {
             "rms": math.sqrt(float(np.mean([r.final_range_estimate_error_m**2 for r in results])))
