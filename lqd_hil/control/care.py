@@ -1,0 +1,193 @@
+"""A fast solver of the continuous algebraic Riccati equation (CARE) for the per-tick LQD gain.
+
+Solves eq. 31 of Kim & Rock (2009) for the stabilising P = P^T >= 0::
+
+    0 = A^T P + P A + Q - P B R^-1 B^T P,        K = R^-1 B^T P  (eq. 32)
+
+with A (n, n), B (n, m), Q (n, n) symmetric PSD, R (m, m) symmetric PD. n = 14, m = 2 for LQD,
+n = 4 for the CE baseline and for the filter ARE (the dual problem, F^T and H^T).
+
+Method: Newton-Kleinman iterations warm-started from a stabilising gain K0 (the previous tick's).
+Iteration k solves the Lyapunov equation of the closed loop ``A_k = A - B K_k``::
+
+    A_k^T P_{k+1} + P_{k+1} A_k = -(Q + K_k^T R K_k),     K_{k+1} = R^-1 B^T P_{k+1}
+
+with ONE real Schur decomposition ``A_k = U T U^T`` (LAPACK dgees; T's diagonal blocks give the
+closed-loop eigenvalues, so the stability check is free) and LAPACK dtrsyl on
+``T^T X + X T = -U^T W U``, ``P = U X U^T``. The CARE residual of the new iterate is, exactly,
+``Res(P_{k+1}) = -(K_{k+1} - K_k)^T R (K_{k+1} - K_k)``, so the convergence test on the relative
+residual costs a 2x2 product. Without a warm start, with a warm start that does not stabilise A, or
+without convergence in ``max_iter`` iterations, :func:`scipy.linalg.solve_continuous_are` is used.
+
+Every returned solution is checked: relative residual (computed explicitly, not by the identity)
+below ``check_tol`` and all closed-loop eigenvalues with negative real part. A failed check raises
+:class:`CareError`; the caller decides the fallback (the controller holds its last good gain).
+The stabilising shift ``A -> A - care_shift * I`` of NOTES item 3 is NOT applied here: the caller
+passes the shifted A (see lqd_hil.control.controllers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg import lapack
+
+CareStatus = Literal["newton", "scipy"]
+
+
+class CareError(ArithmeticError):
+    """The CARE could not be solved to the required accuracy with a stabilising solution.
+
+    ``reason`` is one of ``"scipy_failed"``, ``"residual"``, ``"unstable"``, ``"non_finite"``;
+    ``residual`` the relative residual of the rejected solution (nan when there was none).
+    """
+
+    def __init__(self, reason: str, message: str, residual: float = float("nan")) -> None:
+        self.reason = reason
+        self.residual = residual
+        super().__init__(f"CARE {reason}: {message}")
+
+
+@dataclass(frozen=True, slots=True)
+class CareResult:
+    """A checked CARE solution: P (n, n), K = R^-1 B^T P (m, n), ``status`` the method that produced
+    it, ``iterations`` the number of Lyapunov solves (0 for scipy), ``residual`` the relative residual
+    ``||Res||_F / (2 ||A^T P||_F + ||Q||_F + ||P B R^-1 B^T P||_F)``, ``max_real_eig`` the largest real
+    part of the eigenvalues of ``A - B K`` (1/s, < 0)."""
+
+    P: np.ndarray
+    K: np.ndarray
+    status: CareStatus
+    iterations: int
+    residual: float
+    max_real_eig: float
+
+
+def _no_sort(_re: float, _im: float) -> int:  # dgees needs a select callback even with sort_t=0
+    return 0
+
+
+def _check_shapes(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> None:
+    n, m = b.shape if b.ndim == 2 else (-1, -1)
+    if a.ndim != 2 or a.shape != (n, n):
+        raise ValueError(f"A must be (n, n) and B (n, m); got A {a.shape}, B {b.shape}")
+    if q.shape != (n, n):
+        raise ValueError(f"Q must be ({n}, {n}), got {q.shape}")
+    if r.shape != (m, m):
+        raise ValueError(f"R must be ({m}, {m}), got {r.shape}")
+
+
+def _relative_residual(
+    a: np.ndarray, q: np.ndarray, r: np.ndarray, p: np.ndarray, k: np.ndarray
+) -> float:
+    """Relative CARE residual, with P B R^-1 B^T P = K^T R K."""
+    atp = a.T @ p
+    quad = k.T @ (r @ k)
+    res = atp + atp.T + q - quad
+    scale = 2.0 * np.linalg.norm(atp) + np.linalg.norm(q) + np.linalg.norm(quad)
+    return float(np.linalg.norm(res) / scale) if scale > 0.0 else float(np.linalg.norm(res))
+
+
+def lyapunov_schur(t: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Solve ``A_c^T P + P A_c = -W`` given the real Schur form ``A_c = U T U^T``; P (n, n) symmetric.
+
+    T is quasi-upper-triangular (dgees), so ``T^T X + X T = -U^T W U`` is one dtrsyl call.
+    """
+    c = u.T @ w @ u
+    x, scale, info = lapack.dtrsyl(t, t, c, trana="T", tranb="N", isgn=1)
+    if info < 0:  # pragma: no cover - argument error, a programming bug
+        raise ValueError(f"dtrsyl argument {-info} invalid")
+    p = u @ x @ u.T
+    p *= -1.0 / scale
+    return 0.5 * (p + p.T)
+
+
+def solve_care(
+    a: np.ndarray,
+    b: np.ndarray,
+    q: np.ndarray,
+    r: np.ndarray,
+    k0: np.ndarray | None = None,
+    *,
+    tol: float = 1e-13,
+    max_iter: int = 12,
+    check_tol: float = 1e-8,
+) -> CareResult:
+    """Stabilising solution of ``0 = A^T P + P A + Q - P B R^-1 B^T P`` (eq. 31), checked.
+
+    ``k0`` (m, n): a warm-start gain, normally the previous tick's K. Newton-Kleinman converges when
+    the identity residual ``||dK^T R dK||_F / (||Q||_F + ||K^T R K||_F)`` drops below ``tol``; the
+    returned residual is recomputed explicitly and must be below ``check_tol``. Raises
+    :class:`CareError` when neither Newton-Kleinman nor scipy gives a checked solution, ValueError
+    on mismatched shapes.
+    """
+    _check_shapes(a, b, q, r)
+    if k0 is not None and k0.shape != (b.shape[1], a.shape[0]):
+        raise ValueError(f"K0 must be {(b.shape[1], a.shape[0])}, got {k0.shape}")
+    r_inv_bt = np.linalg.solve(r, b.T)
+    if k0 is not None:
+        newton = _newton_kleinman(a, b, q, r, r_inv_bt, k0, tol, max_iter)
+        if newton is not None:
+            p, k, iterations, max_eig = newton
+            residual = _relative_residual(a, q, r, p, k)
+            if residual <= check_tol and max_eig < 0.0:
+                return CareResult(p, k, "newton", iterations, residual, max_eig)
+    return _solve_scipy(a, b, q, r, r_inv_bt, check_tol)
+
+
+def _newton_kleinman(
+    a: np.ndarray,
+    b: np.ndarray,
+    q: np.ndarray,
+    r: np.ndarray,
+    r_inv_bt: np.ndarray,
+    k: np.ndarray,
+    tol: float,
+    max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, int, float] | None:
+    """Newton-Kleinman from gain k; (P, K, iterations, max Re eig(A - B K_last)) or None on failure."""
+    q_norm = np.linalg.norm(q)
+    r_chol_t = np.linalg.cholesky(r).T
+    for it in range(1, max_iter + 1):
+        t, _sdim, wr, _wi, u, _work, info = lapack.dgees(_no_sort, a - b @ k, compute_v=1, sort_t=0)
+        if info != 0:
+            return None
+        max_eig = float(wr.max())
+        if not max_eig < 0.0:  # also catches nan
+            return None
+        p = lyapunov_schur(t, u, q + k.T @ (r @ k))
+        k_new = r_inv_bt @ p
+        m_dk = r_chol_t @ (k_new - k)
+        m_k = r_chol_t @ k_new
+        # ||dK^T R dK||_F = ||M M^T||_F with M = L^T dK, R = L L^T: a 2x2 product.
+        res_id = np.linalg.norm(m_dk @ m_dk.T)
+        quad = np.linalg.norm(m_k @ m_k.T)
+        k = k_new
+        if not np.isfinite(quad):
+            return None
+        if res_id <= tol * (q_norm + quad):
+            return p, k, it, max_eig
+    return None
+
+
+def _solve_scipy(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, r_inv_bt: np.ndarray, check_tol: float
+) -> CareResult:
+    try:
+        p = scipy.linalg.solve_continuous_are(a, b, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise CareError("scipy_failed", str(exc)) from None
+    if not np.all(np.isfinite(p)):
+        raise CareError("non_finite", "scipy returned a non-finite P")
+    p = 0.5 * (p + p.T)
+    k = r_inv_bt @ p
+    residual = _relative_residual(a, q, r, p, k)
+    max_eig = float(np.linalg.eigvals(a - b @ k).real.max())
+    if not residual <= check_tol:
+        raise CareError("residual", f"relative residual {residual:.3g} > {check_tol:.3g}", residual)
+    if not max_eig < 0.0:
+        raise CareError("unstable", f"closed-loop eigenvalue with real part {max_eig:.3g} >= 0", residual)
+    return CareResult(p, k, "scipy", 0, residual, max_eig)
