@@ -53,6 +53,10 @@ _VQ, _VR = np.divmod(np.arange(N_X * N_X), N_X)  # v = i + 4 j: quotient j, rema
 _TRANSPOSE = _VR * N_X + _VQ  # vec(X^T)[i + 4 j] = X[j, i] = vec(X)[j + 4 i]
 _PHI_VEC = PHI_LOWER.T.reshape(-1)  # PHI_LOWER in column-major vec order
 _EYE = np.eye(N_X)
+# dS Phi(M) along dS = E_rc, at tril entry (i, j): delta_ir Phi(M)[c, j]. Row m' = (i, j), column
+# m = (r, c) of the (10, 10) block: a constant mask and an index pair into Phi(M).
+_SAME_ROW = (TRIL_ROWS[:, None] == TRIL_ROWS[None, :]).astype(float)
+_PHI_M_IDX = (TRIL_COLS[None, :].repeat(N_LAM, 0), TRIL_COLS[:, None].repeat(N_LAM, 1))
 
 
 def phi_lower(u: np.ndarray) -> np.ndarray:
@@ -175,10 +179,10 @@ class AugmentedSystem:
         y = s_inv @ self.process_noise @ s_inv.T
         m = n + n.T - s.T @ info @ s + y
         # d/d lambda
-        k = _kron(_EYE, sf - s.T @ info) - _kron(n.T, s_inv) - _kron(y, s_inv)
-        lm = k + k[_TRANSPOSE]
-        g_s = _kron(_EYE, s)[_SEL] @ (_PHI_VEC[:, None] * lm[:, _SEL])
-        g_s += _kron((m * PHI_LOWER).T, _EYE)[np.ix_(_SEL, _SEL)]
+        k = (_kron(_EYE, sf - s.T @ info) - _kron(n.T + y, s_inv))[:, _SEL]  # vec(dN - X - Z), (16, 10)
+        lm = k + k[_TRANSPOSE]  # vec(dM)
+        g_s = _kron(_EYE, s)[_SEL] @ (_PHI_VEC[:, None] * lm)
+        g_s += _SAME_ROW * (m * PHI_LOWER)[_PHI_M_IDX]
         # d/dx and d/du through F
         d_x, d_u = model.jac_x_derivatives(x, u)
         d = s_inv @ np.concatenate((d_x, d_u)) @ s  # (6, 4, 4)

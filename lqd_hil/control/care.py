@@ -28,6 +28,7 @@ passes the shifted A (see lqd_hil.control.controllers).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -80,29 +81,31 @@ def _check_shapes(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) ->
         raise ValueError(f"R must be ({m}, {m}), got {r.shape}")
 
 
-def _relative_residual(
-    a: np.ndarray, q: np.ndarray, r: np.ndarray, p: np.ndarray, k: np.ndarray
-) -> float:
-    """Relative CARE residual, with P B R^-1 B^T P = K^T R K."""
+def _fro(a: np.ndarray) -> float:
+    """Frobenius norm, one BLAS call (np.linalg.norm costs several)."""
+    return math.sqrt(float(np.vdot(a, a)))
+
+
+def _relative_residual(a: np.ndarray, q: np.ndarray, p: np.ndarray, quad: np.ndarray) -> float:
+    """Relative CARE residual; ``quad`` = P B R^-1 B^T P = K^T R K (n, n)."""
     atp = a.T @ p
-    quad = k.T @ (r @ k)
     res = atp + atp.T + q - quad
-    scale = 2.0 * np.linalg.norm(atp) + np.linalg.norm(q) + np.linalg.norm(quad)
-    return float(np.linalg.norm(res) / scale) if scale > 0.0 else float(np.linalg.norm(res))
+    scale = 2.0 * _fro(atp) + _fro(q) + _fro(quad)
+    return _fro(res) / scale if scale > 0.0 else _fro(res)
 
 
 def lyapunov_schur(t: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Solve ``A_c^T P + P A_c = -W`` given the real Schur form ``A_c = U T U^T``; P (n, n) symmetric.
+    """Solve ``A_c^T P + P A_c = -W`` given the real Schur form ``A_c = U T U^T``, P (n, n).
 
-    T is quasi-upper-triangular (dgees), so ``T^T X + X T = -U^T W U`` is one dtrsyl call.
+    T is quasi-upper-triangular (dgees), so ``T^T X + X T = -U^T W U`` is one dtrsyl call. P is
+    symmetric up to rounding (not re-symmetrised here).
     """
-    c = u.T @ w @ u
-    x, scale, info = lapack.dtrsyl(t, t, c, trana="T", tranb="N", isgn=1)
+    x, scale, info = lapack.dtrsyl(t, t, u.T @ w @ u, trana="T", tranb="N", isgn=1, overwrite_c=1)
     if info < 0:  # pragma: no cover - argument error, a programming bug
         raise ValueError(f"dtrsyl argument {-info} invalid")
     p = u @ x @ u.T
     p *= -1.0 / scale
-    return 0.5 * (p + p.T)
+    return p
 
 
 def solve_care(
@@ -112,7 +115,7 @@ def solve_care(
     r: np.ndarray,
     k0: np.ndarray | None = None,
     *,
-    tol: float = 1e-13,
+    tol: float = 1e-10,
     max_iter: int = 12,
     check_tol: float = 1e-8,
 ) -> CareResult:
@@ -127,12 +130,15 @@ def solve_care(
     _check_shapes(a, b, q, r)
     if k0 is not None and k0.shape != (b.shape[1], a.shape[0]):
         raise ValueError(f"K0 must be {(b.shape[1], a.shape[0])}, got {k0.shape}")
-    r_inv_bt = np.linalg.solve(r, b.T)
+    r_chol, info = lapack.dpotrf(r, lower=1, clean=1)
+    if info != 0:
+        raise ValueError(f"R must be symmetric positive definite (Cholesky failed, info {info})")
+    r_inv_bt, info = lapack.dpotrs(r_chol, b.T, lower=1)
     if k0 is not None:
-        newton = _newton_kleinman(a, b, q, r, r_inv_bt, k0, tol, max_iter)
+        newton = _newton_kleinman(a, b, q, r_chol.T, r_inv_bt, k0, tol, max_iter)
         if newton is not None:
-            p, k, iterations, max_eig = newton
-            residual = _relative_residual(a, q, r, p, k)
+            p, k, quad, iterations, max_eig = newton
+            residual = _relative_residual(a, q, p, quad)
             if residual <= check_tol and max_eig < 0.0:
                 return CareResult(p, k, "newton", iterations, residual, max_eig)
     return _solve_scipy(a, b, q, r, r_inv_bt, check_tol)
@@ -142,34 +148,41 @@ def _newton_kleinman(
     a: np.ndarray,
     b: np.ndarray,
     q: np.ndarray,
-    r: np.ndarray,
+    r_chol_t: np.ndarray,
     r_inv_bt: np.ndarray,
     k: np.ndarray,
     tol: float,
     max_iter: int,
-) -> tuple[np.ndarray, np.ndarray, int, float] | None:
-    """Newton-Kleinman from gain k; (P, K, iterations, max Re eig(A - B K_last)) or None on failure."""
-    q_norm = np.linalg.norm(q)
-    r_chol_t = np.linalg.cholesky(r).T
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float] | None:
+    """Newton-Kleinman from gain k (R = L L^T, ``r_chol_t`` = L^T, ``r_inv_bt`` = R^-1 B^T).
+
+    Returns (P, K, K^T R K, iterations, max Re eig(A - B K_last)) or None: not stabilising,
+    not finite or not converged. Tracks M = L^T K so that K^T R K = M^T M and the identity
+    residual ||dK^T R dK||_F = ||dM dM^T||_F (2x2).
+    """
+    q_norm = _fro(q)
+    m_k = r_chol_t @ k
     for it in range(1, max_iter + 1):
-        t, _sdim, wr, _wi, u, _work, info = lapack.dgees(_no_sort, a - b @ k, compute_v=1, sort_t=0)
+        t, _sdim, wr, _wi, u, _work, info = lapack.dgees(
+            _no_sort, a - b @ k, compute_v=1, sort_t=0, overwrite_a=1
+        )
         if info != 0:
             return None
         max_eig = float(wr.max())
         if not max_eig < 0.0:  # also catches nan
             return None
-        p = lyapunov_schur(t, u, q + k.T @ (r @ k))
-        k_new = r_inv_bt @ p
-        m_dk = r_chol_t @ (k_new - k)
-        m_k = r_chol_t @ k_new
-        # ||dK^T R dK||_F = ||M M^T||_F with M = L^T dK, R = L L^T: a 2x2 product.
-        res_id = np.linalg.norm(m_dk @ m_dk.T)
-        quad = np.linalg.norm(m_k @ m_k.T)
-        k = k_new
-        if not np.isfinite(quad):
+        p = lyapunov_schur(t, u, q + m_k.T @ m_k)
+        k = r_inv_bt @ p
+        m_new = r_chol_t @ k
+        m_dk = m_new - m_k
+        m_k = m_new
+        res_id = _fro(m_dk @ m_dk.T)
+        quad_norm = _fro(m_k @ m_k.T)
+        if not math.isfinite(res_id + quad_norm):
             return None
-        if res_id <= tol * (q_norm + quad):
-            return p, k, it, max_eig
+        if res_id <= tol * (q_norm + quad_norm):
+            p = 0.5 * (p + p.T)
+            return p, k, m_k.T @ m_k, it, max_eig
     return None
 
 
@@ -184,7 +197,7 @@ def _solve_scipy(
         raise CareError("non_finite", "scipy returned a non-finite P")
     p = 0.5 * (p + p.T)
     k = r_inv_bt @ p
-    residual = _relative_residual(a, q, r, p, k)
+    residual = _relative_residual(a, q, p, k.T @ (r @ k))
     max_eig = float(np.linalg.eigvals(a - b @ k).real.max())
     if not residual <= check_tol:
         raise CareError("residual", f"relative residual {residual:.3g} > {check_tol:.3g}", residual)
