@@ -57,7 +57,10 @@ class CareResult:
     """A checked CARE solution: P (n, n), K = R^-1 B^T P (m, n), ``status`` the method that produced
     it, ``iterations`` the number of Lyapunov solves (0 for scipy), ``residual`` the relative residual
     ``||Res||_F / (2 ||A^T P||_F + ||Q||_F + ||P B R^-1 B^T P||_F)``, ``max_real_eig`` the largest real
-    part of the eigenvalues of ``A - B K`` (1/s, < 0)."""
+    part of the closed-loop eigenvalues (1/s, < 0). For scipy they are those of ``A - B K``; for
+    Newton-Kleinman those of the last Schur form, ``A - B K_prev`` with K_prev the iterate before K,
+    which differs from K by the last (converged) step; by Kleinman's theorem a stabilising K_prev
+    gives a stabilising K."""
 
     P: np.ndarray
     K: np.ndarray
