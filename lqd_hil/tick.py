@@ -94,6 +94,13 @@ class DockingCore:
         cfg = self.cfg
         est = self.estimate
         control: ControlOutput | None = None
+        if self.state.phase.terminal:
+            # The run is over: the estimate is frozen (near the dock the camera geometry is
+            # degenerate) and the command is stop.
+            self.u = STOP
+            return TickResult(t_s, est, UpdateInfo((False, False, False), 0, (None, None, None)),
+                              self.state.phase, self.state.reason, self.u, None,
+                              time.perf_counter() - t_start)
         try:
             dt = t_s - est.t_s
             if dt > 0.0:
@@ -109,7 +116,7 @@ class DockingCore:
         self.state = supervise(cfg.docking, self.state, t_s, float(est.x[0]))
         if self.state.phase.moving:
             control = self.controller.step(est, frozen=self.state.phase == Phase.STOPPING_ZONE)
-            if control.failed:
+            if control.status == "stop":
                 self.abort(t_s, Reason.SOLVER_FAILURE)
             else:
                 self.u = control.u

@@ -145,7 +145,7 @@ def run_once(
         u = res.u
         est = res.estimate
         if res.control is not None:
-            fallbacks += int(res.control.fallback is not None)
+            fallbacks += int(res.control.status in ("held", "stop"))
             steps_ms.append(res.compute_s * 1e3)
         x_true = np.array([pose.range_m, wrap_angle(pose.bearing_rad - psi_f),
                            wrap_angle(pose.theta_rad - psi_f), pose.speed_m_s])
