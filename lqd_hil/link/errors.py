@@ -1,8 +1,8 @@
 """The link's exception family: one type per failure a user can act on.
 
-Everything raised by :mod:`lqd_hil.link` derives from :class:`LinkError`, so the runtime can catch the
-family in one place and map it to a phase/result code. Errors that are really bad *inputs* (a bad URL,
-a bad key file, a NaN setpoint) also derive from :class:`ValueError`.
+Everything raised by :mod:`lqd_hil.link` derives from :class:`LinkError`, so the runtime can catch
+the family in one place and map it to a phase/result code. Errors that are really bad *inputs*
+(a bad URL, a bad key file, a NaN setpoint) also derive from :class:`ValueError`.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ class LinkDown(LinkError):
 
 
 class LinkTimeout(LinkError, TimeoutError):
-    """A wait ran out of time. ``reason`` says what was awaited, ``detail`` what was seen instead."""
+    """A wait ran out of time: ``reason`` is what was awaited, ``detail`` what was seen."""
 
     def __init__(self, reason: str, timeout_s: float, detail: str = "") -> None:
         self.reason = reason

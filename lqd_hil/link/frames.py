@@ -1,11 +1,12 @@
-"""Every frame and unit conversion between MAVLink (NED) and the controller (dock frame), in one place.
+"""Every frame and unit conversion between MAVLink (NED) and the controller (dock frame).
 
 Conventions (CONVENTIONS.md, paper/NOTES.md):
 
-* **NED** (MAVLink, emulator world): ``north_m``, ``east_m``; ``yaw_ned`` clockwise from north (rad);
-  ``yaw_rate_ned`` clockwise positive (rad/s). The vehicle reference point is the front axle centre.
-* **Dock frame** (controller): the pylon at the origin; +x is the direction the rover must face at the
-  end, which has NED azimuth ``alpha`` (clockwise from north); angles counter-clockwise from +x.
+* **NED** (MAVLink, emulator world): ``north_m``, ``east_m``; ``yaw_ned`` clockwise from north
+  (rad); ``yaw_rate_ned`` clockwise positive (rad/s). The vehicle reference point is the front
+  axle centre.
+* **Dock frame** (controller): the pylon at the origin; +x is the direction the rover must face at
+  the end, which has NED azimuth ``alpha`` (clockwise from north); angles counter-clockwise from +x.
   The vehicle sits at ``p = -rho [cos beta, sin beta]`` and heads ``psi``. Measurement
   ``z = [beta - psi, psi, V]`` with ``beta - psi`` = the camera bearing, positive when the target is
   left of the image centre.
@@ -19,8 +20,8 @@ Conventions (CONVENTIONS.md, paper/NOTES.md):
   for an NED offset ``(dn, de)`` of the vehicle from the pylon. The position map is a reflection
   (its own inverse), because dock angles turn the other way round from NED angles.
 * **Steering** (rear-wheel steering, front-axle reference, wheelbase ``l_a``):
-  ``yaw_rate_ned = +(V / l_a) tan(delta)``; positive ``delta`` turns clockwise (right), so in the dock
-  frame ``psi_dot = -(V / l_a) tan(delta)`` (eq. 34).
+  ``yaw_rate_ned = +(V / l_a) tan(delta)``; positive ``delta`` turns clockwise (right), so in the
+  dock frame ``psi_dot = -(V / l_a) tan(delta)`` (eq. 34).
 * **Speed -> thrust** (ArduPilot Rover GUIDED, SET_ATTITUDE_TARGET): ``thrust = speed / WP_SPEED``
   clamped to [-1, 1]; the autopilot multiplies it back by WP_SPEED.
 
@@ -64,14 +65,16 @@ def wrap_angle(angle_rad: float) -> float:
 
 def yaw_ned_to_dock_heading(yaw_ned_rad: float, dock_azimuth_ned_rad: float) -> float:
     """Dock-frame heading ``psi = wrap(alpha - yaw_ned)`` (rad, counter-clockwise from +x)."""
-    return wrap_angle(_finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
-                      - _finite("yaw_ned_rad", yaw_ned_rad))
+    return wrap_angle(
+        _finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad) - _finite("yaw_ned_rad", yaw_ned_rad)
+    )
 
 
 def dock_heading_to_yaw_ned(psi_rad: float, dock_azimuth_ned_rad: float) -> float:
     """NED yaw ``wrap(alpha - psi)`` (rad, clockwise from north); inverse of the above."""
-    return wrap_angle(_finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
-                      - _finite("psi_rad", psi_rad))
+    return wrap_angle(
+        _finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad) - _finite("psi_rad", psi_rad)
+    )
 
 
 def yaw_rate_ned_to_dock(yaw_rate_ned_rad_s: float) -> float:
@@ -101,7 +104,9 @@ def ned_offset_to_dock_xy(
     return dn * c + de * s, dn * s - de * c
 
 
-def dock_xy_to_ned_offset(x_m: float, y_m: float, dock_azimuth_ned_rad: float) -> tuple[float, float]:
+def dock_xy_to_ned_offset(
+    x_m: float, y_m: float, dock_azimuth_ned_rad: float
+) -> tuple[float, float]:
     """NED offset ``(dn, de)`` from the pylon of a dock-frame point; the map is its own inverse."""
     x = _finite("x_m", x_m)
     y = _finite("y_m", y_m)
@@ -157,7 +162,7 @@ def ned_to_dock_pose(
 def dock_pose_to_ned(
     pose: DockPose, pylon_north_m: float, pylon_east_m: float, dock_azimuth_ned_rad: float
 ) -> tuple[float, float, float]:
-    """``(north_m, east_m, yaw_ned_rad)`` of a dock-frame pose; inverse of :func:`ned_to_dock_pose`."""
+    """``(north_m, east_m, yaw_ned_rad)`` of a dock-frame pose; inverts :func:`ned_to_dock_pose`."""
     x, y = polar_to_dock_xy(pose.rho_m, pose.beta_rad)
     dn, de = dock_xy_to_ned_offset(x, y, dock_azimuth_ned_rad)
     return (
@@ -167,7 +172,9 @@ def dock_pose_to_ned(
     )
 
 
-def azimuth_ned(from_north_m: float, from_east_m: float, to_north_m: float, to_east_m: float) -> float:
+def azimuth_ned(
+    from_north_m: float, from_east_m: float, to_north_m: float, to_east_m: float
+) -> float:
     """NED azimuth (rad, clockwise from north) of the line from one point to another."""
     return math.atan2(
         _finite("to_east_m", to_east_m) - _finite("from_east_m", from_east_m),
@@ -176,7 +183,11 @@ def azimuth_ned(from_north_m: float, from_east_m: float, to_north_m: float, to_e
 
 
 def bearing_left_from_ned(
-    cam_north_m: float, cam_east_m: float, yaw_ned_rad: float, pylon_north_m: float, pylon_east_m: float
+    cam_north_m: float,
+    cam_east_m: float,
+    yaw_ned_rad: float,
+    pylon_north_m: float,
+    pylon_east_m: float,
 ) -> float:
     """Camera bearing of the pylon from NED truth: ``wrap(yaw_ned - azimuth)``, positive = left."""
     az = azimuth_ned(cam_north_m, cam_east_m, pylon_north_m, pylon_east_m)
@@ -186,10 +197,12 @@ def bearing_left_from_ned(
 def line_of_sight_azimuth_ned(yaw_ned_rad: float, bearing_left_rad: float) -> float:
     """NED azimuth of the line of sight to the pylon: ``wrap(yaw_ned - bearing_left)``.
 
-    Taken at acquisition, this is the dock axis ``alpha`` the runtime uses when the config does not fix
-    one (DESIGN.md: the line of sight, not the start heading).
+    Taken at acquisition, this is the dock axis ``alpha`` the runtime uses when the config does not
+    fix one (DESIGN.md: the line of sight, not the start heading).
     """
-    return wrap_angle(_finite("yaw_ned_rad", yaw_ned_rad) - _finite("bearing_left_rad", bearing_left_rad))
+    return wrap_angle(
+        _finite("yaw_ned_rad", yaw_ned_rad) - _finite("bearing_left_rad", bearing_left_rad)
+    )
 
 
 # --- steering and speed -------------------------------------------------------------------------
@@ -217,8 +230,8 @@ def steering_from_yaw_rate(
 ) -> float:
     """Steering angle ``atan(yaw_rate_ned l_a / V)`` (rad) that gives a NED turn rate at speed V.
 
-    Raises ValueError when ``|V|`` is below :data:`MIN_SPEED_FOR_STEERING_M_S`: a car-like vehicle at
-    rest has no turn rate to invert.
+    Raises ValueError when ``|V|`` is below :data:`MIN_SPEED_FOR_STEERING_M_S`: a car-like vehicle
+    at rest has no turn rate to invert.
     """
     v = _finite("speed_m_s", speed_m_s)
     if abs(v) < MIN_SPEED_FOR_STEERING_M_S:

@@ -68,7 +68,9 @@ def test_position_round_trip_and_isometry(dn: float, de: float, alpha: float) ->
 
 
 @given(coords, coords, angles, coords, coords, angles)
-def test_pose_round_trip(n: float, e: float, yaw: float, pn: float, pe: float, alpha: float) -> None:
+def test_pose_round_trip(
+    n: float, e: float, yaw: float, pn: float, pe: float, alpha: float
+) -> None:
     if math.hypot(n - pn, e - pe) < 1e-3:
         return  # beta undefined at the pylon
     pose = fr.ned_to_dock_pose(n, e, yaw, pn, pe, alpha)
@@ -127,7 +129,9 @@ def test_line_of_sight_azimuth_inverts_bearing(yaw: float, bearing: float) -> No
 
 
 @given(coords, coords, angles)
-def test_line_of_sight_at_acquisition_puts_vehicle_on_the_axis(n: float, e: float, yaw: float) -> None:
+def test_line_of_sight_at_acquisition_puts_vehicle_on_the_axis(
+    n: float, e: float, yaw: float
+) -> None:
     """With alpha = line of sight, the vehicle starts on the dock centreline: beta = 0."""
     pn, pe = 7.0, -3.0
     if math.hypot(n - pn, e - pe) < 1e-3:

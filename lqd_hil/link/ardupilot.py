@@ -1,0 +1,608 @@
+"""ArduPilot Rover adapter: vehicle check, message rates, parameters, GUIDED, arming, the command.
+
+What ArduPilot Rover does (checked in its source, ``Rover/GCS_Mavlink.cpp`` and
+``GCS_MAVLink/GCS_Common.cpp``, and on a real Rover SITL, DESIGN.md):
+
+* MAV_CMD_DO_SET_MODE with param1 = 1 (CUSTOM_MODE_ENABLED) and param2 = the mode number
+  answers MAV_RESULT_ACCEPTED or MAV_RESULT_FAILED (e.g. GUIDED before the EKF has a position).
+* MAV_CMD_COMPONENT_ARM_DISARM answers MAV_RESULT_FAILED while pre-arm checks fail, and says why in
+  STATUSTEXT lines ("PreArm: ..."), which may arrive just after the COMMAND_ACK.
+* PARAM_REQUEST_READ of an existing name is answered with PARAM_VALUE (param_id, param_value as a
+  float even for integer parameters, param_type, param_count, param_index); an unknown name gets no
+  answer at all, hence retries and a timeout.
+* SET_ATTITUDE_TARGET is used only in GUIDED, only when the thrust bit is not masked:
+  ``target_speed = WP_SPEED * clamp(thrust, -1, 1)``; with the yaw-rate bit clear the turn rate is
+  ``body_yaw_rate`` (rad/s, clockwise positive). GUIDED stops 3 s after the last setpoint.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+from lqd_hil.link import frames
+from lqd_hil.link._mav import mavlink
+from lqd_hil.link.connection import MavlinkConnection
+from lqd_hil.link.errors import (
+    CommandRejected,
+    InvalidSetpoint,
+    LinkConfigError,
+    LinkDown,
+    LinkTimeout,
+    ParamUnavailable,
+    WrongVehicle,
+)
+from lqd_hil.link.telemetry import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_TYPE_GROUND_ROVER,
+    TelemetrySnapshot,
+    VehicleHeartbeat,
+)
+
+
+class RoverMode(IntEnum):
+    """ArduPilot Rover mode numbers (HEARTBEAT.custom_mode)."""
+
+    MANUAL = 0
+    ACRO = 1
+    STEERING = 3
+    HOLD = 4
+    LOITER = 5
+    DOCK = 8
+    AUTO = 10
+    RTL = 11
+    GUIDED = 15
+    INITIALISING = 16
+
+
+#: SET_ATTITUDE_TARGET type_mask: ignore body roll rate (1), pitch rate (2) and attitude (128);
+#: body yaw rate (4) and thrust (64) are used.
+SET_ATTITUDE_TARGET_TYPE_MASK = 131
+#: Message rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (Hz).
+DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = {
+    "ATTITUDE": 50.0,
+    "VFR_HUD": 20.0,
+    "LOCAL_POSITION_NED": 20.0,
+    "GLOBAL_POSITION_INT": 5.0,
+    "SYSTEM_TIME": 1.0,
+    "WHEEL_DISTANCE": 20.0,
+}
+#: Without these the runtime cannot estimate heading and speed: a refusal is an error.
+REQUIRED_MESSAGES = frozenset({"ATTITUDE", "VFR_HUD"})
+
+_RESULT_BY_VALUE = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
+_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+_RETRYABLE = frozenset({mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED})
+_PARAM_NAME = re.compile(r"^[A-Z0-9_]{1,16}$")
+_REASON_MAX_SEVERITY = mavlink.MAV_SEVERITY_WARNING  # EMERGENCY..WARNING lines explain refusals
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+@dataclass(frozen=True, slots=True)
+class CommandOutcome:
+    """A command the autopilot accepted: which, after how many attempts, what it said meanwhile."""
+
+    command: str
+    attempts: int
+    reasons: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleParams:
+    """The parameters the runtime depends on, in SI units. None: the autopilot did not answer."""
+
+    wp_speed_m_s: float
+    cruise_speed_m_s: float | None
+    fs_gcs_enable: int | None
+    fs_gcs_timeout_s: float | None
+    fs_timeout_s: float | None
+    gcs_sysid: int | None
+
+    def warnings(self, companion_sysid: int) -> tuple[str, ...]:
+        """Human-readable notes on failsafe coverage, for the start-up report."""
+        out = []
+        if self.fs_gcs_enable is None:
+            out.append("FS_GCS_ENABLE could not be read: GCS failsafe state unknown")
+        elif self.fs_gcs_enable == 0:
+            out.append(
+                "FS_GCS_ENABLE=0: if the companion stops, only GUIDED's fixed 3 s setpoint timeout "
+                "stops the rover; set FS_GCS_ENABLE=1 to also hold on a lost heartbeat"
+            )
+        if self.gcs_sysid is None:
+            out.append("MAV_GCS_SYSID/SYSID_MYGCS could not be read: GCS failsafe coverage unknown")
+        elif self.gcs_sysid != companion_sysid:
+            out.append(
+                f"MAV_GCS_SYSID={self.gcs_sysid} but the companion is system {companion_sysid}: "
+                "the autopilot's GCS failsafe does not count the companion's heartbeat "
+                f"(set MAV_GCS_SYSID={companion_sysid} or source_system={self.gcs_sysid})"
+            )
+        return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class SteeringSetpoint:
+    """What :meth:`ArduPilotRover.send_steering` put on the wire, for the flight log."""
+
+    delta_rad: float  # steering angle used (after the steering-limit clamp)
+    speed_cmd_m_s: float
+    speed_est_m_s: float
+    yaw_rate_ned_rad_s: float  # body_yaw_rate sent
+    thrust: float  # thrust sent
+    steer_clamped: bool
+    thrust_clamped: bool
+    time_boot_ms: int
+
+
+def _finite(*values: float) -> bool:
+    try:
+        return all(math.isfinite(float(v)) for v in values)
+    except (TypeError, ValueError):
+        return False
+
+
+class ArduPilotRover:
+    """Drive an ArduPilot Rover in GUIDED through a :class:`MavlinkConnection`.
+
+    Blocking calls (``wait_*``, ``set_mode``, ``arm``, ``read_*``, ``request_message_intervals``)
+    are for start-up and shutdown; the fixed-rate tick uses only the non-blocking ``send_steering``,
+    ``stop`` and ``request_hold``.
+    """
+
+    def __init__(
+        self,
+        conn: MavlinkConnection,
+        *,
+        wheelbase_m: float = frames.DEFAULT_WHEELBASE_M,
+        max_steer_rad: float = frames.DEFAULT_MAX_STEER_RAD,
+        ack_timeout_s: float = 1.0,
+        reason_grace_s: float = 0.3,
+    ) -> None:
+        for name, v in (
+            ("wheelbase_m", wheelbase_m),
+            ("max_steer_rad", max_steer_rad),
+            ("ack_timeout_s", ack_timeout_s),
+        ):
+            if not _finite(v) or v <= 0:
+                raise LinkConfigError(f"{name} must be a positive number, got {v!r}")
+        if max_steer_rad >= math.pi / 2:
+            raise LinkConfigError(f"max_steer_rad must be below pi/2, got {max_steer_rad!r}")
+        if not _finite(reason_grace_s) or reason_grace_s < 0:
+            raise LinkConfigError(f"reason_grace_s must be >= 0, got {reason_grace_s!r}")
+        self.conn = conn
+        self.wheelbase_m = float(wheelbase_m)
+        self.max_steer_rad = float(max_steer_rad)
+        self.ack_timeout_s = float(ack_timeout_s)
+        self.reason_grace_s = float(reason_grace_s)
+        self._wp_speed_m_s: float | None = None
+        self.vehicle_params: VehicleParams | None = None
+
+    # --- identity and waiting ---
+
+    def _target(self) -> tuple[int, int]:
+        ts, tc = self.conn.target_system, self.conn.target_component
+        if ts is None or tc is None:
+            raise LinkDown(f"no vehicle heartbeat yet ({self.conn.describe_state()})")
+        return ts, tc
+
+    def wait_heartbeat(self, timeout_s: float = 10.0) -> VehicleHeartbeat:
+        """Wait for a live vehicle heartbeat and check it is an ArduPilot ground rover."""
+        snap = self.conn.wait_until(
+            lambda s: s.heartbeat is not None and self.conn.link_alive(),
+            timeout_s,
+            "a vehicle HEARTBEAT",
+        )
+        assert snap.heartbeat is not None
+        hb = snap.heartbeat.value
+        if not hb.is_ardupilot_rover:
+            raise WrongVehicle(
+                f"system {hb.sysid} sends heartbeat type {hb.mav_type}, autopilot {hb.autopilot}; "
+                f"lqd-hil drives an ArduPilot Rover (type {MAV_TYPE_GROUND_ROVER}, autopilot "
+                f"{MAV_AUTOPILOT_ARDUPILOTMEGA}): check the URL and the autopilot firmware"
+            )
+        return hb
+
+    def _wait_heartbeat_where(self, cond: Any, timeout_s: float, reason: str) -> VehicleHeartbeat:
+        def ok(s: TelemetrySnapshot) -> bool:
+            return s.heartbeat is not None and bool(cond(s.heartbeat.value))
+
+        snap = self.conn.wait_until(ok, timeout_s, reason)
+        assert snap.heartbeat is not None
+        return snap.heartbeat.value
+
+    def wait_mode(self, mode: RoverMode | int, timeout_s: float = 5.0) -> VehicleHeartbeat:
+        """Wait until the vehicle heartbeat reports ``mode``."""
+        m = int(mode)
+        return self._wait_heartbeat_where(
+            lambda hb: hb.custom_mode == m, timeout_s, f"mode {_mode_name(m)} in the HEARTBEAT"
+        )
+
+    def wait_armed(self, timeout_s: float = 5.0) -> VehicleHeartbeat:
+        return self._wait_heartbeat_where(
+            lambda hb: hb.armed, timeout_s, "the vehicle to report armed"
+        )
+
+    def wait_disarmed(self, timeout_s: float = 5.0) -> VehicleHeartbeat:
+        return self._wait_heartbeat_where(
+            lambda hb: not hb.armed, timeout_s, "the vehicle to report disarmed"
+        )
+
+    # --- commands ---
+
+    def _command_message(self, command: int, params: tuple[float, ...], confirmation: int) -> Any:
+        ts, tc = self._target()
+        p = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+        return mavlink.MAVLink_command_long_message(ts, tc, command, min(confirmation, 255), *p)
+
+    def send_command_nowait(self, command: int, *params: float) -> None:
+        """Send a COMMAND_LONG once without waiting for its COMMAND_ACK (non-blocking)."""
+        self.conn.send(self._command_message(command, params, 0))
+
+    def command_long(
+        self,
+        command: int,
+        *params: float,
+        timeout_s: float | None = None,
+        retry_interval_s: float = 1.0,
+    ) -> CommandOutcome:
+        """Send a COMMAND_LONG and wait for its COMMAND_ACK, retrying refusals until ``timeout_s``.
+
+        One attempt when ``timeout_s`` is None. FAILED and TEMPORARILY_REJECTED are retried
+        (ArduPilot refuses GUIDED and arming until its EKF is ready); DENIED and UNSUPPORTED end at
+        once. Raises
+        :class:`CommandRejected` (with the autopilot's STATUSTEXT reasons) or :class:`LinkTimeout`
+        (no COMMAND_ACK at all).
+        """
+        name = _command_name(command)
+        my_sys = self.conn.source_system
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        reasons: list[str] = []
+        attempts = 0
+        last_result: int | None = None
+
+        def ack_for_us(m: Any) -> bool:
+            return int(m.command) == command and int(getattr(m, "target_system", 0)) in (0, my_sys)
+
+        def texts_ok(m: Any) -> bool:
+            return int(m.severity) <= _REASON_MAX_SEVERITY
+
+        with (
+            self.conn.expect("COMMAND_ACK", ack_for_us) as acks,
+            self.conn.expect("STATUSTEXT", texts_ok) as texts,
+        ):
+            while True:
+                attempts += 1
+                self.conn.send(self._command_message(command, params, attempts - 1))
+                result = self._await_final_ack(acks, name)
+                last_result = result
+                if result == _ACCEPTED:
+                    _collect(texts, reasons)
+                    return CommandOutcome(name, attempts, tuple(reasons))
+                if result is not None:
+                    self._collect_reasons(texts, reasons)
+                final = result is not None and result not in _RETRYABLE
+                if final or deadline is None or time.monotonic() + retry_interval_s > deadline:
+                    break
+                time.sleep(retry_interval_s)
+                _collect(texts, reasons)
+        if last_result is None:
+            raise LinkTimeout(
+                f"COMMAND_ACK for {name}",
+                self.ack_timeout_s,
+                f"{attempts} attempt(s); {self.conn.describe_state()}",
+            )
+        raise CommandRejected(
+            name, _RESULT_BY_VALUE.get(last_result, str(last_result)), tuple(reasons), attempts
+        )
+
+    def _await_final_ack(self, acks: Any, name: str) -> int | None:
+        """Result of the next final COMMAND_ACK (IN_PROGRESS extends the wait), None on timeout."""
+        end = time.monotonic() + self.ack_timeout_s
+        while True:
+            try:
+                ack = acks.get(end - time.monotonic(), f"COMMAND_ACK for {name}")
+            except LinkTimeout:
+                return None
+            if int(ack.result) == _IN_PROGRESS:
+                end = time.monotonic() + self.ack_timeout_s
+                continue
+            return int(ack.result)
+
+    def _collect_reasons(self, texts: Any, reasons: list[str]) -> None:
+        """Take the STATUSTEXT reasons of a refusal, waiting briefly if the ACK came first."""
+        before = len(reasons)
+        _collect(texts, reasons)
+        if len(reasons) == before and self.reason_grace_s > 0:
+            try:
+                m = texts.get(self.reason_grace_s, "STATUSTEXT")
+            except LinkTimeout:
+                return
+            _add_reason(reasons, m.text)
+            _collect(texts, reasons)
+
+    # --- message rates and parameters ---
+
+    def request_message_intervals(
+        self, rates_hz: Mapping[str, float] | None = None, *, timeout_s: float = 2.0
+    ) -> dict[str, bool]:
+        """Ask for each message at its rate (MAV_CMD_SET_MESSAGE_INTERVAL, 511).
+
+        Returns name -> accepted. A refusal or silence for a message in :data:`REQUIRED_MESSAGES`
+        raises (:class:`CommandRejected` / :class:`LinkTimeout`); others are reported as False.
+        """
+        rates = DEFAULT_MESSAGE_RATES_HZ if rates_hz is None else rates_hz
+        out: dict[str, bool] = {}
+        for name, hz in rates.items():
+            msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+            if msg_id is None:
+                raise LinkConfigError(f"unknown MAVLink message {name!r}")
+            if not _finite(hz) or hz <= 0:
+                raise LinkConfigError(f"rate for {name} must be > 0 Hz, got {hz!r}")
+            interval_us = float(round(1e6 / hz))
+            try:
+                self.command_long(
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    float(msg_id),
+                    interval_us,
+                    timeout_s=timeout_s,
+                    retry_interval_s=0.2,
+                )
+                out[name] = True
+            except (CommandRejected, LinkTimeout):
+                if name in REQUIRED_MESSAGES:
+                    raise
+                out[name] = False
+        return out
+
+    def read_param(self, name: str, *, timeout_s: float = 1.0, attempts: int = 3) -> float:
+        """Read one parameter with PARAM_REQUEST_READ; :class:`ParamUnavailable` if unanswered."""
+        if not isinstance(name, str) or not _PARAM_NAME.match(name):
+            raise LinkConfigError(f"bad parameter name {name!r}: 1-16 of A-Z, 0-9, _")
+        if attempts < 1:
+            raise LinkConfigError("attempts must be >= 1")
+        ts, tc = self._target()
+        req = mavlink.MAVLink_param_request_read_message(ts, tc, name.encode("ascii"), -1)
+        with self.conn.expect("PARAM_VALUE", lambda m: _param_id(m) == name) as w:
+            for _ in range(attempts):
+                self.conn.send(req)
+                try:
+                    m = w.get(timeout_s, f"PARAM_VALUE {name}")
+                except LinkTimeout:
+                    continue
+                value = float(m.param_value)
+                if not math.isfinite(value):
+                    raise ParamUnavailable(
+                        name, f"the autopilot reports a non-finite value {value}"
+                    )
+                return value
+        raise ParamUnavailable(
+            name,
+            f"no PARAM_VALUE after {attempts} request(s) of {timeout_s:.1f} s "
+            f"(does this firmware have it?); {self.conn.describe_state()}",
+        )
+
+    def _read_optional(self, name: str, timeout_s: float, attempts: int) -> float | None:
+        try:
+            return self.read_param(name, timeout_s=timeout_s, attempts=attempts)
+        except ParamUnavailable:
+            return None
+
+    def read_vehicle_params(self, *, timeout_s: float = 1.0, attempts: int = 3) -> VehicleParams:
+        """Read WP_SPEED (required: it scales thrust), CRUISE_SPEED, the failsafe parameters and the
+        GCS system id (MAV_GCS_SYSID from 4.7, SYSID_MYGCS before)."""
+        wp = self.read_param("WP_SPEED", timeout_s=timeout_s, attempts=attempts)
+        if wp <= 0:
+            raise ParamUnavailable(
+                "WP_SPEED",
+                f"is {wp}: thrust = speed / WP_SPEED needs WP_SPEED > 0; set it on the "
+                "autopilot (e.g. 2.0 m/s)",
+            )
+        cruise = self._read_optional("CRUISE_SPEED", timeout_s, attempts)
+        fs_en = self._read_optional("FS_GCS_ENABLE", timeout_s, attempts)
+        fs_gcs_to = self._read_optional("FS_GCS_TIMEOUT", timeout_s, attempts)
+        fs_to = self._read_optional("FS_TIMEOUT", timeout_s, attempts)
+        gcs = self._read_optional("MAV_GCS_SYSID", timeout_s, 1)
+        if gcs is None:
+            gcs = self._read_optional("SYSID_MYGCS", timeout_s, 1)
+        params = VehicleParams(
+            wp_speed_m_s=wp,
+            cruise_speed_m_s=cruise,
+            fs_gcs_enable=None if fs_en is None else round(fs_en),
+            fs_gcs_timeout_s=fs_gcs_to,
+            fs_timeout_s=fs_to,
+            gcs_sysid=None if gcs is None else round(gcs),
+        )
+        self.vehicle_params = params
+        self._wp_speed_m_s = wp
+        return params
+
+    @property
+    def wp_speed_m_s(self) -> float | None:
+        """WP_SPEED (m/s) used to scale thrust; None until read or set."""
+        return self._wp_speed_m_s
+
+    def set_wp_speed(self, wp_speed_m_s: float) -> None:
+        """Use a known WP_SPEED without reading it (e.g. from a config that was checked)."""
+        if not _finite(wp_speed_m_s) or wp_speed_m_s <= 0:
+            raise LinkConfigError(f"wp_speed_m_s must be > 0, got {wp_speed_m_s!r}")
+        self._wp_speed_m_s = float(wp_speed_m_s)
+
+    # --- modes and arming ---
+
+    def set_mode(
+        self,
+        mode: RoverMode | int,
+        *,
+        timeout_s: float = 30.0,
+        retry_interval_s: float = 1.0,
+        confirm_timeout_s: float = 3.0,
+    ) -> CommandOutcome:
+        """Change mode (MAV_CMD_DO_SET_MODE, param1 = 1, param2 = mode), retrying refusals until
+        ``timeout_s``, then wait for the heartbeat to show it."""
+        m = int(mode)
+        out = self.command_long(
+            mavlink.MAV_CMD_DO_SET_MODE,
+            1.0,
+            float(m),
+            timeout_s=timeout_s,
+            retry_interval_s=retry_interval_s,
+        )
+        self.wait_mode(m, confirm_timeout_s)
+        return out
+
+    def set_guided(self, **kw: float) -> CommandOutcome:
+        """Enter GUIDED (15); a freshly booted vehicle refuses until it has a position estimate."""
+        return self.set_mode(RoverMode.GUIDED, **kw)
+
+    def hold(self, **kw: float) -> CommandOutcome:
+        """Enter HOLD (4) and wait for it (blocking; the tick uses :meth:`request_hold`)."""
+        return self.set_mode(RoverMode.HOLD, **kw)
+
+    def request_mode(self, mode: RoverMode | int) -> None:
+        """Ask for a mode once without waiting (non-blocking)."""
+        self.send_command_nowait(mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(int(mode)))
+
+    def request_hold(self) -> None:
+        """Ask for HOLD once without waiting (non-blocking)."""
+        self.request_mode(RoverMode.HOLD)
+
+    def arm(
+        self,
+        *,
+        timeout_s: float = 60.0,
+        retry_interval_s: float = 2.0,
+        confirm_timeout_s: float = 3.0,
+    ) -> CommandOutcome:
+        """Arm (MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1), retrying while pre-arm checks fail (the
+        EKF needs tens of seconds after boot); :class:`CommandRejected` lists "PreArm:" reasons."""
+        out = self.command_long(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            1.0,
+            timeout_s=timeout_s,
+            retry_interval_s=retry_interval_s,
+        )
+        self.wait_armed(confirm_timeout_s)
+        return out
+
+    def disarm(self, *, timeout_s: float = 5.0, confirm_timeout_s: float = 3.0) -> CommandOutcome:
+        """Disarm (param1 = 0)."""
+        out = self.command_long(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, timeout_s=timeout_s, retry_interval_s=0.5
+        )
+        self.wait_disarmed(confirm_timeout_s)
+        return out
+
+    # --- the command (non-blocking) ---
+
+    def _attitude_target(self, yaw_rate_ned_rad_s: float, thrust: float) -> Any:
+        ts, tc = self._target()
+        return mavlink.MAVLink_set_attitude_target_message(
+            self.conn.time_boot_ms(),
+            ts,
+            tc,
+            SET_ATTITUDE_TARGET_TYPE_MASK,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            float(yaw_rate_ned_rad_s),
+            float(thrust),
+        )
+
+    def send_steering(
+        self, delta_rad: float, speed_cmd_m_s: float, speed_est_m_s: float
+    ) -> SteeringSetpoint:
+        """Send steering angle and speed as SET_ATTITUDE_TARGET (turn rate + thrust); one write.
+
+        ``body_yaw_rate = +(V / l_a) tan(delta)`` with V = ``speed_est_m_s`` (the turn rate a
+        car-like vehicle gets at its actual speed), ``delta`` clamped to ``max_steer_rad``;
+        ``thrust = speed_cmd_m_s / WP_SPEED`` clamped to [-1, 1]. A non-finite input sends
+        :meth:`stop` instead and raises :class:`InvalidSetpoint`.
+        """
+        if not _finite(delta_rad, speed_cmd_m_s, speed_est_m_s):
+            what = (
+                f"non-finite setpoint (delta={delta_rad!r} rad, speed_cmd={speed_cmd_m_s!r} m/s, "
+                f"speed_est={speed_est_m_s!r} m/s)"
+            )
+            try:
+                self.stop()
+            except LinkDown as e:
+                raise InvalidSetpoint(f"{what}; the stop could not be sent either: {e}") from e
+            raise InvalidSetpoint(f"{what}: sent a stop instead")
+        wp = self._wp_speed_m_s
+        if wp is None:
+            raise ParamUnavailable("WP_SPEED", "not read yet: call read_vehicle_params() first")
+        delta = float(delta_rad)
+        steer_clamped = abs(delta) > self.max_steer_rad
+        delta = max(-self.max_steer_rad, min(self.max_steer_rad, delta))
+        rate = frames.yaw_rate_from_steering(delta, float(speed_est_m_s), self.wheelbase_m)
+        thrust = frames.thrust_from_speed(float(speed_cmd_m_s), wp)
+        msg = self._attitude_target(rate, thrust)
+        self.conn.send(msg)
+        return SteeringSetpoint(
+            delta_rad=delta,
+            speed_cmd_m_s=float(speed_cmd_m_s),
+            speed_est_m_s=float(speed_est_m_s),
+            yaw_rate_ned_rad_s=rate,
+            thrust=thrust,
+            steer_clamped=steer_clamped,
+            thrust_clamped=abs(float(speed_cmd_m_s)) > wp,
+            time_boot_ms=int(msg.time_boot_ms),
+        )
+
+    def stop(self) -> SteeringSetpoint:
+        """Zero turn rate, zero thrust (GUIDED brings the rover to a stop); one write."""
+        msg = self._attitude_target(0.0, 0.0)
+        self.conn.send(msg)
+        return SteeringSetpoint(0.0, 0.0, 0.0, 0.0, 0.0, False, False, int(msg.time_boot_ms))
+
+
+def _param_id(m: Any) -> str:
+    pid = m.param_id
+    if isinstance(pid, bytes | bytearray):
+        pid = pid.decode("ascii", "replace")
+    return str(pid).split("\x00", 1)[0]
+
+
+def _mode_name(m: int) -> str:
+    try:
+        return RoverMode(m).name
+    except ValueError:
+        return str(m)
+
+
+def _text(t: Any) -> str:
+    if isinstance(t, bytes | bytearray):
+        t = t.decode("utf-8", "replace")
+    return str(t).split("\x00", 1)[0].strip()
+
+
+def _add_reason(reasons: list[str], text: Any) -> None:
+    t = _text(text)
+    if t and t not in reasons:
+        reasons.append(t)
+
+
+def _collect(texts: Any, reasons: list[str]) -> None:
+    for m in texts.drain():
+        _add_reason(reasons, m.text)
+
+
+__all__ = [
+    "DEFAULT_MESSAGE_RATES_HZ",
+    "REQUIRED_MESSAGES",
+    "SET_ATTITUDE_TARGET_TYPE_MASK",
+    "ArduPilotRover",
+    "CommandOutcome",
+    "RoverMode",
+    "SteeringSetpoint",
+    "VehicleParams",
+]
