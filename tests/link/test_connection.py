@@ -44,7 +44,9 @@ KEY = bytes(range(1, 33))
         ("/dev/ttyACM0,115200", Endpoint("serial", "/dev/ttyACM0", baud=115200)),
         (
             "/dev/serial/by-path/pci-0000:00:14.0-usb-0:1:1.0-port0",
-            Endpoint("serial", "/dev/serial/by-path/pci-0000:00:14.0-usb-0:1:1.0-port0", baud=921600),
+            Endpoint(
+                "serial", "/dev/serial/by-path/pci-0000:00:14.0-usb-0:1:1.0-port0", baud=921600
+            ),
         ),
         ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
         ("TCP:rover.local:5762", Endpoint("tcp", "rover.local", 5762)),
@@ -127,7 +129,9 @@ def test_open_fails_clearly_for_a_missing_serial_device(tmp_path: Path) -> None:
 # --- identity and heartbeat --------------------------------------------------------------------------
 
 
-def test_heartbeat_identity_at_one_hertz_and_nothing_else(fake: FakeAutopilot, conn: MavlinkConnection) -> None:
+def test_heartbeat_identity_at_one_hertz_and_nothing_else(
+    fake: FakeAutopilot, conn: MavlinkConnection
+) -> None:
     hbs = fake.wait_for("HEARTBEAT", count=3, timeout_s=5.0)
     for hb in hbs:
         assert hb.get_srcSystem() == 255
@@ -295,7 +299,9 @@ def test_garbage_and_bad_values_from_the_peer_are_ignored(
     assert conn.status().transport_open
 
 
-def test_messages_from_other_systems_are_ignored(fake: FakeAutopilot, conn: MavlinkConnection) -> None:
+def test_messages_from_other_systems_are_ignored(
+    fake: FakeAutopilot, conn: MavlinkConnection
+) -> None:
     other = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
     fake.send_raw(mavlink.MAVLink_attitude_message(1, 0, 0, 2.0, 0, 0, 0).pack(other))
     fake.send(mavlink.MAVLink_attitude_message(1, 0, 0, 0.7, 0, 0, 0))
