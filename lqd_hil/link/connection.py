@@ -134,7 +134,7 @@ def parse_url(url: str) -> Endpoint:
     raise LinkUrlError(f"{url!r}: unknown scheme {scheme!r}; accepted forms: {URL_FORMS}")
 
 
-# --- signing key ----------------------------------------------------------------------------------
+# --- signing key ---------------------------------------------------------------------------------
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -172,7 +172,7 @@ def load_signing_key(path: str | Path) -> bytes:
     return key
 
 
-# --- .tlog ----------------------------------------------------------------------------------------
+# --- .tlog ---------------------------------------------------------------------------------------
 
 
 class TlogWriter:
@@ -200,7 +200,7 @@ class TlogWriter:
             self._f.close()
 
 
-# --- transports -----------------------------------------------------------------------------------
+# --- transports ----------------------------------------------------------------------------------
 
 
 class _PeerClosed(OSError):
@@ -266,7 +266,7 @@ def _is_write_overflow(e: BaseException) -> bool:
     return name == "SerialTimeoutException" or isinstance(e, BlockingIOError)
 
 
-# --- waiting for messages -------------------------------------------------------------------------
+# --- waiting for messages ------------------------------------------------------------------------
 
 
 class MessageWaiter:
@@ -328,7 +328,7 @@ class MessageWaiter:
         self.close()
 
 
-# --- the connection -------------------------------------------------------------------------------
+# --- the connection ------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)

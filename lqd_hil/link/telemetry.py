@@ -2,7 +2,8 @@
 
 :class:`TelemetryStore` is filled by the connection's single reader thread and read by anyone
 through :meth:`TelemetryStore.snapshot`, an immutable copy: the runtime tick takes one
-snapshot and judges staleness from the ``t_rx_s`` of each value against the same clock (``time.monotonic`` by default).
+snapshot and judges staleness from the ``t_rx_s`` of each value against the same clock
+(``time.monotonic`` by default).
 
 Units are converted at this edge to SI and radians: GLOBAL_POSITION_INT's degE7, mm and cm/s become
 degrees, metres and m/s. A message with a non-finite value is dropped and counted (``rejected``).

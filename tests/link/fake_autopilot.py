@@ -1,9 +1,10 @@
 """A minimal ArduPilot-Rover-like MAVLink peer for the link tests (test-only; the real emulator in
 sitl/ replaces it in end-to-end tests).
 
-It speaks raw MAVLink 2 through pymavlink's generated dialect (not mavutil, so it checks independently
-what the link puts on the wire) over a TCP server socket, a pseudo-terminal or a UDP socket, records
-every message it receives with its arrival time, and answers the way ArduPilot Rover does:
+It speaks raw MAVLink 2 through pymavlink's generated dialect (not mavutil, so it checks
+independently what the link puts on the wire) over a TCP server socket, a pseudo-terminal or a UDP
+socket, records every message it receives with its arrival time, and answers the way ArduPilot
+Rover does:
 COMMAND_ACK for DO_SET_MODE / ARM_DISARM / SET_MESSAGE_INTERVAL (refusals followed by a STATUSTEXT
 reason, as ArduPilot sends them), PARAM_VALUE for known parameters and silence for unknown ones.
 """
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import all as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import all as mavlink
 
 ROVER_PARAMS = {
     "WP_SPEED": 2.0,

@@ -38,7 +38,7 @@ def attitude_targets(fake: FakeAutopilot) -> list[object]:
     return fake.messages("SET_ATTITUDE_TARGET")
 
 
-# --- vehicle identity ------------------------------------------------------------------------------
+# --- vehicle identity ----------------------------------------------------------------------------
 
 
 def test_wait_heartbeat_accepts_an_ardupilot_rover(rover: ArduPilotRover) -> None:
@@ -49,7 +49,7 @@ def test_wait_heartbeat_accepts_an_ardupilot_rover(rover: ArduPilotRover) -> Non
 def test_wait_heartbeat_rejects_another_vehicle(make_conn: MakeConn) -> None:
     with FakeAutopilot("tcp", mav_type=2) as copter:  # MAV_TYPE_QUADROTOR
         r = ArduPilotRover(make_conn(f"tcp:127.0.0.1:{copter.port}"))
-        with pytest.raises(WrongVehicle, match="type 2.*ArduPilot Rover"):
+        with pytest.raises(WrongVehicle, match=r"type 2.*ArduPilot Rover"):
             r.wait_heartbeat(timeout_s=5.0)
 
 
@@ -57,13 +57,13 @@ def test_wait_heartbeat_times_out_with_the_link_state(make_conn: MakeConn) -> No
     with FakeAutopilot("tcp") as silent:
         silent.send_heartbeats = False
         r = ArduPilotRover(make_conn(f"tcp:127.0.0.1:{silent.port}"))
-        with pytest.raises(LinkTimeout, match="HEARTBEAT.*no vehicle heartbeat yet"):
+        with pytest.raises(LinkTimeout, match=r"HEARTBEAT.*no vehicle heartbeat yet"):
             r.wait_heartbeat(timeout_s=0.3)
         with pytest.raises(LinkDown, match="no vehicle heartbeat"):
             r.stop()  # nothing may be sent to an unknown vehicle
 
 
-# --- message rates -----------------------------------------------------------------------------------
+# --- message rates -------------------------------------------------------------------------------
 
 
 def test_request_message_intervals(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
@@ -81,11 +81,11 @@ def test_request_message_intervals(fake: FakeAutopilot, rover: ArduPilotRover) -
 
 def test_a_refused_required_rate_is_an_error(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
     fake.refuse_intervals = {mavlink.MAVLINK_MSG_ID_ATTITUDE}
-    with pytest.raises(CommandRejected, match="SET_MESSAGE_INTERVAL.*MAV_RESULT_FAILED"):
+    with pytest.raises(CommandRejected, match=r"SET_MESSAGE_INTERVAL.*MAV_RESULT_FAILED"):
         rover.request_message_intervals({"ATTITUDE": 50.0}, timeout_s=0.3)
 
 
-# --- parameters ------------------------------------------------------------------------------------
+# --- parameters ----------------------------------------------------------------------------------
 
 
 def test_read_vehicle_params_with_a_lost_request(
@@ -120,7 +120,7 @@ def test_missing_wp_speed_is_unavailable(make_conn: MakeConn) -> None:
     with FakeAutopilot("tcp", params={"CRUISE_SPEED": 1.0}) as fake:
         r = ArduPilotRover(make_conn(f"tcp:127.0.0.1:{fake.port}"))
         r.wait_heartbeat(5.0)
-        with pytest.raises(ParamUnavailable, match="WP_SPEED.*no PARAM_VALUE after 2"):
+        with pytest.raises(ParamUnavailable, match=r"WP_SPEED.*no PARAM_VALUE after 2"):
             r.read_vehicle_params(timeout_s=0.1, attempts=2)
         assert len(fake.messages("PARAM_REQUEST_READ")) == 2
         with pytest.raises(ParamUnavailable, match="read_vehicle_params"):
@@ -140,7 +140,7 @@ def test_bad_param_name(rover: ArduPilotRover) -> None:
         rover.read_param("wp_speed")
 
 
-# --- modes and arming -----------------------------------------------------------------------------
+# --- modes and arming ----------------------------------------------------------------------------
 
 
 def test_set_guided_retries_until_the_vehicle_has_a_position(
@@ -193,7 +193,7 @@ def test_hold_and_request_hold(fake: FakeAutopilot, rover: ArduPilotRover) -> No
     rover.wait_mode(RoverMode.HOLD, timeout_s=2.0)
 
 
-# --- the command -----------------------------------------------------------------------------------
+# --- the command ---------------------------------------------------------------------------------
 
 
 @pytest.fixture

@@ -31,7 +31,7 @@ MakeConn = Callable[..., MavlinkConnection]
 KEY = bytes(range(1, 33))
 
 
-# --- URLs and keys ---------------------------------------------------------------------------------
+# --- URLs and keys -------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -126,7 +126,7 @@ def test_open_fails_clearly_for_a_missing_serial_device(tmp_path: Path) -> None:
         c.open()
 
 
-# --- identity and heartbeat --------------------------------------------------------------------------
+# --- identity and heartbeat ----------------------------------------------------------------------
 
 
 def test_heartbeat_identity_at_one_hertz_and_nothing_else(
@@ -159,7 +159,7 @@ def test_target_is_the_vehicle(conn: MavlinkConnection) -> None:
     assert snap.heartbeat.value.is_ardupilot_rover
 
 
-# --- telemetry ---------------------------------------------------------------------------------------
+# --- telemetry -----------------------------------------------------------------------------------
 
 
 def send_all_telemetry(fake: FakeAutopilot, yaw: float = 0.5) -> None:
@@ -310,11 +310,11 @@ def test_messages_from_other_systems_are_ignored(
 
 
 def test_wait_until_times_out_with_a_reason(conn: MavlinkConnection) -> None:
-    with pytest.raises(LinkTimeout, match="WHEEL_DISTANCE.*last vehicle heartbeat"):
+    with pytest.raises(LinkTimeout, match=r"WHEEL_DISTANCE.*last vehicle heartbeat"):
         conn.wait_until(lambda s: s.wheel_distance is not None, 0.2, "WHEEL_DISTANCE")
 
 
-# --- signing -----------------------------------------------------------------------------------------
+# --- signing -------------------------------------------------------------------------------------
 
 
 def test_signed_link_both_ways() -> None:
@@ -351,7 +351,7 @@ def test_unsigned_peer_rejected_unless_allowed() -> None:
             wait_for(c2.link_alive, 5.0, "unsigned accepted when allowed")
 
 
-# --- tlog ----------------------------------------------------------------------------------------------
+# --- tlog ----------------------------------------------------------------------------------------
 
 
 def test_tlog_holds_everything_sent_and_received(fake: FakeAutopilot, tmp_path: Path) -> None:
@@ -380,7 +380,7 @@ def test_tlog_holds_everything_sent_and_received(fake: FakeAutopilot, tmp_path: 
     assert ("ATTITUDE", 1) in seen
 
 
-# --- other transports ------------------------------------------------------------------------------------
+# --- other transports ----------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("form", ["serial:{dev}:921600", "{dev}"])
