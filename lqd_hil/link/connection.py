@@ -231,6 +231,11 @@ class _TcpPort(mavutil.mavtcp):
     def handle_disconnect(self) -> None:
         raise _PeerClosed("connection reset by the peer")
 
+    def write(self, buf: bytes) -> int:
+        # pymavlink's write hides a full buffer and other errors; here a full buffer raises
+        # BlockingIOError (counted as a dropped send) and any other error is a transport loss
+        return int(self.port.send(buf))
+
     def handle_eof(self) -> None:
         raise _PeerClosed("connection closed by the peer")
 

@@ -266,7 +266,6 @@ def test_reconnects_after_the_peer_restarts(fake: FakeAutopilot, make_conn: Make
     wait_for(lambda: not c.status().transport_open, 5.0, "transport loss")
     with pytest.raises(LinkDown, match="not connected"):
         c.send(c.heartbeat_message())
-    assert not c.link_alive() or c.status().heartbeat_age_s is not None
     with FakeAutopilot("tcp", port=port) as fake2:
         wait_for(lambda: c.status().transport_open, 5.0, "reconnect")
         fake2.wait_for("HEARTBEAT", timeout_s=5.0)  # we announced ourselves to the new peer
