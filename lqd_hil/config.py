@@ -188,6 +188,67 @@ class DockingConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkConfig:
+    """The MAVLink link to the autopilot (see the README's link section).
+
+    ``system_id`` is the companion's MAVLink system id: ArduPilot's GCS failsafe counts only
+    heartbeats from MAV_GCS_SYSID (default 255), so the default makes the autopilot hold when the
+    companion goes silent.
+    """
+
+    url: str = "tcp:127.0.0.1:5760"
+    system_id: int = 255
+    signing_key_file: str | None = None
+    connect_timeout_s: float = 30.0
+    link_timeout_s: float = 3.0
+    mode_timeout_s: float = 60.0
+    arm_timeout_s: float = 90.0
+    tlog: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.url:
+            raise ConfigError("link.url", "must not be empty")
+        if not (1 <= self.system_id <= 255):
+            raise ConfigError("link.system_id", f"must be 1..255, got {self.system_id!r}")
+        for key in ("connect_timeout_s", "link_timeout_s", "mode_timeout_s", "arm_timeout_s"):
+            _positive(f"link.{key}", getattr(self, key))
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    """The live loop on the companion computer: camera, acquisition, failsafe bounds."""
+
+    camera: str = "0"
+    wait_target_timeout_s: float = 60.0
+    acquire_frames: int = 3
+    min_confidence: float = 0.3
+    initial_range: Literal["config", "size"] = "config"
+    dock_axis_deg: float | None = None
+    use_measured_yaw_rate: bool = True
+    frame_max_age_s: float = 0.25
+    max_consecutive_late: int = 10
+    late_factor: float = 1.5
+    hold_on_exit: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.camera:
+            raise ConfigError("runtime.camera", "must not be empty")
+        _positive("runtime.wait_target_timeout_s", self.wait_target_timeout_s)
+        if self.acquire_frames < 1:
+            raise ConfigError("runtime.acquire_frames", "must be >= 1")
+        if not (0.0 <= self.min_confidence <= 1.0):
+            raise ConfigError("runtime.min_confidence", "must be in [0, 1]")
+        if self.dock_axis_deg is not None and not (math.isfinite(self.dock_axis_deg)
+                                                   and abs(self.dock_axis_deg) <= 360.0):
+            raise ConfigError("runtime.dock_axis_deg", "must be in [-360, 360] deg")
+        _positive("runtime.frame_max_age_s", self.frame_max_age_s)
+        if self.max_consecutive_late < 1:
+            raise ConfigError("runtime.max_consecutive_late", "must be >= 1")
+        if not (self.late_factor >= 1.0 and math.isfinite(self.late_factor)):
+            raise ConfigError("runtime.late_factor", "must be a finite number >= 1")
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """All settings of one run. ``Config()`` is the paper's Table 1 set-up."""
 
@@ -196,6 +257,8 @@ class Config:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     docking: DockingConfig = field(default_factory=DockingConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def replace(self, **sections: Mapping[str, Any]) -> Config:
         """A copy with some keys changed: ``cfg.replace(controller={"kind": "ce"})``.
