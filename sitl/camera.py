@@ -572,8 +572,13 @@ class Renderer:
         cv2.polylines(layer, [hull], True, mean_colour, 3, cv2.LINE_8, _SHIFT)
         for uv, col in zip(polys, colours, strict=True):
             cv2.fillConvexPoly(layer, fixed(uv), tuple(float(c) for c in col), cv2.LINE_8, _SHIFT)
-        alpha = np.zeros(roi.shape[:2], np.uint8)
-        cv2.fillConvexPoly(alpha, hull, 255, cv2.LINE_AA, _SHIFT)
+        # Coverage of the silhouette by supersampling (OpenCV's LINE_AA polygons come out about
+        # half a pixel too large on every side, which would bias the apparent size).
+        ss = 4 if roi.shape[0] * roi.shape[1] <= 120_000 else 2
+        fine = np.zeros((roi.shape[0] * ss, roi.shape[1] * ss), np.uint8)
+        hull_fine = np.round((hull.astype(np.float64) / _SCALE + 0.5) * ss * _SCALE - 0.5 * _SCALE)
+        cv2.fillConvexPoly(fine, hull_fine.astype(np.int32), 255, cv2.LINE_8, _SHIFT)
+        alpha = cv2.resize(fine, (roi.shape[1], roi.shape[0]), interpolation=cv2.INTER_AREA)
         a = alpha.astype(np.float32)[:, :, None] * (1.0 / 255.0)
         roi[...] = (roi + (layer.astype(np.float32) - roi) * a + 0.5).astype(np.uint8)
 
