@@ -38,6 +38,11 @@ _SHIFT = 4  # fixed-point bits for cv2 polygon vertices (1/16 px)
 _SCALE = float(1 << _SHIFT)
 
 Colour = tuple[int, int, int]
+_JPEG_SAMPLING = {
+    "444": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444,
+    "422": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+    "420": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+}
 
 
 def _check(cond: bool, message: str) -> None:
@@ -82,6 +87,10 @@ class CameraConfig:
     blur_sigma_px: float = 0.0
     """Gaussian blur (defocus) in pixels; 0 = sharp."""
     jpeg_quality: int = 85
+    jpeg_subsampling: str = "444"
+    """JPEG chroma subsampling: "444" (none; colour edges stay at pixel resolution whichever
+    decoder is used), "422" or "420" (as many webcams; FFmpeg's decoder then replicates chroma
+    over 2-pixel blocks, so colour edges move by up to a pixel)."""
 
     def __post_init__(self) -> None:
         _check(16 <= self.width <= 8192 and 16 <= self.height <= 8192,
@@ -100,6 +109,9 @@ class CameraConfig:
         _check(self.exposure_period_s > 0.0, "exposure_period_s must be > 0")
         _check(0.0 <= self.blur_sigma_px <= 20.0, "blur_sigma_px must be 0..20")
         _check(1 <= self.jpeg_quality <= 100, "jpeg_quality must be 1..100")
+        _check(self.jpeg_subsampling in _JPEG_SAMPLING,
+               f"jpeg_subsampling must be one of {sorted(_JPEG_SAMPLING)}, "
+               f"got {self.jpeg_subsampling!r}")
 
     @property
     def fx_px(self) -> float:
@@ -658,7 +670,10 @@ class Renderer:
         """The frame of :meth:`render`, JPEG-encoded at ``camera.jpeg_quality``."""
         img = self.render(cam_north_m, cam_east_m, cam_yaw_ned_rad, pylon_north_m, pylon_east_m,
                           occluded, t_s)
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.camera.jpeg_quality])
+        cam = self.camera
+        params = [cv2.IMWRITE_JPEG_QUALITY, cam.jpeg_quality,
+                  cv2.IMWRITE_JPEG_SAMPLING_FACTOR, _JPEG_SAMPLING[cam.jpeg_subsampling]]
+        ok, buf = cv2.imencode(".jpg", img, params)
         if not ok:
             raise RuntimeError("JPEG encoding failed")
         return buf.tobytes()

@@ -1,0 +1,156 @@
+"""The camera's HTTP server: OpenCV opens the MJPEG stream; truth, frame and occlusion endpoints."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+
+import cv2
+import numpy as np
+import pytest
+
+from sitl.camera import Renderer, SceneConfig
+from sitl.http import CameraServer
+
+POSE = (0.3, -0.2, 0.12, 5.0, 0.0)  # cam north, east, yaw; pylon north, east
+
+
+class _Scene:
+    """Frame source as the emulator would use it: one renderer, latest JPEG cached."""
+
+    def __init__(self) -> None:
+        self.renderer = Renderer(scene=SceneConfig(clutter_radius_m=(9.0, 14.0)), seed=4)
+        self.occluded = False
+        self.lock = threading.Lock()
+        self.calls = 0
+
+    def frame(self) -> bytes:
+        with self.lock:
+            self.calls += 1
+            return self.renderer.render_jpeg(*POSE, occluded=self.occluded, t_s=0.1 * self.calls)
+
+    def truth(self) -> dict:
+        return {"pose": list(POSE), **self.renderer.pylon_truth(*POSE)}
+
+    def occlude(self, on: bool) -> None:
+        self.occluded = on
+
+
+@pytest.fixture
+def served() -> Iterator[tuple[CameraServer, _Scene]]:
+    scene = _Scene()
+    server = CameraServer("127.0.0.1", 0, scene.frame, scene.truth, scene.occlude, fps=30.0)
+    server.start()
+    try:
+        yield server, scene
+    finally:
+        server.stop()
+
+
+def _open(url: str) -> cv2.VideoCapture:
+    return cv2.VideoCapture(url, cv2.CAP_FFMPEG, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, 5000,
+                                                  cv2.CAP_PROP_READ_TIMEOUT_MSEC, 5000])
+
+
+def test_opencv_opens_the_mjpeg_stream_and_the_pylon_is_where_the_truth_says(
+    served, measure_pylon
+) -> None:
+    server, scene = served
+    assert server.port != 0
+    caps = [_open(server.url + "/stream.mjpg") for _ in range(2)]  # several clients at once
+    try:
+        for cap in caps:
+            assert cap.isOpened()
+        u_true, v_true = scene.renderer.project_pylon(*POSE)
+        for _ in range(3):
+            for cap in caps:
+                ok, img = cap.read()
+                assert ok and img.shape == (480, 640, 3) and img.dtype == np.uint8
+                blob = measure_pylon(img)
+                assert blob is not None
+                cx, fx = 319.5, scene.renderer.camera.fx_px
+                a0 = np.arctan((blob.u_min - 0.5 - cx) / fx)
+                a1 = np.arctan((blob.u_max + 0.5 - cx) / fx)
+                assert abs(cx + fx * np.tan(0.5 * (a0 + a1)) - u_true) <= 1.0
+                assert blob.v_min < v_true < blob.v_max
+    finally:
+        for cap in caps:
+            cap.release()
+
+
+def _get(url: str) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            return resp.status, resp.read()
+    except urllib.error.HTTPError as err:
+        return err.code, err.read()
+
+
+def test_truth_frame_and_occlusion_endpoints(served, measure_pylon) -> None:
+    server, scene = served
+    status, body = _get(server.url + "/truth")
+    truth = json.loads(body)
+    assert status == 200 and truth["pose"] == list(POSE)
+    assert truth["range_m"] == pytest.approx(np.hypot(4.7, 0.2))
+    status, body = _get(server.url + "/frame.jpg")
+    img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
+    assert status == 200 and img.shape == (480, 640, 3)
+    assert measure_pylon(img) is not None
+
+    status, body = _get(server.url + "/occlude?on=1")
+    assert status == 200 and json.loads(body) == {"occluded": True} and scene.occluded
+    _, body = _get(server.url + "/frame.jpg")
+    assert measure_pylon(cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)) is None
+    status, _ = _get(server.url + "/occlude?on=0")
+    assert status == 200 and not scene.occluded
+
+    assert _get(server.url + "/occlude?on=yes")[0] == 400
+    assert _get(server.url + "/occlude")[0] == 400
+    assert _get(server.url + "/nothing")[0] == 404
+
+
+def test_failing_callback_gives_500_and_server_keeps_serving() -> None:
+    def bad_truth() -> dict:
+        raise RuntimeError("no pose yet")
+
+    server = CameraServer("127.0.0.1", 0, lambda: b"\xff\xd8\xff\xd9", bad_truth, lambda on: None)
+    server.start()
+    try:
+        assert _get(server.url + "/truth")[0] == 500
+        assert _get(server.url + "/frame.jpg") == (200, b"\xff\xd8\xff\xd9")
+    finally:
+        server.stop()
+
+
+def test_stop_ends_streams_and_releases_the_port(served) -> None:
+    server, _ = served
+    cap = _open(server.url + "/stream.mjpg")
+    try:
+        assert cap.read()[0]
+        port = server.port
+        t0 = time.monotonic()
+        server.stop()
+        assert time.monotonic() - t0 < 3.0  # streaming threads joined, not waited out
+        deadline = time.monotonic() + 5.0
+        while cap.read()[0]:  # buffered frames drain, then the stream ends
+            assert time.monotonic() < deadline
+    finally:
+        cap.release()
+    again = CameraServer("127.0.0.1", port, lambda: b"", lambda: {}, lambda on: None)
+    again.start()  # the port can be bound again at once
+    try:
+        assert again.port == port
+    finally:
+        again.stop()
+    server.stop()  # idempotent
+
+
+def test_bad_arguments_rejected() -> None:
+    with pytest.raises(ValueError, match="port"):
+        CameraServer("127.0.0.1", 70000, lambda: b"", lambda: {}, lambda on: None)
+    with pytest.raises(ValueError, match="fps"):
+        CameraServer("127.0.0.1", 0, lambda: b"", lambda: {}, lambda on: None, fps=0.0)
