@@ -1,0 +1,35 @@
+"""Vision of the companion runtime: camera model, frame sources, pylon segmentation."""
+
+from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
+from lqd_hil.vision.config import VisionConfig, load_vision_config
+from lqd_hil.vision.errors import (
+    CameraModelError,
+    EndOfSourceError,
+    FrameSourceError,
+    InvalidFrameError,
+    SourceLostError,
+    SourceOpenError,
+    VisionConfigError,
+    VisionError,
+)
+from lqd_hil.vision.frames import Frame, validate_frame
+from lqd_hil.vision.segmentation import Detection, PylonDetector
+
+__all__ = [
+    "CameraModel",
+    "CameraModelError",
+    "Detection",
+    "EndOfSourceError",
+    "Frame",
+    "FrameSourceError",
+    "InvalidFrameError",
+    "PylonDetector",
+    "SourceLostError",
+    "SourceOpenError",
+    "VisionConfig",
+    "VisionConfigError",
+    "VisionError",
+    "load_camera_yaml",
+    "load_vision_config",
+    "validate_frame",
+]

@@ -1,0 +1,144 @@
+"""Typed, validated settings of the pylon detector (documented in docs/vision.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lqd_hil.vision.errors import VisionConfigError
+
+__all__ = ["VisionConfig", "load_vision_config"]
+
+
+@dataclass(frozen=True, slots=True)
+class VisionConfig:
+    """Pylon segmentation settings. Hue is on OpenCV's 0..179 scale (degrees / 2); saturation
+    and value 0..255. ``hue_min > hue_max`` means the hue range wraps through 0 (red cones)."""
+
+    hue_min: int = 3
+    hue_max: int = 22
+    sat_min: int = 120
+    sat_max: int = 255
+    val_min: int = 60
+    val_max: int = 255
+    min_area_px: int = 40
+    """Smallest blob area in full-resolution pixels."""
+    aspect_min: float = 0.7
+    """Smallest bounding-box height / width (a cone is about 1.6; a flat box is below 0.5)."""
+    aspect_max: float = 4.0
+    fill_min: float = 0.35
+    """Smallest blob area / bounding-box area (a cone's silhouette fills about 0.6)."""
+    fill_max: float = 0.88
+    taper_min: float = 1.25
+    """Smallest width ratio of the lower to the upper third of the blob (a cone is about 2);
+    not checked when the blob touches the image border; 0 disables the check."""
+    pylon_height_m: float = 0.46
+    pylon_base_diameter_m: float = 0.28
+    camera_file: str | None = None
+    """OpenCV calibration YAML; None = the default 640x480 60 deg camera without distortion."""
+    downscale: int = 2
+    """Colour mask computed at 1/downscale resolution (1, 2 or 4); refined at full resolution."""
+    morph_open_px: int = 3
+    """Opening kernel (mask pixels) that removes specks; 0 or 1 disables."""
+    morph_close_px: int = 5
+    """Vertical closing kernel (mask pixels) that bridges thin gaps such as a reflective band."""
+    max_candidates: int = 4
+    """How many of the largest blobs are refined and checked."""
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, key: str, what: str) -> None:
+            if not cond:
+                raise VisionConfigError(f"vision.{key} {what}, got {getattr(self, key)!r}")
+
+        for key in ("hue_min", "hue_max"):
+            need(_is_int(getattr(self, key)) and 0 <= getattr(self, key) <= 179, key,
+                 "must be an integer 0..179 (OpenCV hue)")
+        for key in ("sat_min", "sat_max", "val_min", "val_max"):
+            need(_is_int(getattr(self, key)) and 0 <= getattr(self, key) <= 255, key,
+                 "must be an integer 0..255")
+        need(self.sat_min <= self.sat_max, "sat_min", "must be <= sat_max")
+        need(self.val_min <= self.val_max, "val_min", "must be <= val_max")
+        need(_is_int(self.min_area_px) and self.min_area_px >= 1, "min_area_px",
+             "must be an integer >= 1")
+        for key in ("aspect_min", "aspect_max", "fill_min", "fill_max", "taper_min",
+                    "pylon_height_m", "pylon_base_diameter_m"):
+            val = getattr(self, key)
+            need(_is_real(val) and math.isfinite(val) and val >= 0, key,
+                 "must be a finite number >= 0")
+        need(0 < self.aspect_min <= self.aspect_max, "aspect_min", "must be > 0 and <= aspect_max")
+        need(0 < self.fill_min <= self.fill_max <= 1.0, "fill_min",
+             "must satisfy 0 < fill_min <= fill_max <= 1")
+        need(0.01 <= self.pylon_height_m <= 20.0, "pylon_height_m", "must be 0.01..20 m")
+        need(0.005 <= self.pylon_base_diameter_m <= 20.0, "pylon_base_diameter_m",
+             "must be 0.005..20 m")
+        need(self.camera_file is None or isinstance(self.camera_file, str), "camera_file",
+             "must be a path string or absent")
+        need(self.downscale in (1, 2, 4), "downscale", "must be 1, 2 or 4")
+        for key in ("morph_open_px", "morph_close_px"):
+            need(_is_int(getattr(self, key)) and 0 <= getattr(self, key) <= 31, key,
+                 "must be an integer 0..31")
+        need(_is_int(self.max_candidates) and 1 <= self.max_candidates <= 50, "max_candidates",
+             "must be an integer 1..50")
+
+    @property
+    def hue_wraps(self) -> bool:
+        return self.hue_min > self.hue_max
+
+    @property
+    def expected_aspect(self) -> float:
+        """Height / width of the pylon's silhouette seen from afar."""
+        return self.pylon_height_m / self.pylon_base_diameter_m
+
+    @classmethod
+    def from_mapping(
+        cls, data: Mapping[str, Any], base: VisionConfig | None = None
+    ) -> VisionConfig:
+        """Settings from a mapping (e.g. the [vision] table of a TOML file) over ``base``.
+
+        Unknown keys are an error (a typo must not silently fall back to a default).
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise VisionConfigError(f"unknown vision key(s) {unknown}; valid keys: {sorted(names)}")
+        return dataclasses.replace(base if base is not None else cls(), **dict(data))
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_real(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def load_vision_config(path: str | Path) -> VisionConfig:
+    """Read a TOML file: the ``[vision]`` table if there is one, else the top level.
+
+    A relative ``camera_file`` is resolved against the TOML file's folder.
+    """
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise VisionConfigError(f"config file {p} does not exist") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise VisionConfigError(f"{p}: invalid TOML: {exc}") from exc
+    table = doc.get("vision", doc)
+    if not isinstance(table, dict):
+        raise VisionConfigError(f"{p}: [vision] must be a table")
+    try:
+        cfg = VisionConfig.from_mapping(table)
+    except VisionConfigError as exc:
+        raise VisionConfigError(f"{p}: {exc}") from exc
+    except TypeError as exc:
+        raise VisionConfigError(f"{p}: {exc}") from exc
+    if cfg.camera_file is not None and not Path(cfg.camera_file).is_absolute():
+        cfg = dataclasses.replace(cfg, camera_file=str(p.parent / cfg.camera_file))
+    return cfg

@@ -1,0 +1,141 @@
+"""``lqd-hil detect IMAGE... [--json] [--overlay DIR]``: run the pylon detector on image files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
+from lqd_hil.vision.config import VisionConfig, load_vision_config
+from lqd_hil.vision.errors import InvalidFrameError, VisionError
+from lqd_hil.vision.frames import validate_frame
+from lqd_hil.vision.segmentation import Detection, PylonDetector
+
+__all__ = ["build_parser", "detect_main", "draw_overlay"]
+
+EXIT_OK = 0
+EXIT_BAD_IMAGE = 1
+EXIT_USAGE = 2
+
+
+def build_parser(prog: str = "lqd-hil detect") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Find the pylon in images; print per image: detected, bearing (rad, positive "
+        "when the pylon is left of the image centre), pixel centroid, height in pixels, rough "
+        "range and confidence.",
+    )
+    p.add_argument("images", nargs="+", metavar="IMAGE", help="image files (png, jpg, ...)")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object per image and line instead of text")
+    p.add_argument("--overlay", metavar="DIR", type=Path,
+                   help="write <name>.overlay.png per image: colour mask outline, centroid, axis")
+    p.add_argument("--config", metavar="FILE", type=Path,
+                   help="TOML file with a [vision] table (keys in docs/vision.md)")
+    p.add_argument("--camera", metavar="FILE", type=Path,
+                   help="OpenCV calibration YAML (overrides vision.camera_file); without one, "
+                   "a distortion-free camera with 60 deg horizontal field of view at each "
+                   "image's size")
+    return p
+
+
+def draw_overlay(
+    img: NDArray[np.uint8], det: Detection, detector: PylonDetector
+) -> NDArray[np.uint8]:
+    """Copy of ``img`` with the colour mask outline (yellow: every candidate), and for a detection
+    the centroid (green cross), the axis column of the bearing (green line) and a caption."""
+    out = img.copy()
+    mask = detector.colour_mask(img)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(out, contours, -1, (0, 255, 255), 1)
+    h = out.shape[0]
+    if det.detected:
+        cam = detector.camera
+        u_axis = cam.cx - cam.fx * math.tan(det.bearing_rad)  # undistorted column of the bearing
+        cv2.line(out, (round(u_axis), 0), (round(u_axis), h - 1), (0, 200, 0), 1)
+        centre = (round(det.u_px), round(det.v_px))
+        cv2.drawMarker(out, centre, (0, 255, 0), cv2.MARKER_CROSS, 15, 2)
+        text = (f"bearing {math.degrees(det.bearing_rad):+.2f} deg  range~{det.range_m:.2f} m  "
+                f"conf {det.confidence:.2f}{'  border' if det.touches_border else ''}")
+    else:
+        text = "no pylon"
+    cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return out
+
+
+def _format(path: str, det: Detection) -> str:
+    if not det.detected:
+        return f"{path}: no pylon"
+    side = "left" if det.bearing_rad > 0 else "right"
+    border = "  [touches border]" if det.touches_border else ""
+    deg = math.degrees(det.bearing_rad)
+    return (f"{path}: detected  bearing={det.bearing_rad:+.5f} rad ({deg:+.2f} deg, {side})"
+            f"  centroid=({det.u_px:.1f}, {det.v_px:.1f}) px  "
+            f"height={det.height_px:.0f} px  range~{det.range_m:.2f} m  "
+            f"confidence={det.confidence:.2f}{border}")
+
+
+def detect_main(argv: list[str]) -> int:
+    """Entry point of ``lqd-hil detect``. Returns 0 when every image was processed, 1 when some
+    image could not be read or had the wrong size for the calibration, 2 on a usage or config
+    error."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return EXIT_OK if exc.code == 0 else EXIT_USAGE
+    try:
+        config = load_vision_config(args.config) if args.config else VisionConfig()
+        cam_file = args.camera if args.camera else config.camera_file
+        fixed_camera = load_camera_yaml(cam_file) if cam_file else None
+        if args.overlay:
+            args.overlay.mkdir(parents=True, exist_ok=True)
+    except (VisionError, OSError) as exc:
+        print(f"lqd-hil detect: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    detectors: dict[tuple[int, int], PylonDetector] = {}
+    rc = EXIT_OK
+    for path in args.images:
+        try:
+            raw = cv2.imread(path, cv2.IMREAD_COLOR)
+            if raw is None:
+                raise InvalidFrameError("cannot be read as an image (missing or corrupted file)")
+            img = validate_frame(raw)
+            size = (img.shape[1], img.shape[0])
+            if fixed_camera is not None:
+                validate_frame(img, (fixed_camera.width, fixed_camera.height))
+            if size not in detectors:
+                cam = fixed_camera if fixed_camera is not None else CameraModel.default(*size)
+                detectors[size] = PylonDetector(config, cam)
+            det = detectors[size].detect(img)
+        except InvalidFrameError as exc:
+            rc = EXIT_BAD_IMAGE
+            if args.json:
+                print(json.dumps({"image": path, "ok": False, "error": str(exc)}))
+            else:
+                print(f"{path}: error: {exc}")
+            continue
+        if args.json:
+            print(json.dumps({"image": path, "ok": True, **det.to_dict()}))
+        else:
+            print(_format(path, det))
+        if args.overlay:
+            out = args.overlay / f"{Path(path).stem}.overlay.png"
+            if not cv2.imwrite(str(out), draw_overlay(img, det, detectors[size])):
+                print(f"lqd-hil detect: cannot write {out}", file=sys.stderr)
+                rc = EXIT_BAD_IMAGE
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(detect_main(sys.argv[1:]))

@@ -1,0 +1,221 @@
+"""Pylon segmentation: HSV colour mask, morphology, shape checks, bearing, rough range, confidence.
+
+Pipeline per frame (see docs/vision.md):
+
+1. colour mask in HSV at 1/downscale resolution (``cv2.resize`` INTER_AREA, ``cv2.inRange``),
+   opening (specks) and a vertical closing (thin gaps such as a reflective band);
+2. connected components; the ``max_candidates`` largest above ``min_area_px`` are refined on the
+   full-resolution region of interest (the colour mask again, restricted to the component);
+3. shape checks on the refined blob: bounding-box aspect (height / width), fill ratio (area /
+   box area) and taper (wider low than high, as a cone), within the configured limits;
+4. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
+   angular centre between the blob's left and right edge (each edge pixel undistorted through the
+   camera model): for a cone standing upright in front of a level camera, the left and right
+   outline are mirror images about the axis in angle, so this is the axis bearing, unbiased also
+   off-centre where the pixel centroid is not; the median keeps it when part of the pylon is
+   hidden. Range ~= fy * pylon_height / height_px / cos(bearing) (rough: ignores the nearer base
+   circle, a few percent short at 1 m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from lqd_hil.vision.camera_model import CameraModel
+from lqd_hil.vision.config import VisionConfig
+from lqd_hil.vision.frames import validate_frame
+
+__all__ = ["Detection", "PylonDetector"]
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """Result of one frame. Floats are NaN when ``detected`` is False.
+
+    Attributes:
+        detected: a plausible pylon was found.
+        bearing_rad: bearing of the pylon axis, positive LEFT of the optical axis.
+        u_px, v_px: pixel centroid of the blob (distorted image coordinates).
+        height_px: apparent height (rows from tip to base).
+        range_m: rough range from the apparent height (horizontal, to the axis).
+        confidence: 0..1 (size, shape match, border).
+        touches_border: the blob reaches the image border (bearing and range less reliable).
+    """
+
+    detected: bool
+    bearing_rad: float = math.nan
+    u_px: float = math.nan
+    v_px: float = math.nan
+    height_px: float = math.nan
+    range_m: float = math.nan
+    confidence: float = 0.0
+    touches_border: bool = False
+
+    def to_dict(self) -> dict[str, bool | float | None]:
+        """JSON-ready dict; NaN becomes None."""
+        out: dict[str, bool | float | None] = {}
+        for key in ("detected", "bearing_rad", "u_px", "v_px", "height_px", "range_m",
+                    "confidence", "touches_border"):
+            val = getattr(self, key)
+            out[key] = None if isinstance(val, float) and math.isnan(val) else val
+        return out
+
+
+NO_DETECTION = Detection(detected=False)
+
+
+@dataclass(frozen=True, slots=True)
+class _Blob:
+    mask: NDArray[np.bool_]  # full-resolution ROI mask
+    x0: int
+    y0: int
+    area: int
+    touches: bool
+
+
+class PylonDetector:
+    """Finds the pylon in BGR frames of the size of ``camera``. Stateless between frames."""
+
+    def __init__(self, config: VisionConfig | None = None, camera: CameraModel | None = None):
+        self.config = config if config is not None else VisionConfig()
+        self.camera = camera if camera is not None else CameraModel.default()
+        c = self.config
+        if c.hue_wraps:
+            self._ranges = [((0, c.sat_min, c.val_min), (c.hue_max, c.sat_max, c.val_max)),
+                            ((c.hue_min, c.sat_min, c.val_min), (179, c.sat_max, c.val_max))]
+        else:
+            self._ranges = [((c.hue_min, c.sat_min, c.val_min), (c.hue_max, c.sat_max, c.val_max))]
+        self._lo = [np.array(lo, np.uint8) for lo, _ in self._ranges]
+        self._hi = [np.array(hi, np.uint8) for _, hi in self._ranges]
+        k_open = c.morph_open_px
+        self._k_open = (cv2.getStructuringElement(cv2.MORPH_RECT, (k_open, k_open))
+                        if k_open > 1 else None)
+        self._k_close = (np.ones((c.morph_close_px, 1), np.uint8) if c.morph_close_px > 1 else None)
+        self._k_grow = np.ones((3, 3), np.uint8)
+
+    def colour_mask(self, bgr: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """0/255 mask of the pylon colour (no morphology)."""
+        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+        mask = cv2.inRange(hsv, self._lo[0], self._hi[0])
+        if len(self._lo) > 1:
+            mask = cv2.bitwise_or(mask, cv2.inRange(hsv, self._lo[1], self._hi[1]))
+        return np.asarray(mask, np.uint8)
+
+    def detect(self, frame: object) -> Detection:
+        """Detection of the pylon in one frame. Raises InvalidFrameError for a bad frame."""
+        cam, cfg = self.camera, self.config
+        img = validate_frame(frame, (cam.width, cam.height))
+        d = cfg.downscale
+        small = img if d == 1 else cv2.resize(img, (cam.width // d, cam.height // d),
+                                              interpolation=cv2.INTER_AREA)
+        mask = self.colour_mask(np.asarray(small, np.uint8))
+        if self._k_open is not None:
+            mask = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._k_open), np.uint8)
+        if self._k_close is not None:
+            mask = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._k_close), np.uint8)
+        n, labels_, stats_, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        labels = np.asarray(labels_, np.int32)
+        stats = np.asarray(stats_, np.int32)
+        if n <= 1:
+            return NO_DETECTION
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64) * d * d
+        order = np.argsort(-areas)
+        best: tuple[int, Detection] | None = None
+        for idx in order[: cfg.max_candidates]:
+            if areas[idx] < cfg.min_area_px:
+                break
+            blob = self._refine(img, labels, stats, int(idx) + 1, d)
+            if blob is None:
+                continue
+            det = self._measure(blob)
+            if det is not None and (best is None or blob.area > best[0]):
+                best = (blob.area, det)
+        return best[1] if best is not None else NO_DETECTION
+
+    def _refine(self, img: NDArray[np.uint8], labels: NDArray[np.int32],
+                stats: NDArray[np.int32], k: int, d: int) -> _Blob | None:
+        """Full-resolution mask of component k inside its (slightly grown) bounding box."""
+        h, w = img.shape[:2]
+        sx, sy, sw, sh = (int(s) for s in stats[k, :4])
+        x0, y0 = max((sx - 1) * d, 0), max((sy - 1) * d, 0)
+        x1, y1 = min((sx + sw + 1) * d, w), min((sy + sh + 1) * d, h)
+        full = self.colour_mask(np.ascontiguousarray(img[y0:y1, x0:x1]))
+        if d > 1:
+            comp = (labels[max(sy - 1, 0): (y1 + d - 1) // d, max(sx - 1, 0): (x1 + d - 1) // d]
+                    == k).astype(np.uint8)
+            comp = cv2.dilate(comp, self._k_grow)
+            region = np.repeat(np.repeat(comp, d, axis=0), d, axis=1)[: y1 - y0, : x1 - x0] > 0
+        else:
+            region = labels[y0:y1, x0:x1] == k
+        sel: NDArray[np.bool_] = (full > 0) & region
+        if self._k_close is not None:  # the same gap bridging at full resolution
+            kc = np.ones((self.config.morph_close_px * d, 1), np.uint8)
+            sel = (cv2.morphologyEx(sel.astype(np.uint8), cv2.MORPH_CLOSE, kc) > 0) & region
+        area = int(np.count_nonzero(sel))
+        if area < self.config.min_area_px:
+            return None
+        rows = np.flatnonzero(sel.any(axis=1))
+        cols = np.flatnonzero(sel.any(axis=0))
+        touches = (x0 + cols[0] == 0 or x0 + cols[-1] == w - 1 or y0 + rows[0] == 0
+                   or y0 + rows[-1] == h - 1)
+        return _Blob(sel, x0, y0, area, bool(touches))
+
+    def _measure(self, blob: _Blob) -> Detection | None:
+        cfg, cam = self.config, self.camera
+        m = blob.mask
+        row_has: NDArray[np.bool_] = np.asarray(m.any(axis=1), np.bool_)
+        rows = np.flatnonzero(row_has)
+        r0, r1 = int(rows[0]), int(rows[-1])
+        sub = m[r0: r1 + 1]
+        has = row_has[r0: r1 + 1]
+        wsub = sub.shape[1]
+        left = np.argmax(sub, axis=1)
+        right = wsub - 1 - np.argmax(sub[:, ::-1], axis=1)
+        widths = np.where(has, right - left + 1, 0)
+        height = r1 - r0 + 1
+        cols = np.flatnonzero(m.any(axis=0))
+        box_w = int(cols[-1] - cols[0] + 1)
+        aspect = height / box_w
+        fill = blob.area / (height * box_w)
+        third = max(height // 3, 1)
+        upper = float(np.mean(widths[:third]))
+        lower = float(np.mean(widths[-third:]))
+        taper = lower / max(upper, 0.5)
+        if not cfg.aspect_min <= aspect <= cfg.aspect_max:
+            return None
+        if not cfg.fill_min <= fill <= cfg.fill_max:
+            return None
+        if cfg.taper_min > 0 and not blob.touches and taper < cfg.taper_min:
+            return None
+
+        # Bearing: median angular centre of the row edges (outer pixel boundaries), rows whose
+        # edges are both inside the image when there are enough of them.
+        v_rows = (blob.y0 + r0 + np.arange(height))[has].astype(np.float64)
+        ul = (blob.x0 + left[has]).astype(np.float64) - 0.5
+        ur = (blob.x0 + right[has]).astype(np.float64) + 0.5
+        inside = (ul > 0.0) & (ur < cam.width - 1.0)
+        if np.count_nonzero(inside) >= max(3, len(ul) // 4):
+            v_rows, ul, ur = v_rows[inside], ul[inside], ur[inside]
+        pts = np.concatenate([np.column_stack([ul, v_rows]), np.column_stack([ur, v_rows])])
+        b = cam.bearings(pts)
+        n = len(v_rows)
+        bearing = float(np.median(0.5 * (b[:n] + b[n:])))
+
+        ys, xs = np.nonzero(m)
+        u_c = float(xs.mean()) + blob.x0
+        v_c = float(ys.mean()) + blob.y0
+        range_m = cam.fy * cfg.pylon_height_m / height / max(math.cos(bearing), 1e-6)
+
+        # Confidence: geometric mean of size, shape and taper scores, lowered at the border.
+        size_s = min(max((height - 6.0) / 24.0, 0.0), 1.0)
+        fill_s = math.exp(-(((fill - 0.6) / 0.2) ** 2))
+        aspect_s = math.exp(-((math.log(aspect / cfg.expected_aspect) / 0.6) ** 2))
+        taper_s = 1.0 if blob.touches else min(max((taper - 1.0) / 1.0, 0.0), 1.0)
+        conf = (size_s * fill_s * aspect_s * taper_s) ** 0.25 * (0.6 if blob.touches else 1.0)
+        return Detection(True, bearing, u_c, v_c, float(height), float(range_m),
+                         float(min(max(conf, 0.0), 1.0)), blob.touches)

@@ -1,0 +1,403 @@
+"""Frame sources (USB camera, MJPEG/RTSP URL, video file, image folder) and a background grabber.
+
+Every source has ``open()``, ``read() -> Frame`` and ``close()``. ``read`` raises
+InvalidFrameError for one bad frame (the source stays usable), SourceLostError when a live source
+stops delivering, EndOfSourceError at the end of a file or folder. Frames carry
+``time.monotonic()`` taken right after the read and an increasing id.
+
+:class:`FrameGrabber` reads a source in a thread and keeps only the newest frame; ``latest()``
+never blocks on I/O. A lost source is reported (``events``) and reopened with back-off.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+
+from lqd_hil.vision.errors import (
+    EndOfSourceError,
+    FrameSourceError,
+    InvalidFrameError,
+    SourceLostError,
+    SourceOpenError,
+)
+from lqd_hil.vision.frames import Frame, validate_frame
+
+__all__ = [
+    "CaptureSource",
+    "FrameGrabber",
+    "FrameSource",
+    "GrabberStats",
+    "ImageFolderSource",
+    "SourceEvent",
+    "open_source",
+]
+
+_log = logging.getLogger(__name__)
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff")
+_URL_SCHEMES = ("http://", "https://", "rtsp://", "rtsps://", "rtmp://", "udp://", "tcp://")
+
+
+class FrameSource(Protocol):
+    """What the grabber and the runtime need of a source."""
+
+    description: str
+    live: bool
+    """True for cameras and streams (reconnect on loss), False for files and folders."""
+
+    def open(self) -> None: ...
+    def read(self) -> Frame: ...
+    def close(self) -> None: ...
+
+
+class _Counter:
+    def __init__(self) -> None:
+        self._next = 0
+
+    def take(self) -> int:
+        n = self._next
+        self._next += 1
+        return n
+
+
+class CaptureSource:
+    """cv2.VideoCapture of a USB camera index, a stream URL (FFmpeg backend) or a video file.
+
+    Args:
+        spec: camera index (int or digit string), URL, or video file path.
+        expected_size: (width, height) every frame must have, or None.
+        timeout_s: open and read timeout for streams (FFmpeg backend).
+        fps: for video files, pace reads to this rate (None = as fast as read).
+    """
+
+    def __init__(self, spec: int | str, expected_size: tuple[int, int] | None = None,
+                 timeout_s: float = 3.0, fps: float | None = None) -> None:
+        self._spec = spec
+        self.expected_size = expected_size
+        self.timeout_s = float(timeout_s)
+        if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit()):
+            self.kind = "camera"
+            self._target: int | str = int(spec)
+        elif isinstance(spec, str) and spec.lower().startswith(_URL_SCHEMES):
+            self.kind = "stream"
+            self._target = spec
+        else:
+            self.kind = "file"
+            self._target = str(spec)
+        self.description = f"{self.kind}:{spec}"
+        self.live = self.kind != "file"
+        self._period = 1.0 / fps if fps else 0.0
+        self._next_t = 0.0
+        self._cap: cv2.VideoCapture | None = None
+        self._ids = _Counter()
+
+    def open(self) -> None:
+        self.close()
+        ms = int(self.timeout_s * 1000)
+        params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms]
+        if self.kind == "file" and not Path(str(self._target)).is_file():
+            raise SourceOpenError(f"video file {self._target} does not exist")
+        if self.kind == "camera":
+            cap = cv2.VideoCapture(int(self._target))
+        else:
+            cap = cv2.VideoCapture(str(self._target), cv2.CAP_FFMPEG, params)
+        if not cap.isOpened():
+            cap.release()
+            raise SourceOpenError(f"cannot open {self.description}")
+        self._cap = cap
+        self._next_t = time.monotonic()
+
+    def read(self) -> Frame:
+        if self._cap is None:
+            raise SourceLostError(f"{self.description} is not open")
+        if self._period > 0:
+            self._next_t += self._period
+            delay = self._next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        ok, img = self._cap.read()
+        t = time.monotonic()
+        if not ok:
+            if self.kind == "file":
+                raise EndOfSourceError(f"end of {self.description}")
+            raise SourceLostError(f"{self.description} stopped delivering frames")
+        image = validate_frame(img, self.expected_size)
+        return Frame(image, t, self._ids.take(), self.description)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+class ImageFolderSource:
+    """Images of a folder in name order (png, jpg, bmp, ppm, tif); optional looping and pacing.
+
+    An unreadable or wrong-size file raises InvalidFrameError naming the file; the next read
+    continues with the next file.
+    """
+
+    live = False
+
+    def __init__(self, folder: str | Path, expected_size: tuple[int, int] | None = None,
+                 loop: bool = False, fps: float | None = None) -> None:
+        self.folder = Path(folder)
+        self.expected_size = expected_size
+        self.loop = loop
+        self.description = f"folder:{self.folder}"
+        self._period = 1.0 / fps if fps else 0.0
+        self._files: list[Path] = []
+        self._pos = 0
+        self._next_t = 0.0
+        self._ids = _Counter()
+
+    def open(self) -> None:
+        if not self.folder.is_dir():
+            raise SourceOpenError(f"image folder {self.folder} does not exist")
+        self._files = sorted(p for p in self.folder.iterdir()
+                             if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self._files:
+            raise SourceOpenError(f"image folder {self.folder} holds no {IMAGE_SUFFIXES} images")
+        self._pos = 0
+        self._next_t = time.monotonic()
+
+    @property
+    def files(self) -> tuple[Path, ...]:
+        return tuple(self._files)
+
+    def read(self) -> Frame:
+        if not self._files:
+            raise SourceLostError(f"{self.description} is not open")
+        if self._pos >= len(self._files):
+            if not self.loop:
+                raise EndOfSourceError(f"end of {self.description}")
+            self._pos = 0
+        path = self._files[self._pos]
+        self._pos += 1
+        if self._period > 0:
+            self._next_t += self._period
+            delay = self._next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        t = time.monotonic()
+        try:
+            image = validate_frame(img, self.expected_size)
+        except InvalidFrameError as exc:
+            raise InvalidFrameError(f"{path.name}: {exc}") from exc
+        return Frame(image, t, self._ids.take(), str(path))
+
+    def close(self) -> None:
+        self._files = []
+
+
+def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
+                fps: float | None = None, loop: bool = False) -> FrameSource:
+    """The source for a ``--camera`` argument: an index ("0"), a URL, a video file or a folder.
+
+    The source is returned unopened. ``fps`` paces files and folders; ``loop`` repeats a folder.
+    """
+    if isinstance(spec, str) and not spec.isdigit() and not spec.lower().startswith(_URL_SCHEMES):
+        p = Path(spec)
+        if p.is_dir():
+            return ImageFolderSource(p, expected_size, loop=loop, fps=fps)
+        if not p.exists():
+            raise SourceOpenError(f"camera source {spec!r} is neither a camera index, a URL, "
+                                  "an existing video file nor an image folder")
+    return CaptureSource(spec, expected_size, fps=fps)
+
+
+@dataclass(frozen=True, slots=True)
+class SourceEvent:
+    """Something the grabber reports: kind is "opened", "open_failed", "lost", "invalid_frame"
+    or "ended"; t_s is time.monotonic()."""
+
+    kind: str
+    t_s: float
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class GrabberStats:
+    frames_read: int
+    frames_dropped: int
+    """Frames replaced by a newer one before anybody took them."""
+    invalid_frames: int
+    losses: int
+    reconnects: int
+    connected: bool
+    ended: bool
+
+
+class FrameGrabber:
+    """Reads ``source`` in a background thread, keeping only the newest frame.
+
+    ``latest()`` returns the newest valid frame (or None) at once. Bad frames are counted and
+    reported, not published. A live source that is lost (or cannot be opened) is retried with
+    back-off from ``retry_s`` up to ``max_retry_s``; a finite source ends with an "ended" event.
+    ``on_event`` (optional) is called from the grabber thread for every event; the last 100
+    events are kept in :attr:`events`.
+    """
+
+    def __init__(self, source: FrameSource, retry_s: float = 0.2, max_retry_s: float = 2.0,
+                 on_event: Callable[[SourceEvent], None] | None = None) -> None:
+        if not 0 < retry_s <= max_retry_s:
+            raise ValueError("need 0 < retry_s <= max_retry_s")
+        self.source = source
+        self.retry_s = retry_s
+        self.max_retry_s = max_retry_s
+        self.on_event = on_event
+        self.events: deque[SourceEvent] = deque(maxlen=100)
+        self._lock = threading.Lock()
+        self._new_frame = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self._latest: Frame | None = None
+        self._taken_id = -1
+        self._ids = _Counter()
+        self._n_read = self._n_dropped = self._n_invalid = self._n_lost = self._n_reconnect = 0
+        self._connected = False
+        self._ended = False
+        self._thread: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ consumer side
+    def latest(self) -> Frame | None:
+        """The newest frame, or None if none has arrived yet. Never blocks on I/O."""
+        with self._lock:
+            frame = self._latest
+            if frame is not None:
+                self._taken_id = frame.frame_id
+            return frame
+
+    def wait_for_frame(self, after_id: int = -1, timeout_s: float = 5.0) -> Frame | None:
+        """Block until a frame newer than ``after_id`` arrives (for tests and start-up)."""
+        deadline = time.monotonic() + timeout_s
+        with self._new_frame:
+            while self._latest is None or self._latest.frame_id <= after_id:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self._ended:
+                    return None
+                self._new_frame.wait(remaining)
+            self._taken_id = self._latest.frame_id
+            return self._latest
+
+    def stats(self) -> GrabberStats:
+        with self._lock:
+            return GrabberStats(self._n_read, self._n_dropped, self._n_invalid, self._n_lost,
+                                self._n_reconnect, self._connected, self._ended)
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("FrameGrabber already started")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="frame-grabber", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the thread and close the source. A read blocked inside OpenCV ends by its own
+        timeout (CaptureSource.timeout_s)."""
+        self._stop.set()
+        with self._new_frame:
+            self._new_frame.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    def __enter__(self) -> FrameGrabber:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ grabber thread
+    def _event(self, kind: str, message: str) -> None:
+        ev = SourceEvent(kind, time.monotonic(), message)
+        self.events.append(ev)
+        level = logging.INFO if kind == "opened" else logging.WARNING
+        _log.log(level, "frame source %s: %s", kind, message)
+        if self.on_event is not None:
+            try:
+                self.on_event(ev)
+            except Exception:  # a faulty callback must not stop the camera
+                _log.exception("frame source event callback failed")
+
+    def _publish(self, frame: Frame) -> None:
+        # Renumber across reconnects so ids keep increasing for the consumer.
+        frame = Frame(frame.image, frame.t_capture_s, self._ids.take(), frame.source)
+        with self._new_frame:
+            if self._latest is not None and self._latest.frame_id != self._taken_id:
+                self._n_dropped += 1
+            self._latest = frame
+            self._n_read += 1
+            self._new_frame.notify_all()
+
+    def _run(self) -> None:
+        src = self.source
+        delay = self.retry_s
+        opened_once = False
+        try:
+            while not self._stop.is_set():
+                try:
+                    src.open()
+                except FrameSourceError as exc:
+                    self._event("open_failed", str(exc))
+                    if not src.live:
+                        break
+                    self._stop.wait(delay)
+                    delay = min(delay * 2, self.max_retry_s)
+                    continue
+                with self._lock:
+                    self._connected = True
+                    if opened_once:
+                        self._n_reconnect += 1
+                self._event("opened", src.description)
+                opened_once = True
+                delay = self.retry_s
+                if self._read_until_lost():
+                    break
+                with self._lock:
+                    self._connected = False
+                src.close()
+        finally:
+            src.close()
+            with self._new_frame:
+                self._connected = False
+                self._ended = True
+                self._new_frame.notify_all()
+
+    def _read_until_lost(self) -> bool:
+        """Read frames; True when finished (stop or end of a finite source), False when lost."""
+        src = self.source
+        while not self._stop.is_set():
+            try:
+                frame = src.read()
+            except InvalidFrameError as exc:
+                with self._lock:
+                    self._n_invalid += 1
+                self._event("invalid_frame", str(exc))
+                continue
+            except EndOfSourceError as exc:
+                self._event("ended", str(exc))
+                return True
+            except SourceLostError as exc:
+                with self._lock:
+                    self._n_lost += 1
+                self._event("lost", str(exc))
+                return False
+            except Exception as exc:  # an unexpected decoder error counts as a loss, not a crash
+                with self._lock:
+                    self._n_lost += 1
+                self._event("lost", f"{src.description}: {exc!r}")
+                return False
+            self._publish(frame)
+        return True
+
