@@ -372,9 +372,13 @@ def _fbm(rng: np.random.Generator, size: int, octaves: tuple[int, ...]) -> NDArr
     for i, cells in enumerate(octaves):
         grid = rng.standard_normal((cells, cells)).astype(np.float32)
         weight = 0.6**i
-        # Upsample a 3x3 tiling and keep the middle so that the texture wraps without a seam.
-        big = cv2.resize(np.tile(grid, (3, 3)), (3 * size, 3 * size), interpolation=cv2.INTER_CUBIC)
-        acc += weight * big[size : 2 * size, size : 2 * size]
+        # Upsample with a wrapped border of two cells and crop, so the texture tiles seamlessly.
+        pad = 2
+        scale = size / cells
+        big = cv2.resize(np.pad(grid, pad, mode="wrap"),
+                         (round((cells + 2 * pad) * scale),) * 2, interpolation=cv2.INTER_CUBIC)
+        off = round(pad * scale)
+        acc += weight * big[off : off + size, off : off + size]
         total += weight
     return acc / total
 

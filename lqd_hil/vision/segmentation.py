@@ -129,29 +129,35 @@ class PylonDetector:
         for idx in order[: cfg.max_candidates]:
             if areas[idx] < cfg.min_area_px:
                 break
-            blob = self._refine(img, labels, stats, int(idx) + 1, d)
-            if blob is None:
-                continue
-            det = self._measure(blob)
-            if det is not None and (best is None or blob.area > best[0]):
-                best = (blob.area, det)
+            k = int(idx) + 1
+            group = _stacked_group(stats, order[:64] + 1, k)
+            # A cone split by a reflective band is one blob; if the group is implausible (an
+            # unrelated orange object above or below), the component alone may still be.
+            for ks in ([k], group) if len(group) > 1 else ([k],):
+                blob = self._refine(img, labels, stats, ks, d)
+                det = self._measure(blob) if blob is not None else None
+                if det is not None and blob is not None and (best is None or blob.area > best[0]):
+                    best = (blob.area, det)
         return best[1] if best is not None else NO_DETECTION
 
     def _refine(self, img: NDArray[np.uint8], labels: NDArray[np.int32],
-                stats: NDArray[np.int32], k: int, d: int) -> _Blob | None:
-        """Full-resolution mask of component k inside its (slightly grown) bounding box."""
+                stats: NDArray[np.int32], ks: list[int], d: int) -> _Blob | None:
+        """Full-resolution mask of components ``ks`` inside their (slightly grown) bounding box."""
         h, w = img.shape[:2]
-        sx, sy, sw, sh = (int(s) for s in stats[k, :4])
+        sx = min(int(stats[k, 0]) for k in ks)
+        sy = min(int(stats[k, 1]) for k in ks)
+        ex = max(int(stats[k, 0] + stats[k, 2]) for k in ks)
+        ey = max(int(stats[k, 1] + stats[k, 3]) for k in ks)
         x0, y0 = max((sx - 1) * d, 0), max((sy - 1) * d, 0)
-        x1, y1 = min((sx + sw + 1) * d, w), min((sy + sh + 1) * d, h)
+        x1, y1 = min((ex + 1) * d, w), min((ey + 1) * d, h)
         full = self.colour_mask(np.ascontiguousarray(img[y0:y1, x0:x1]))
         if d > 1:
-            comp = (labels[max(sy - 1, 0): (y1 + d - 1) // d, max(sx - 1, 0): (x1 + d - 1) // d]
-                    == k).astype(np.uint8)
+            sub = labels[max(sy - 1, 0): (y1 + d - 1) // d, max(sx - 1, 0): (x1 + d - 1) // d]
+            comp = np.isin(sub, ks).astype(np.uint8)
             comp = cv2.dilate(comp, self._k_grow)
             region = np.repeat(np.repeat(comp, d, axis=0), d, axis=1)[: y1 - y0, : x1 - x0] > 0
         else:
-            region = labels[y0:y1, x0:x1] == k
+            region = np.isin(labels[y0:y1, x0:x1], ks)
         sel: NDArray[np.bool_] = (full > 0) & region
         if self._k_close is not None:  # the same gap bridging at full resolution
             kc = np.ones((self.config.morph_close_px * d, 1), np.uint8)
@@ -219,3 +225,29 @@ class PylonDetector:
         conf = (size_s * fill_s * aspect_s * taper_s) ** 0.25 * (0.6 if blob.touches else 1.0)
         return Detection(True, bearing, u_c, v_c, float(height), float(range_m),
                          float(min(max(conf, 0.0), 1.0)), blob.touches)
+
+
+def _stacked_group(stats: NDArray[np.int32], candidates: NDArray[np.intp], k: int) -> list[int]:
+    """Component k plus the components stacked on it (a cone cut by white bands): horizontally
+    inside its column range (20 % margin), separated vertically by less than 0.6 of its height."""
+    group = [k]
+    x0, y0, w0, h0 = (int(v) for v in stats[k, :4])
+    gx0, gx1, gy0, gy1 = x0, x0 + w0, y0, y0 + h0
+    changed = True
+    while changed:
+        changed = False
+        margin = 0.2 * (gx1 - gx0) + 1
+        gap_max = 0.6 * (gy1 - gy0) + 1
+        for c in candidates:
+            c = int(c)
+            if c in group:
+                continue
+            x, y, w, h = (int(v) for v in stats[c, :4])
+            inside = x >= gx0 - margin and x + w <= gx1 + margin
+            gap = max(y - gy1, gy0 - (y + h))
+            if inside and 0 <= gap <= gap_max:
+                group.append(c)
+                gx0, gx1 = min(gx0, x), max(gx1, x + w)
+                gy0, gy1 = min(gy0, y), max(gy1, y + h)
+                changed = True
+    return group
