@@ -154,7 +154,7 @@ class PylonDetector:
         if d > 1:
             sub = labels[max(sy - 1, 0): (y1 + d - 1) // d, max(sx - 1, 0): (x1 + d - 1) // d]
             comp = np.isin(sub, ks).astype(np.uint8)
-            comp = cv2.dilate(comp, self._k_grow)
+            comp = np.asarray(cv2.dilate(comp, self._k_grow), np.uint8)
             region = np.repeat(np.repeat(comp, d, axis=0), d, axis=1)[: y1 - y0, : x1 - x0] > 0
         else:
             region = np.isin(labels[y0:y1, x0:x1], ks)
