@@ -126,18 +126,23 @@ def load_camera_yaml(path: str | Path) -> CameraModel:
         raise CameraModelError(f"camera calibration file {p} does not exist")
     try:
         fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        raise CameraModelError(f"{p}: not an OpenCV FileStorage file ({exc.msg.strip()})") from exc
+    except (cv2.error, SystemError) as exc:  # the binding wraps a parse cv2.error in SystemError
+        cause = exc.__cause__ if exc.__cause__ is not None else exc
+        first = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
+        raise CameraModelError(f"{p}: not a readable OpenCV FileStorage file ({first})") from exc
     try:
         if not fs.isOpened():
             raise CameraModelError(f"{p}: cannot be opened as an OpenCV FileStorage file")
         k_node = fs.getNode("camera_matrix")
-        k = None if k_node.empty() else k_node.mat()
+        k = None if k_node.empty() or not k_node.isMap() else k_node.mat()
         if k is None or np.shape(k) != (3, 3):
             raise CameraModelError(f"{p}: 'camera_matrix' must be a 3x3 matrix "
                                    f"(top-level keys: {list(fs.root().keys())})")
         d_node = fs.getNode("distortion_coefficients")
-        d = () if d_node.empty() else tuple(float(x) for x in np.asarray(d_node.mat()).ravel())
+        d_mat = None if d_node.empty() or not d_node.isMap() else d_node.mat()
+        if not d_node.empty() and d_mat is None:
+            raise CameraModelError(f"{p}: 'distortion_coefficients' must be a matrix")
+        d = () if d_mat is None else tuple(float(x) for x in np.asarray(d_mat).ravel())
         width = int(_read_number(fs, "image_width", p))
         height = int(_read_number(fs, "image_height", p))
     finally:

@@ -76,10 +76,18 @@ class CaptureSource:
         expected_size: (width, height) every frame must have, or None.
         timeout_s: open and read timeout for streams (FFmpeg backend).
         fps: for video files, pace reads to this rate (None = as fast as read).
+        max_failed_reads: a live source whose read fails this many times in a row is lost;
+            a single failed read is an undecodable frame (FFmpeg skips a corrupted JPEG of an
+            MJPEG stream and the next read succeeds).
     """
 
     def __init__(self, spec: int | str, expected_size: tuple[int, int] | None = None,
-                 timeout_s: float = 3.0, fps: float | None = None) -> None:
+                 timeout_s: float = 3.0, fps: float | None = None,
+                 max_failed_reads: int = 5) -> None:
+        if max_failed_reads < 1:
+            raise ValueError("max_failed_reads must be >= 1")
+        self.max_failed_reads = max_failed_reads
+        self._failed = 0
         self._spec = spec
         self.expected_size = expected_size
         self.timeout_s = float(timeout_s)
@@ -113,6 +121,7 @@ class CaptureSource:
             cap.release()
             raise SourceOpenError(f"cannot open {self.description}")
         self._cap = cap
+        self._failed = 0
         self._next_t = time.monotonic()
 
     def read(self) -> Frame:
@@ -128,7 +137,12 @@ class CaptureSource:
         if not ok:
             if self.kind == "file":
                 raise EndOfSourceError(f"end of {self.description}")
-            raise SourceLostError(f"{self.description} stopped delivering frames")
+            self._failed += 1
+            if self._failed >= self.max_failed_reads:
+                raise SourceLostError(f"{self.description} stopped delivering frames "
+                                      f"({self._failed} failed reads in a row)")
+            raise InvalidFrameError(f"{self.description}: frame could not be read or decoded")
+        self._failed = 0
         image = validate_frame(img, self.expected_size)
         return Frame(image, t, self._ids.take(), self.description)
 
