@@ -14,16 +14,31 @@ from lqd_hil.vision.errors import (
 )
 from lqd_hil.vision.frames import Frame, validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
+from lqd_hil.vision.sources import (
+    CaptureSource,
+    FrameGrabber,
+    FrameSource,
+    GrabberStats,
+    ImageFolderSource,
+    SourceEvent,
+    open_source,
+)
 
 __all__ = [
     "CameraModel",
     "CameraModelError",
+    "CaptureSource",
     "Detection",
     "EndOfSourceError",
     "Frame",
+    "FrameGrabber",
+    "FrameSource",
     "FrameSourceError",
+    "GrabberStats",
+    "ImageFolderSource",
     "InvalidFrameError",
     "PylonDetector",
+    "SourceEvent",
     "SourceLostError",
     "SourceOpenError",
     "VisionConfig",
@@ -31,5 +46,6 @@ __all__ = [
     "VisionError",
     "load_camera_yaml",
     "load_vision_config",
+    "open_source",
     "validate_frame",
 ]
