@@ -175,7 +175,8 @@ def profile_overrides(name: str) -> Mapping[str, float]:
     try:
         return PROFILES[name]
     except KeyError:
-        raise ParamError(f"unknown tuning profile {name!r}; choose one of {sorted(PROFILES)}") from None
+        raise ParamError(
+            f"unknown tuning profile {name!r}; choose one of {sorted(PROFILES)}") from None
 
 
 def parse_param_lines(lines: Iterable[str], source: str = "<params>") -> dict[str, float]:

@@ -9,11 +9,11 @@ The reference point is the FRONT AXLE centre (where the camera sits); the rear w
     delta       : servo, first-order lag tau_s towards clip(full_scale * steering, +-delta_max),
                   slew-rate limited
 
-(in the dock frame's counter-clockwise convention the yaw equation reads psi_dot = -V tan(delta)/l_a.)
+(in the dock frame's counter-clockwise convention: psi_dot = -V tan(delta) / l_a.)
 
 Process noise: a yaw random walk proportional to distance travelled and a speed random walk
-while driving. Sensors: compass (noise + bias), gyro (noise), ground speed (first-order lag of the estimate,
-noise, scale factor).
+while driving. Sensors: compass (noise + bias), gyro (noise), ground speed (first-order lag of
+the estimate, noise, scale factor).
 """
 
 from __future__ import annotations
@@ -64,8 +64,8 @@ class VehicleConfig:
     speed_est_lag_s: float = 0.2
 
     def __post_init__(self) -> None:
-        positive = ("wheelbase_m", "max_steer_rad", "steer_full_scale_rad", "speed_tau_s", "drive_full_speed_m_s",
-                    "steer_slew_rad_s", "speed_sensor_scale")
+        positive = ("wheelbase_m", "max_steer_rad", "steer_full_scale_rad", "speed_tau_s",
+                    "drive_full_speed_m_s", "steer_slew_rad_s", "speed_sensor_scale")
         for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -78,7 +78,8 @@ class VehicleConfig:
             if not (math.isfinite(v) and v >= 0):
                 raise PhysicsConfigError(f"{name} must be >= 0 and finite, got {v}")
         if not (math.isfinite(self.drive_deadband) and 0.0 <= self.drive_deadband < 0.5):
-            raise PhysicsConfigError(f"drive_deadband must be in [0, 0.5), got {self.drive_deadband}")
+            raise PhysicsConfigError(
+                f"drive_deadband must be in [0, 0.5), got {self.drive_deadband}")
         if self.max_steer_rad >= math.radians(60):
             raise PhysicsConfigError("max_steer_rad must be below 60 deg")
         if not math.isfinite(self.compass_bias_rad):

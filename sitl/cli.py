@@ -1,0 +1,260 @@
+"""``lqd-sitl``: run the rover emulator (MAVLink vehicle + optional synthetic camera).
+
+With no arguments: MAVLink on tcp 127.0.0.1:5760, camera on http://127.0.0.1:8080, the paper's
+start (vehicle at the origin facing north, pylon 5 m ahead). See docs/sitl.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import logging
+import math
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from .autopilot import BootConfig
+from .emulator import Emulator, EmulatorConfig, EmulatorConfigError, Scene
+from .mavlink_server import TransportError
+from .params import ParamError, ParamStore, load_param_file, profile_overrides
+from .physics import PhysicsConfigError, VehicleConfig, noiseless
+
+log = logging.getLogger("sitl")
+
+
+def _port(text: str) -> int:
+    v = int(text)
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError("port must be 0..65535 (0 = pick a free port)")
+    return v
+
+
+def _param_assignment(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: {value!r} is not a number") from None
+
+
+def signing_key_from(text: str) -> bytes:
+    """A 32-byte key: 64 hex digits, or a file holding them (or 32 raw bytes)."""
+    s = text.strip()
+    if len(s) == 64:
+        try:
+            return bytes.fromhex(s)
+        except ValueError:
+            pass
+    p = Path(text)
+    if p.is_file():
+        raw = p.read_bytes()
+        if len(raw) == 32:
+            return raw
+        try:
+            key = bytes.fromhex(raw.decode("ascii").strip())
+        except (UnicodeDecodeError, ValueError):
+            key = b""
+        if len(key) == 32:
+            return key
+        raise argparse.ArgumentTypeError(f"{p}: expected 64 hex digits or 32 raw bytes")
+    raise argparse.ArgumentTypeError("signing key: give 64 hex digits or a file holding them")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="lqd-sitl",
+        description="Rover emulator: an ArduPilot-Rover-compatible MAVLink vehicle with physics "
+                    "and a synthetic camera. Units: metres, seconds, degrees on the command line.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g = ap.add_argument_group("MAVLink transports")
+    g.add_argument("--host", default="127.0.0.1", help="address the TCP/UDP servers bind to")
+    g.add_argument("--tcp-port", type=_port, default=5760, help="TCP server port (0: free port)")
+    g.add_argument("--no-tcp", action="store_true", help="no TCP server")
+    g.add_argument("--udp-port", type=_port, default=None,
+                   help="UDP server port (0: free port); each peer address is a link")
+    g.add_argument("--serial-pty", action="store_true",
+                   help="also serve MAVLink on a pseudo-terminal (its path is printed and in "
+                        "the ready file)")
+    g.add_argument("--sysid", type=int, default=1, help="MAVLink system id of the vehicle")
+    g.add_argument("--signing-key", type=signing_key_from, default=None,
+                   help="MAVLink 2 signing key: 64 hex digits or a file; unsigned or wrongly "
+                        "signed messages are then rejected (RADIO_STATUS excepted)")
+    g = ap.add_argument_group("time")
+    g.add_argument("--speedup", type=float, default=1.0,
+                   help="simulation seconds per wall second")
+    g.add_argument("--lockstep", action="store_true",
+                   help="deterministic mode: time advances only by --lockstep-dt per setpoint "
+                        "from the controlling client")
+    g.add_argument("--lockstep-dt", type=float, default=0.05,
+                   help="s of simulation per setpoint in lockstep (multiple of 0.01)")
+    g.add_argument("--lockstep-sysid", type=int, default=None,
+                   help="system id of the controlling client (default: first setpoint sender)")
+    g.add_argument("--duration", type=float, default=None,
+                   help="stop after this many simulation seconds")
+    g = ap.add_argument_group("autopilot")
+    g.add_argument("--tuning", default="default", choices=("default", "tuned"),
+                   help="parameter profile: ArduPilot defaults, or gains tuned for docking speed")
+    g.add_argument("--param-file", default=None,
+                   help="ArduPilot-style parameter file (NAME VALUE lines), applied after "
+                        "--tuning")
+    g.add_argument("--param", type=_param_assignment, action="append", default=[],
+                   metavar="NAME=VALUE", help="set one parameter (repeatable), applied last")
+    g.add_argument("--prearm-delay", type=float, default=10.0,
+                   help="s after boot during which arming is refused with a PreArm message")
+    g.add_argument("--ekf-delay", type=float, default=5.0,
+                   help="s after boot until the position estimate (EKF origin) is ready; "
+                        "GUIDED is refused before")
+    g = ap.add_argument_group("scene and vehicle")
+    g.add_argument("--start-north", type=float, default=0.0, help="m")
+    g.add_argument("--start-east", type=float, default=0.0, help="m")
+    g.add_argument("--start-yaw-deg", type=float, default=0.0, help="deg clockwise from north")
+    g.add_argument("--pylon-north", type=float, default=5.0, help="m")
+    g.add_argument("--pylon-east", type=float, default=0.0, help="m")
+    g.add_argument("--home-lat", type=float, default=-35.363262, help="deg")
+    g.add_argument("--home-lon", type=float, default=149.165237, help="deg")
+    g.add_argument("--home-alt", type=float, default=584.0, help="m AMSL")
+    g.add_argument("--seed", type=int, default=0, help="seed of all noise")
+    g.add_argument("--no-noise", action="store_true", help="no process or sensor noise")
+    g.add_argument("--compass-bias-deg", type=float, default=0.0,
+                   help="compass reads this much clockwise of the true heading")
+    g.add_argument("--speed-sensor-scale", type=float, default=1.0,
+                   help="reported ground speed = scale * true")
+    g = ap.add_argument_group("camera (needs sitl.camera and sitl.http)")
+    g.add_argument("--no-camera", action="store_true", help="do not serve the camera")
+    g.add_argument("--camera-host", default="127.0.0.1")
+    g.add_argument("--camera-port", type=_port, default=8080, help="HTTP port (0: free port)")
+    g.add_argument("--camera-width", type=int, default=640, help="px")
+    g.add_argument("--camera-height", type=int, default=480, help="px")
+    g.add_argument("--camera-hfov-deg", type=float, default=60.0, help="horizontal field of view")
+    g.add_argument("--camera-height-m", type=float, default=0.20, help="camera height above ground")
+    g.add_argument("--pylon-height-m", type=float, default=0.46)
+    g.add_argument("--pylon-diameter-m", type=float, default=0.28, help="base diameter")
+    g.add_argument("--pylon-color", default="orange", help="pylon colour name or R,G,B")
+    g = ap.add_argument_group("output")
+    g.add_argument("--record", default=None, metavar="PATH",
+                   help="write the run record (JSON) here at exit")
+    g.add_argument("--ready-file", default=None, metavar="PATH",
+                   help="write a JSON file with the bound ports and pty path once serving")
+    g.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return ap
+
+
+def _config_kwargs(cls: Any, wanted: dict[str, Any]) -> dict[str, Any]:
+    """Keep the options the camera's config dataclass knows (its field names are its own)."""
+    if not dataclasses.is_dataclass(cls):
+        return {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in wanted.items() if k in names}
+
+
+def make_renderer(args: argparse.Namespace) -> Any | None:
+    """The camera renderer, or None (with a warning) when sitl.camera is not available."""
+    if args.no_camera:
+        return None
+    try:
+        camera = importlib.import_module("sitl.camera")
+        importlib.import_module("sitl.http")  # fail early if the server half is missing
+    except ImportError as exc:
+        log.warning("camera disabled: %s", exc)
+        return None
+    hfov = math.radians(args.camera_hfov_deg)
+    cam = camera.CameraConfig(**_config_kwargs(camera.CameraConfig, {
+        "width": args.camera_width, "height": args.camera_height,
+        "width_px": args.camera_width, "height_px": args.camera_height,
+        "hfov_rad": hfov, "hfov_deg": args.camera_hfov_deg,
+        "height_m": args.camera_height_m, "h_cam_m": args.camera_height_m}))
+    pylon = camera.PylonConfig(**_config_kwargs(camera.PylonConfig, {
+        "height_m": args.pylon_height_m, "base_diameter_m": args.pylon_diameter_m,
+        "diameter_m": args.pylon_diameter_m, "color": args.pylon_color,
+        "colour": args.pylon_color}))
+    scene = camera.SceneConfig()
+    return camera.Renderer(camera=cam, pylon=pylon, scene=scene, seed=args.seed)
+
+
+def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
+    overrides: dict[str, float] = dict(profile_overrides(args.tuning))
+    if args.param_file:
+        overrides.update(load_param_file(args.param_file))
+    overrides.update(dict(args.param))
+    params = ParamStore(overrides)
+    vehicle = VehicleConfig(compass_bias_rad=math.radians(args.compass_bias_deg),
+                            speed_sensor_scale=args.speed_sensor_scale)
+    if args.no_noise:
+        vehicle = noiseless(vehicle)
+    cfg = EmulatorConfig(
+        host=args.host,
+        tcp_port=None if args.no_tcp else args.tcp_port,
+        udp_port=args.udp_port,
+        serial_pty=args.serial_pty,
+        sysid=args.sysid,
+        speedup=args.speedup,
+        lockstep=args.lockstep,
+        lockstep_dt_s=args.lockstep_dt,
+        lockstep_sysid=args.lockstep_sysid,
+        seed=args.seed,
+        signing_key=args.signing_key,
+        boot=BootConfig(prearm_delay_s=args.prearm_delay, ekf_delay_s=args.ekf_delay),
+        vehicle=vehicle,
+        scene=Scene(start_north_m=args.start_north, start_east_m=args.start_east,
+                    start_yaw_ned_rad=math.radians(args.start_yaw_deg),
+                    pylon_north_m=args.pylon_north, pylon_east_m=args.pylon_east,
+                    home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
+                    home_alt_m=args.home_alt),
+        duration_s=args.duration,
+        record_path=args.record,
+        ready_file=args.ready_file,
+    )
+    params.set("SYSID_THISMAV", args.sysid)
+    return cfg, params
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="lqd-sitl %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    try:
+        cfg, params = build(args)
+    except (ParamError, PhysicsConfigError, EmulatorConfigError, ValueError) as exc:
+        parser.error(str(exc))
+    try:
+        renderer = make_renderer(args)
+        emu = Emulator(cfg, params, renderer)
+    except TransportError as exc:
+        log.error("%s", exc)
+        return 2
+    except (TypeError, ValueError) as exc:
+        log.error("camera configuration rejected: %s", exc)
+        return 2
+
+    def _stop(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        emu.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        if renderer is not None:
+            emu.start_camera(args.camera_host, args.camera_port)
+    except OSError as exc:
+        emu.close()
+        log.error("cannot serve the camera on %s:%s: %s", args.camera_host, args.camera_port,
+                  exc)
+        return 2
+    info = emu.ready_info()
+    log.info("serving: %s", info)
+    if info["serial_pty"]:
+        print(f"serial pty: {info['serial_pty']}", flush=True)
+    emu.write_ready_file()
+    emu.run()
+    log.info("stopped at t=%.2f s", emu.t_s)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
