@@ -778,7 +778,7 @@ class Emulator:
             if not _finite(p[0]) or int(p[0]) not in STREAMABLE:
                 return RESULT_FAILED
             iv = link.intervals_s.get(int(p[0]))
-            link.mav.message_interval_send(int(p[0]), int(iv * 1e6) if iv else -1)
+            link.mav.message_interval_send(int(p[0]), round(iv * 1e6) if iv else -1)
             return RESULT_ACCEPTED
         if command == M.MAV_CMD_REQUEST_MESSAGE:
             if not _finite(p[0]) or int(p[0]) not in REQUESTABLE:

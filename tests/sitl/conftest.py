@@ -130,13 +130,26 @@ class Client:
         return None
 
     def wait_msg(self, mtype: str, timeout_s: float = 5.0,
-                 cond: Callable[[Any], bool] | None = None) -> Any:
+                 cond: Callable[[Any], bool] | None = None, include_seen: bool = False) -> Any:
+        """Next ``mtype`` message (matching ``cond``); with ``include_seen`` also look at the
+        messages already received (a reply can come before the ACK we waited for)."""
+        if include_seen:
+            for m in self.msgs:
+                if m.get_type() == mtype and (cond is None or cond(m)):
+                    return m
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             msg = self.recv(0.05)
             if msg is not None and msg.get_type() == mtype and (cond is None or cond(msg)):
                 return msg
         raise WaitTimeout(f"no {mtype} within {timeout_s} s")
+
+    def wait_text(self, pred: Callable[[str], bool], timeout_s: float = 5.0) -> Any:
+        """A STATUSTEXT matching ``pred``, including ones already received."""
+        for m in self.msgs:
+            if m.get_type() == "STATUSTEXT" and pred(m.text):
+                return m
+        return self.wait_msg("STATUSTEXT", timeout_s, lambda m: pred(m.text))
 
     def wait_heartbeat(self, timeout_s: float = 5.0) -> Any:
         return self.wait_msg("HEARTBEAT", timeout_s, lambda m: m.get_srcSystem() == 1)
