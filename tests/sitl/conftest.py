@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -1,4 +1,4 @@
-"""Bad input: >= 10 000 random, truncated, corrupted and hostile frames; the vehicle keeps serving."""
+"""Bad input: >= 10 000 random, truncated, corrupted, hostile frames; the vehicle keeps serving."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 ML = mavutil.mavlink
 pytestmark = pytest.mark.sitl

@@ -16,8 +16,10 @@ import pytest
 import serial
 
 os.environ["MAVLINK20"] = "1"
-from conftest import WaitTimeout, wait_for  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+import itertools
+
+from conftest import WaitTimeout, wait_for
+from pymavlink import mavutil
 
 ML = mavutil.mavlink
 GUIDED, HOLD, MANUAL = 15, 4, 0
@@ -115,7 +117,7 @@ def set_param(c, name: str, value: float) -> float:
 
 def test_turn_rate_and_thrust_give_wp_speed_and_clockwise_yaw(sitl_factory,
                                                               client_factory) -> None:
-    s, c = ready_vehicle(sitl_factory, client_factory, "--tuning", "tuned", "--speedup", "2",
+    _s, c = ready_vehicle(sitl_factory, client_factory, "--tuning", "tuned", "--speedup", "2",
                          "--no-noise")
     # WP_SPEED and CRUISE_SPEED set apart: speed = thrust x WP_SPEED
     assert set_param(c, "WP_SPEED", 1.0) == pytest.approx(1.0)
@@ -136,7 +138,7 @@ def test_turn_rate_and_thrust_give_wp_speed_and_clockwise_yaw(sitl_factory,
 
 
 def test_stops_three_seconds_after_last_setpoint(sitl_factory, client_factory) -> None:
-    s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "3", "--no-noise")
+    _s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "3", "--no-noise")
     assert c.arm() == ML.MAV_RESULT_ACCEPTED
     assert c.set_mode(GUIDED) == ML.MAV_RESULT_ACCEPTED
     att, _ = drive(c, 0.0, 0.2, 2.0)
@@ -184,7 +186,7 @@ def test_gcs_failsafe_switches_to_hold(sitl_factory, client_factory) -> None:
 
 
 def test_message_intervals_within_ten_percent(sitl_factory, client_factory) -> None:
-    s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "4")
+    _s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "4")
     req = {ML.MAVLINK_MSG_ID_ATTITUDE: 50_000, ML.MAVLINK_MSG_ID_VFR_HUD: 200_000,
            ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 100_000}
     for msgid, us in req.items():
@@ -201,7 +203,7 @@ def test_message_intervals_within_ten_percent(sitl_factory, client_factory) -> N
             span_s = (att[-1] - att[0]) / 1000
             assert n / span_s == pytest.approx(5.0, rel=0.1)
             continue
-        d = [b - a for a, b in zip(times[2:], times[3:], strict=False)]
+        d = [b - a for a, b in itertools.pairwise(times)]
         assert statistics.median(d) == pytest.approx(req[msgid] / 1000, rel=0.1)
         assert max(d) <= req[msgid] / 1000 * 1.1 + 10
     # REQUEST_MESSAGE sends it once; GET_MESSAGE_INTERVAL reports the rate
@@ -213,7 +215,7 @@ def test_message_intervals_within_ten_percent(sitl_factory, client_factory) -> N
 
 
 def test_param_read_set_round_trip(sitl_factory, client_factory) -> None:
-    s, c = ready_vehicle(sitl_factory, client_factory)
+    _s, c = ready_vehicle(sitl_factory, client_factory)
     for name, default in (("WP_SPEED", 2.0), ("CRUISE_SPEED", 2.0), ("FS_GCS_TIMEOUT", 5.0),
                           ("FS_TIMEOUT", 1.5), ("ATC_STR_RAT_FF", 0.2)):
         c.m.mav.param_request_read_send(1, 1, name.encode(), -1)
@@ -230,9 +232,11 @@ def test_param_read_set_round_trip(sitl_factory, client_factory) -> None:
     c.m.mav.param_request_list_send(1, 1)
     first = c.wait_msg("PARAM_VALUE", 3.0)
     seen = {first.param_id}
-    wait_for(lambda: (seen.add(m.param_id) if (m := c.recv(0.05)) is not None
-                      and m.get_type() == "PARAM_VALUE" else None) or len(seen) >= first.param_count,
-             5.0, "the full parameter list")
+    deadline = time.monotonic() + 5.0
+    while len(seen) < first.param_count and time.monotonic() < deadline:
+        m = c.recv(0.05)
+        if m is not None and m.get_type() == "PARAM_VALUE":
+            seen.add(m.param_id)
     assert len(seen) == first.param_count
 
 
@@ -292,7 +296,7 @@ def test_udp_and_several_tcp_clients_at_once(sitl_factory, client_factory) -> No
 
 
 def test_position_target_masks_as_rover(sitl_factory, client_factory) -> None:
-    s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "2", "--tuning", "tuned")
+    _s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "2", "--tuning", "tuned")
     assert c.arm() == 0 and c.set_mode(GUIDED) == 0
     t_end = time.monotonic() + 2.0
     while time.monotonic() < t_end:  # 1511, BODY_NED: vx + yaw rate
@@ -312,7 +316,7 @@ def test_position_target_masks_as_rover(sitl_factory, client_factory) -> None:
 
 
 def test_timesync_answered(sitl_factory, client_factory) -> None:
-    s, c = ready_vehicle(sitl_factory, client_factory)
+    _s, c = ready_vehicle(sitl_factory, client_factory)
     c.m.mav.timesync_send(0, 123456789)
     ts = c.wait_msg("TIMESYNC", 2.0, lambda m: m.ts1 == 123456789)
     assert ts.tc1 > 0
