@@ -10,7 +10,8 @@ return a frozen :class:`ControlOutput`::
 LQD, per tick (eqs. 31-33):
 
 1. Linearisation point x_lin = x_hat with rho >= ``min_linearisation_range_m`` and V >= V_s (NOTES
-   item 2: no CARE solution at V = 0), steering delta = 0 (the SDC's straight-ahead input).
+   item 2: no CARE solution at V = 0), angles relative to psi_f with beta - psi wrapped, steering
+   delta = 0 (the SDC's straight-ahead input).
 2. A (14, 14), B (14, 2) from :meth:`AugmentedSystem.linear_model` (x rows SDC, lambda rows exact
    Jacobians of g), shifted ``A - care_shift * I`` (NOTES item 3: the near-uncontrollable s11 mode on
    the centreline makes P_c ill-conditioned; the shift bounds it; the closed loop is then guaranteed
@@ -170,7 +171,12 @@ class _GainController:
         self._failures = 0
 
     def _x_lin(self, x: np.ndarray) -> np.ndarray:
-        return np.array([max(x[0], self._rho_lin), x[1], x[2], max(x[3], self._v_lin)])
+        """Linearisation point: rho >= rho_lin, V >= V_s, angles relative to psi_f with the
+        bearing error beta - psi wrapped to [-pi, pi) (the model depends on angles only through it)."""
+        two_pi = 2.0 * math.pi
+        d_beta = (x[1] - self._psi_f + math.pi) % two_pi - math.pi
+        e = (x[1] - x[2] + math.pi) % two_pi - math.pi
+        return np.array([max(x[0], self._rho_lin), d_beta, d_beta - e, max(x[3], self._v_lin)])
 
     def _deviation(self, x: np.ndarray) -> np.ndarray:
         """x_hat - x_des, x_des = [0, psi_f, psi_f, 0], angles wrapped to [-pi, pi)."""
@@ -299,6 +305,8 @@ class LqdController(_GainController):
             return a, b, self._q_a
 
         result, status = self._gain_for(not frozen, build)
+        lam_ss: np.ndarray | None
+        lam_src: LamSsSource
         if frozen:
             lam_ss, lam_src = self._lam_ss, "none"
         else:

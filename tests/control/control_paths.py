@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from lqd_hil.config import Config
-from lqd_hil.model import H, DockingModel
+from lqd_hil.model import DockingModel, H
 
 
 def swerve_steering(t_s: float) -> np.ndarray:

@@ -5,21 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from control_paths import swerve_steering
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from lqd_hil.config import Config
 from lqd_hil.control.augmented import (
-    N_LAM,
     AugmentedSystem,
     augmented_weight,
     phi_lower,
     uncertainty_weight,
 )
 from lqd_hil.estimation.estimate import lam_from_sqrt, sqrt_from_lam
-
-from control_paths import swerve_steering
 
 CFG = Config()
 AUG = AugmentedSystem.from_config(CFG)

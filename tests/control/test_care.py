@@ -89,7 +89,7 @@ def test_newton_is_used_and_matches_scipy_along_the_docking_trajectory():
         a, b = aug.linear_model(x, s, np.zeros(2), True, 0.5, 0.3)
         a -= CFG.controller.care_shift * np.eye(14)
         res = solve_care(a, b, q_a, r_c, k_prev)
-        p_ref, k_ref = _scipy_gain(a, b, q_a, r_c)
+        _, k_ref = _scipy_gain(a, b, q_a, r_c)
         assert np.abs(res.K - k_ref).max() <= 1e-6 * np.abs(k_ref).max()
         assert res.residual <= 1e-8
         assert np.linalg.eigvals(a - b @ res.K).real.max() < 0.0
