@@ -20,6 +20,7 @@ import json
 import math
 import platform
 import time
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -32,8 +33,8 @@ from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.model import DockingModel, H, wrap_angle
 
 
-def swerving_estimates(cfg: Config, n_steps: int, seed: int) -> list[Estimate]:
-    """Estimates of one closed-loop LQD docking run (noisy truth, covariance-form EKF)."""
+def swerving_estimates(cfg: Config, n_steps: int, seed: int, kind: str = "lqd") -> list[Estimate]:
+    """Estimates of one closed-loop docking run of the ``kind`` controller (noisy truth, covariance EKF)."""
     rng = np.random.default_rng(seed)
     model = DockingModel.from_config(cfg)
     dt = cfg.controller.dt_s
@@ -43,7 +44,7 @@ def swerving_estimates(cfg: Config, n_steps: int, seed: int) -> list[Estimate]:
     truth = np.array([5.5, 0.0, 0.0, 0.0])
     x = np.array([cfg.estimator.initial_range_m, 0.0, 0.0, 0.0])
     p = cfg.estimator.P0.copy()
-    ctrl = make_controller(cfg.replace(controller={"kind": "lqd"}))
+    ctrl = make_controller(cfg.replace(controller={"kind": kind}))
     out: list[Estimate] = []
     u = np.zeros(2)
     for k in range(n_steps):
@@ -117,7 +118,7 @@ def main() -> None:
     cfg = Config()
     with threadpool_limits(limits=1):
         estimates = swerving_estimates(cfg, args.steps, args.seed)
-        rows = {}
+        rows: dict[str, dict[str, Any]] = {}
         for kind in ("lqd", "ce"):
             t_us, status = _time_steps(cfg.replace(controller={"kind": kind}), estimates, args.repeat)
             rows[kind] = {

@@ -16,7 +16,7 @@ with ONE real Schur decomposition ``A_k = U T U^T`` (LAPACK dgees; T's diagonal 
 closed-loop eigenvalues, so the stability check is free) and LAPACK dtrsyl on
 ``T^T X + X T = -U^T W U``, ``P = U X U^T``. The CARE residual of the new iterate is, exactly,
 ``Res(P_{k+1}) = -(K_{k+1} - K_k)^T R (K_{k+1} - K_k)``, so the convergence test on the relative
-residual costs a 2x2 product. Without a warm start, with a warm start that does not stabilise A, or
+residual costs two dot products. Without a warm start, with a warm start that does not stabilise A, or
 without convergence in ``max_iter`` iterations, :func:`scipy.linalg.solve_continuous_are` is used.
 
 Every returned solution is checked: relative residual (computed explicitly, not by the identity)
@@ -118,7 +118,7 @@ def solve_care(
     r: np.ndarray,
     k0: np.ndarray | None = None,
     *,
-    tol: float = 1e-10,
+    tol: float = 1e-9,
     max_iter: int = 12,
     check_tol: float = 1e-8,
 ) -> CareResult:
@@ -160,10 +160,11 @@ def _newton_kleinman(
     """Newton-Kleinman from gain k (R = L L^T, ``r_chol_t`` = L^T, ``r_inv_bt`` = R^-1 B^T).
 
     Returns (P, K, K^T R K, iterations, max Re eig(A - B K_last)) or None: not stabilising,
-    not finite or not converged. Tracks M = L^T K so that K^T R K = M^T M and the identity
-    residual ||dK^T R dK||_F = ||dM dM^T||_F (2x2).
+    not finite or not converged. Tracks M = L^T K so that K^T R K = M^T M; the identity residual
+    ||dK^T R dK||_F is bounded above by ||dM||_F^2 (converged when that bound passes).
     """
     q_norm = _fro(q)
+    inv_sqrt_m = 1.0 / math.sqrt(k.shape[0])
     m_k = r_chol_t @ k
     for it in range(1, max_iter + 1):
         t, _sdim, wr, _wi, u, _work, info = lapack.dgees(
@@ -179,11 +180,13 @@ def _newton_kleinman(
         m_new = r_chol_t @ k
         m_dk = m_new - m_k
         m_k = m_new
-        res_id = _fro(m_dk @ m_dk.T)
-        quad_norm = _fro(m_k @ m_k.T)
-        if not math.isfinite(res_id + quad_norm):
+        # Conservative bounds, no products: ||dK^T R dK||_F <= tr = ||dM||_F^2, and for the
+        # PSD rank-m K^T R K, ||.||_F >= tr / sqrt(m) = ||M||_F^2 / sqrt(m).
+        res_bound = float(np.vdot(m_dk, m_dk))
+        quad_bound = float(np.vdot(m_k, m_k)) * inv_sqrt_m
+        if not math.isfinite(res_bound + quad_bound):
             return None
-        if res_id <= tol * (q_norm + quad_norm):
+        if res_bound <= tol * (q_norm + quad_bound):
             p = 0.5 * (p + p.T)
             return p, k, m_k.T @ m_k, it, max_eig
     return None

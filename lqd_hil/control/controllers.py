@@ -130,14 +130,18 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_UPPER = np.triu_indices(N_X, 1)
+_DIAG = np.diag_indices(N_X)
+
+
 def _validated(estimate: Estimate) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(estimate.x, dtype=float)
     s = np.asarray(estimate.S, dtype=float)
     if x.shape != (N_X,) or s.shape != (N_X, N_X):
         raise ControlInputError(f"estimate needs x (4,) and S (4, 4), got {x.shape} and {s.shape}")
-    if not (np.isfinite(x).all() and np.isfinite(s).all()):
+    if not math.isfinite(float(x.sum()) + float(s.sum())):  # a nan or inf anywhere propagates
         raise ControlInputError(f"estimate is not finite: x = {x}, S diagonal = {s.diagonal()}")
-    if not (s.diagonal() > 0.0).all() or s[0, 1:].any() or s[1, 2:].any() or s[2, 3]:
+    if s[_UPPER].any() or not (s[_DIAG] > 0.0).all():
         raise ControlInputError("estimate.S must be lower-triangular with a positive diagonal")
     return x, s
 
