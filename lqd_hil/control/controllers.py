@@ -10,7 +10,8 @@ return a frozen :class:`ControlOutput`::
 LQD, per tick (eqs. 31-33):
 
 1. Linearisation point x_lin = x_hat with rho >= ``min_linearisation_range_m`` and V >= V_s (NOTES
-   item 2: no CARE solution at V = 0), steering delta = 0 (the SDC's straight-ahead input).
+   item 2: no CARE solution at V = 0), angles relative to psi_f with beta - psi wrapped, steering
+   delta = 0 (the SDC's straight-ahead input).
 2. A (14, 14), B (14, 2) from :meth:`AugmentedSystem.linear_model` (x rows SDC, lambda rows exact
    Jacobians of g), shifted ``A - care_shift * I`` (NOTES item 3: the near-uncontrollable s11 mode on
    the centreline makes P_c ill-conditioned; the shift bounds it; the closed loop is then guaranteed
@@ -129,14 +130,18 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_UPPER = np.triu_indices(N_X, 1)
+_DIAG = np.diag_indices(N_X)
+
+
 def _validated(estimate: Estimate) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(estimate.x, dtype=float)
     s = np.asarray(estimate.S, dtype=float)
     if x.shape != (N_X,) or s.shape != (N_X, N_X):
         raise ControlInputError(f"estimate needs x (4,) and S (4, 4), got {x.shape} and {s.shape}")
-    if not (np.isfinite(x).all() and np.isfinite(s).all()):
+    if not math.isfinite(float(x.sum()) + float(s.sum())):  # a nan or inf anywhere propagates
         raise ControlInputError(f"estimate is not finite: x = {x}, S diagonal = {s.diagonal()}")
-    if not (s.diagonal() > 0.0).all() or s[0, 1:].any() or s[1, 2:].any() or s[2, 3]:
+    if s[_UPPER].any() or not (s[_DIAG] > 0.0).all():
         raise ControlInputError("estimate.S must be lower-triangular with a positive diagonal")
     return x, s
 
@@ -170,7 +175,12 @@ class _GainController:
         self._failures = 0
 
     def _x_lin(self, x: np.ndarray) -> np.ndarray:
-        return np.array([max(x[0], self._rho_lin), x[1], x[2], max(x[3], self._v_lin)])
+        """Linearisation point: rho >= rho_lin, V >= V_s, angles relative to psi_f with the
+        bearing error beta - psi wrapped to [-pi, pi) (the model depends on angles only through it)."""
+        two_pi = 2.0 * math.pi
+        d_beta = (x[1] - self._psi_f + math.pi) % two_pi - math.pi
+        e = (x[1] - x[2] + math.pi) % two_pi - math.pi
+        return np.array([max(x[0], self._rho_lin), d_beta, d_beta - e, max(x[3], self._v_lin)])
 
     def _deviation(self, x: np.ndarray) -> np.ndarray:
         """x_hat - x_des, x_des = [0, psi_f, psi_f, 0], angles wrapped to [-pi, pi)."""
@@ -299,6 +309,8 @@ class LqdController(_GainController):
             return a, b, self._q_a
 
         result, status = self._gain_for(not frozen, build)
+        lam_ss: np.ndarray | None
+        lam_src: LamSsSource
         if frozen:
             lam_ss, lam_src = self._lam_ss, "none"
         else:
