@@ -521,7 +521,8 @@ class TickRecord(_Record):
         OptionalSpec(TELEMETRY_SPEC), "autopilot telemetry (None: none received yet)"
     )
     x_hat: tuple[float, float, float, float] = _spec(
-        TupleSpec(_F(), [4]), "state estimate after the update: [rho_m, beta_rad, psi_rad, speed_m_s]"
+        TupleSpec(_F(), [4]),
+        "state estimate after the update: [rho_m, beta_rad, psi_rad, speed_m_s]",
     )
     lam: tuple[float, ...] = _spec(
         TupleSpec(_F(), [10]),

@@ -32,8 +32,8 @@ from .channels import (
     DIRECTIONS,
     IMAGE_FRAME_ID,
     LIBRARY_PREFIX,
-    META_NAME,
     MCAP_PROFILE,
+    META_NAME,
     RESULT_NAME,
     TOPIC_CONFIG,
     TOPIC_EVENTS,
@@ -47,7 +47,11 @@ from .channels import (
 from .errors import FlightLogError, FlightLogWriteError
 from .record import SCHEMA_VERSION, Event, RecordError, TickRecord, json_plain
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,10 +187,10 @@ class FlightLogWriter:
         self._writer_cpu_s = 0.0
         self._last_t_ns = seconds_to_ns(t0)
 
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._file: IO[bytes] = open(self.path, "wb")
         self._tlog_path = tlog_path_for(self.path) if self.options.tlog else None
         self._tlog: IO[bytes] | None = (
-            open(self._tlog_path, "wb") if self._tlog_path else None  # noqa: SIM115
+            open(self._tlog_path, "wb") if self._tlog_path else None
         )
         versions = software_versions()
         self._mcap = Writer(
@@ -285,7 +289,9 @@ class FlightLogWriter:
                                  f"{image.shape}")
             data = image.copy()
         else:
-            raise TypeError(f"frame must be JPEG bytes or a numpy array, got {type(image).__name__}")
+            raise TypeError(
+                f"frame must be JPEG bytes or a numpy array, got {type(image).__name__}"
+            )
         return self._offer(_FRAME, (float(t_s), frame_id, data))
 
     def write_mavlink(
@@ -387,7 +393,7 @@ class FlightLogWriter:
                     if fsync:
                         last_fsync = now
             self._report_drops(reported_drops)
-        except BaseException as exc:  # noqa: BLE001 - reported through .error and close()
+        except BaseException as exc:
             self._error = exc
         finally:
             self._writer_cpu_s = time.thread_time() - cpu0

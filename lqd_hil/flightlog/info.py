@@ -1,0 +1,112 @@
+"""``lqd-hil log info LOG [--json]``: what a flight log holds, at a glance."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+from .errors import FlightLogError
+from .reader import FlightLog
+
+_VERSION_KEYS = ("lqd_hil", "python", "numpy", "scipy", "mcap", "schema_version")
+
+
+def log_summary(log: FlightLog) -> dict[str, Any]:
+    """The facts ``log info`` prints, as a JSON-compatible dict."""
+    ticks = log.ticks
+    kinds = Counter(e.kind for e in log.events)
+    phases: list[str] = []
+    for t in ticks:
+        if not phases or phases[-1] != t.phase:
+            phases.append(t.phase)
+    return {
+        "path": log.path,
+        "finalised": log.finalised,
+        "result": (None if log.result is None
+                   else {"code": log.result.code, "reason": log.result.reason}),
+        "duration_s": log.duration_s,
+        "ticks": len(ticks),
+        "late_ticks": sum(1 for t in ticks if t.late),
+        "max_compute_ms": max((t.compute_ms for t in ticks), default=None),
+        "phases": phases,
+        "events": dict(kinds),
+        "failsafes": [
+            {"t_s": e.t_s, "phase": e.phase, "reason": e.reason}
+            for e in log.events if e.kind == "failsafe"
+        ],
+        "errors": [
+            {"t_s": e.t_s, "phase": e.phase, "reason": e.reason}
+            for e in log.events if e.kind == "error"
+        ],
+        "frames": log.frame_count,
+        "mavlink_packets": len(log.mavlink),
+        "versions": {k: log.meta[k] for k in _VERSION_KEYS if k in log.meta},
+        "meta": {k: v for k, v in log.meta.items() if k not in _VERSION_KEYS},
+        "channels": [
+            {"topic": c.topic, "schema": c.schema_name, "encoding": c.message_encoding,
+             "messages": c.message_count}
+            for c in log.channels
+        ],
+        "damage": [{"offset": d.offset, "length": d.length, "kind": d.kind, "message": d.message}
+                   for d in log.damage],
+    }
+
+
+def _format(s: dict[str, Any]) -> str:
+    res = s["result"]
+    if res is None:
+        result = "none (the run did not close its log)"
+    else:
+        result = res["code"] + (": " + res["reason"] if res["reason"] else "")
+    lines = [
+        f"log       {s['path']}" + ("" if s["finalised"] else "   (not finalised)"),
+        f"result    {result}",
+        f"duration  {s['duration_s']:.2f} s",
+        f"ticks     {s['ticks']}, late {s['late_ticks']}"
+        + (f", max compute {s['max_compute_ms']:.2f} ms" if s["max_compute_ms"] is not None
+           else ""),
+        f"phases    {' -> '.join(s['phases']) or '-'}",
+        f"events    {', '.join(f'{k} {v}' for k, v in sorted(s['events'].items())) or 'none'}",
+    ]
+    for f in s["failsafes"]:
+        lines.append(f"failsafe  t={f['t_s']:.2f} s  phase {f['phase']}: {f['reason']}")
+    for e in s["errors"]:
+        lines.append(f"error     t={e['t_s']:.2f} s  phase {e['phase']}: {e['reason']}")
+    lines.append(f"frames    {s['frames']}   mavlink packets {s['mavlink_packets']}")
+    lines.append("versions  " + ", ".join(f"{k} {v}" for k, v in s["versions"].items()))
+    if s["meta"]:
+        lines.append("meta      " + ", ".join(f"{k}={v}" for k, v in s["meta"].items()))
+    lines.append("channels")
+    for c in s["channels"]:
+        lines.append(f"  {c['topic']:<15} {c['schema']:<26} {c['messages']:>7} messages")
+    for d in s["damage"]:
+        lines.append(f"DAMAGE    {d['message']}")
+    return "\n".join(lines)
+
+
+def info_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``lqd-hil log info``; returns the exit code (0 ok, 2 unreadable log)."""
+    parser = argparse.ArgumentParser(prog="lqd-hil log info",
+                                     description="Summarise an lqd-hil flight log (MCAP).")
+    parser.add_argument("log", help="flight log file (.mcap)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    args = parser.parse_args(argv)
+    try:
+        log = FlightLog.open(args.log, warn=False)
+    except FlightLogError as exc:
+        print(f"lqd-hil log info: {exc}", file=sys.stderr)
+        return 2
+    summary = log_summary(log)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(_format(summary))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(info_main())
