@@ -144,7 +144,7 @@ class BoolSpec(Spec):
     def coerce(self, value: Any, path: str) -> bool:
         if isinstance(value, bool):
             return value
-        if type(value).__name__ == "bool_":  # numpy.bool_
+        if type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"):
             return bool(value)
         raise RecordError(f"{path}: expected a bool, got {type(value).__name__} {value!r}")
 
