@@ -332,14 +332,15 @@ class FlightLogWriter:
             if not isinstance(image, bytes):
                 image = _encode_jpeg(image, self.options.jpeg_quality)
             t_ns = seconds_to_ns(t_s)
-            msg = {
-                "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
-                "frame_id": IMAGE_FRAME_ID,
-                "data": base64.b64encode(image).decode("ascii"),
-                "format": "jpeg",
-            }
-            self._mcap.add_message(self._channel[TOPIC_IMAGE], t_ns,
-                                   json.dumps(msg, separators=(",", ":")).encode(), t_ns,
+            # foxglove.CompressedImage as JSON, assembled directly: base64 needs no escaping, and
+            # json.dumps would copy and scan the ~150 kB string once more
+            head = json.dumps(
+                {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
+                 "frame_id": IMAGE_FRAME_ID, "format": "jpeg"},
+                separators=(",", ":"),
+            ).encode()
+            data = b"".join((head[:-1], b',"data":"', base64.b64encode(image), b'"}'))
+            self._mcap.add_message(self._channel[TOPIC_IMAGE], t_ns, data, t_ns,
                                    frame_id & 0xFFFFFFFF)
         elif kind == _MAVLINK:
             t_s, wall, direction, raw = item
@@ -421,6 +422,7 @@ class FlightLogWriter:
         try:
             if error is None:
                 c = self._counters
+                self._mcap.flush()  # last chunk first: the result record follows all data
                 self._mcap.add_metadata(
                     RESULT_NAME,
                     {"code": result_code, "reason": str(reason),
