@@ -42,7 +42,7 @@ def _packets() -> list[tuple[str, bytes]]:
 
 
 def run(name: str, seconds: float, frame: object | None, compression: str,
-        out_dir: str) -> dict[str, float | str]:
+        out_dir: str) -> dict[str, float]:
     rng = np.random.default_rng(1)
     n = round(seconds / TICK_S)
     template = [synthetic_tick(i, 0.0, rng) for i in range(64)]
@@ -79,7 +79,6 @@ def run(name: str, seconds: float, frame: object | None, compression: str,
     enq = statistics.median(enqueue_us)
     build = statistics.median(build_us)
     return {
-        "scenario": name,
         "ticks": n,
         "build_med_us": build,
         "enqueue_med_us": enq,
@@ -111,7 +110,7 @@ def main() -> None:
         for name, frame in (("no frames", None), ("jpeg frames", jpeg),
                             ("array frames", array)):
             r = run(name, args.seconds, frame, args.compression, tmp)
-            print(f"{r['scenario']:<14}{r['build_med_us']:>9.1f}{r['enqueue_med_us']:>11.1f}"
+            print(f"{name:<14}{r['build_med_us']:>9.1f}{r['enqueue_med_us']:>11.1f}"
                   f"{r['enqueue_p99_us']:>8.1f}{r['enqueue_max_us']:>8.0f}"
                   f"{r['writer_cpu_per_tick_us']:>14.1f}{r['total_pct_budget']:>10.2f}%"
                   f"{r['bytes_per_s'] / 1e3:>8.1f}{r['dropped']:>8}")

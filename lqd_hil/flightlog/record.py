@@ -445,7 +445,7 @@ DETECTION_SPEC = ObjectSpec(
     {
         "detected": BoolSpec("a pylon was found in the frame"),
         "bearing_rad": OptionalSpec(_F(), "bearing of the pylon from the optical axis, rad, "
-                                    "counter-clockwise positive (dock frame convention)"),
+                                    "positive left of the image centre (the camera's beta - psi)"),
         "u_px": OptionalSpec(_F(), "pylon centre column, px"),
         "v_px": OptionalSpec(_F(), "pylon centre row, px"),
         "height_px": OptionalSpec(_F(), "pylon height in the image, px"),
@@ -481,8 +481,8 @@ SOLVER_SPEC = ObjectSpec(
 TRUTH_SPEC = ObjectSpec(
     {
         "rho_m": _F("true range to the pylon, m"),
-        "beta_rad": _F("true bearing angle (dock frame), rad"),
-        "psi_rad": _F("true heading (dock frame), rad"),
+        "beta_rad": _F("true line-of-sight bearing (dock frame, counter-clockwise), rad"),
+        "psi_rad": _F("true heading (dock frame, counter-clockwise), rad"),
         "speed_m_s": _F("true speed, m/s"),
         "north_m": _F("true position north, m"),
         "east_m": _F("true position east, m"),

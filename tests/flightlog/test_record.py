@@ -7,6 +7,7 @@ import json
 import math
 import pickle
 import struct
+from typing import Any
 
 import jsonschema
 import numpy as np
@@ -38,7 +39,7 @@ def _float_leaves(rec: TickRecord) -> list[float]:
             for x in v:
                 walk(x)
         elif hasattr(v, "values"):
-            for x in v.values():  # type: ignore[attr-defined]
+            for x in v.values():
                 walk(x)
 
     for f in dataclasses.fields(TickRecord):
@@ -81,9 +82,11 @@ def test_any_floats_round_trip_bit_exact(seq: int, t: float, x: list[float], lam
         detection={"detected": True, "bearing_rad": scalars[0], "u_px": scalars[1],
                    "v_px": None, "height_px": scalars[2], "range_m": scalars[3],
                    "confidence": scalars[4]},
-        z=tuple(z), telemetry={"yaw_ned_rad": scalars[5], "yaw_rate_ned_rad_s": scalars[6],
+        z=tuple(z),  # type: ignore[arg-type]
+        telemetry={"yaw_ned_rad": scalars[5], "yaw_rate_ned_rad_s": scalars[6],
                                "speed_m_s": scalars[7], "age_s": scalars[8]},
-        x_hat=tuple(x), lam=tuple(lam), trace_p=scalars[9],
+        x_hat=tuple(x),  # type: ignore[arg-type]
+        lam=tuple(lam), trace_p=scalars[9],
         gain=None if gain is None else tuple(gain), u=(scalars[10], scalars[11]), sent=None,
         compute_ms=t, late=late, solver=None, truth=None,
     )
@@ -144,7 +147,7 @@ def test_schema_lists_every_field_with_version() -> None:
         ({"z": (0.1, "x", None)}, r"TickRecord.z\[1\]: expected a float, got str"),
     ],
 )
-def test_invalid_fields_raise_with_path(change: dict[str, object], match: str) -> None:
+def test_invalid_fields_raise_with_path(change: dict[str, Any], match: str) -> None:
     rec = synthetic_tick(0, 0.0, np.random.default_rng(3))
     with pytest.raises(RecordError, match=match):
         dataclasses.replace(rec, **change)
@@ -164,9 +167,11 @@ def test_from_dict_rejects_missing_unknown_and_bad_strings() -> None:
 
 def test_numpy_inputs_are_normalised_to_python_floats() -> None:
     base = synthetic_tick(0, 0.0, np.random.default_rng(5))
-    rec = dataclasses.replace(base, x_hat=np.array([1.0, 2.0, 3.0, 4.0]),
-                              lam=np.arange(10, dtype=np.float32), seq=np.int64(4),
-                              late=np.bool_(True))
+    numpy_values: dict[str, Any] = {
+        "x_hat": np.array([1.0, 2.0, 3.0, 4.0]), "lam": np.arange(10, dtype=np.float32),
+        "seq": np.int64(4), "late": np.bool_(True),
+    }
+    rec = dataclasses.replace(base, **numpy_values)
     assert rec.x_hat == (1.0, 2.0, 3.0, 4.0)
     assert all(type(v) is float for v in rec.x_hat + rec.lam)
     assert type(rec.seq) is int and rec.late is True

@@ -15,6 +15,7 @@ import cv2
 import jsonschema
 import numpy as np
 import pytest
+from flightlog_helpers import CONFIG, WrittenLog, write_run
 from mcap.reader import NonSeekingReader, make_reader
 from pymavlink import mavutil
 
@@ -28,8 +29,6 @@ from lqd_hil.flightlog import (
 from lqd_hil.flightlog.channels import FOXGLOVE_COMPRESSED_IMAGE_SCHEMA
 from lqd_hil.flightlog.synthetic import synthetic_tick
 
-from flightlog_helpers import CONFIG, WrittenLog, write_run
-
 TOPICS = ["/lqd/config", "/lqd/tick", "/lqd/events", "/camera/image", "/mavlink/raw"]
 
 
@@ -41,6 +40,7 @@ def test_reader_returns_exactly_what_was_written(written_log: WrittenLog) -> Non
     assert all(a.identical(b) for a, b in zip(log.events, written_log.events, strict=True))
     assert [(p.t_s, p.t_wall_s, p.direction, p.data) for p in log.mavlink] == written_log.packets
     assert log.config == json.loads(json.dumps(CONFIG))  # tuples would become lists
+    assert log.config is not None
     assert str(log.config["q_diag"][3]) == "-0.0" and log.config["q_diag"][2] == 5e-324
     assert log.result is not None and log.result.code == "docked"
     assert log.result.reason == "inside the stopping zone"
@@ -109,7 +109,8 @@ def test_image_channel_uses_foxglove_compressed_image(written_log: WrittenLog) -
     assert obj["timestamp"] == {"sec": 0, "nsec": 200_000_000}  # frame 4 at t = 0.2 s
     assert first.sequence == 4
     img = cv2.imdecode(np.frombuffer(base64.b64decode(obj["data"]), np.uint8), cv2.IMREAD_COLOR)
-    assert img is not None and img.shape == (120, 160, 3)
+    assert img is not None
+    assert img.shape == (120, 160, 3)
 
 
 def test_array_frames_are_jpeg_encoded(tmp_path: Path) -> None:
@@ -123,6 +124,7 @@ def test_array_frames_are_jpeg_encoded(tmp_path: Path) -> None:
     frames = list(FlightLog.open(path).frames())
     assert [f.frame_id for f in frames] == [0, 1]
     dec = cv2.imdecode(np.frombuffer(frames[0].data, np.uint8), cv2.IMREAD_COLOR)
+    assert dec is not None
     assert abs(int(dec[20, 30, 2]) - 255) < 20 and int(dec[0, 0, 2]) < 20
 
 
