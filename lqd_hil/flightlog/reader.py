@@ -17,11 +17,22 @@ import mmap
 import os
 import warnings
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from mcap.records import Channel, Chunk, ChunkIndex, Footer, Header, Message, Metadata, Schema
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+)
 
 from .channels import (
     CHANNEL_VERSION_KEY,
@@ -107,9 +118,8 @@ def _check_version(path: str, value: str | None) -> None:
 class _Collector:
     """Turns MCAP records (from either read path) into the FlightLog's contents."""
 
-    def __init__(self, path: str, with_frames: bool = False) -> None:
+    def __init__(self, path: str) -> None:
         self.path = path
-        self.with_frames = with_frames
         self.library: str | None = None
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
@@ -120,7 +130,6 @@ class _Collector:
         self.ticks: list[TickRecord] = []
         self.events: list[Event] = []
         self.mavlink: list[MavlinkPacket] = []
-        self.frames: list[Frame] = []
         self.damage: list[Damage] = []
         self.used_fallback_channels = False
 
@@ -150,7 +159,7 @@ class _Collector:
             self.result = RunResult(md.metadata.get("code", "unknown"),
                                     md.metadata.get("reason", ""), counters)
 
-    def _topic(self, channel_id: int) -> str | None:
+    def topic(self, channel_id: int) -> str | None:
         ch = self.channels.get(channel_id)
         if ch is not None:
             return ch.topic
@@ -164,9 +173,9 @@ class _Collector:
         return None
 
     def message(self, offset: int, msg: Message) -> None:
-        topic = self._topic(msg.channel_id)
+        topic = self.topic(msg.channel_id)
         self.counts[msg.channel_id] = self.counts.get(msg.channel_id, 0) + 1
-        if topic is None or (topic == TOPIC_IMAGE and not self.with_frames):
+        if topic is None or topic == TOPIC_IMAGE:  # frames are read lazily by frames()
             return
         try:
             obj = json.loads(msg.data)
@@ -183,8 +192,6 @@ class _Collector:
                     raise RecordError("config message is not a JSON object")
                 if self.config is None:
                     self.config = obj
-            elif topic == TOPIC_IMAGE:
-                self.frames.append(_decode_frame(msg, obj))
         except (ValueError, KeyError, TypeError, binascii.Error) as exc:
             self.damage.append(Damage(offset, 0, "bad_message",
                                       f"undecodable {topic} message in the record at byte offset "
@@ -233,7 +240,7 @@ def _read_summary(buf: Any) -> _Summary | None:
                 out.channels.append(rec)
             elif isinstance(rec, Schema):
                 out.schemas.append(rec)
-            elif type(rec).__name__ == "MetadataIndex":
+            elif isinstance(rec, MetadataIndex):
                 out.metadata_offsets.append(rec.offset)
     except _Bad:
         return None
@@ -242,27 +249,28 @@ def _read_summary(buf: Any) -> _Summary | None:
     return out
 
 
-def _read_indexed(buf: Any, summary: _Summary, col: _Collector,
-                  topic_ids: set[int] | None = None) -> None:
-    """Read through the summary's indexes; a bad chunk is reported and skipped."""
+def _iter_indexed(buf: Any, summary: _Summary, on_damage: Callable[[Damage], None],
+                  topic_ids: set[int] | None = None) -> Iterator[tuple[int, Any]]:
+    """Yield ``(offset, record)`` through the summary's indexes; a bad chunk is reported and
+    skipped. With ``topic_ids``, only chunks holding messages of those channels are read."""
     try:
         header, _ = _parse(buf, len(MAGIC), len(buf))
-        col.record(len(MAGIC), header)
+        yield len(MAGIC), header
     except _Bad as bad:
-        col.damage.append(Damage(len(MAGIC), 0, "corrupt",
-                                 f"corrupt header at byte offset {len(MAGIC)}: {bad}"))
+        on_damage(Damage(len(MAGIC), 0, "corrupt",
+                         f"corrupt header at byte offset {len(MAGIC)}: {bad}"))
     for s in summary.schemas:
-        col.record(0, s)
+        yield summary.footer_offset, s
     for ch in summary.channels:
-        col.channel(ch)
+        yield summary.footer_offset, ch
     for off in summary.metadata_offsets:
         try:
             md, _ = _parse(buf, off, summary.footer_offset)
         except _Bad as bad:
-            col.damage.append(Damage(off, 0, "corrupt",
-                                     f"corrupt metadata record at byte offset {off}: {bad}"))
+            on_damage(Damage(off, 0, "corrupt",
+                             f"corrupt metadata record at byte offset {off}: {bad}"))
             continue
-        col.record(off, md)
+        yield off, md
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         if topic_ids is not None and not topic_ids & set(ci.message_index_offsets):
             continue
@@ -271,38 +279,47 @@ def _read_indexed(buf: Any, summary: _Summary, col: _Collector,
             chunk, _ = _parse(buf, off, off + ci.chunk_length)
             if not isinstance(chunk, Chunk):
                 raise _Bad(f"expected a chunk, found {type(chunk).__name__}")
-            for inner in _inner_records(chunk):
-                col.record(off, inner)
+            inner = list(_inner_records(chunk))
         except _Bad as bad:
-            col.damage.append(Damage(off, ci.chunk_length, "corrupt",
-                                     f"corrupt chunk at byte offset {off} ({ci.chunk_length} "
-                                     f"bytes, messages at t = {ci.message_start_time / 1e9:.3f}.."
-                                     f"{ci.message_end_time / 1e9:.3f} s lost): {bad}"))
+            on_damage(Damage(off, ci.chunk_length, "corrupt",
+                             f"corrupt chunk at byte offset {off} ({ci.chunk_length} bytes, "
+                             f"messages at t = {ci.message_start_time / 1e9:.3f}.."
+                             f"{ci.message_end_time / 1e9:.3f} s lost): {bad}"))
+            continue
+        for rec in inner:
+            yield off, rec
 
 
-def _load(path: str, with_frames: bool) -> tuple[_Collector, bool]:
-    """Read ``path`` into a collector; returns (collector, finalised)."""
+@contextmanager
+def _records(path: str, damage: list[Damage],
+             only_topic: str | None = None) -> Iterator[tuple[bool, Iterator[tuple[int, Any]]]]:
+    """Open ``path`` and give (finalised, iterator of (offset, record)); damage is appended to
+    ``damage`` as it is met. With ``only_topic``, a finalised file skips the other chunks."""
     try:
         size = os.path.getsize(path)
     except OSError as exc:
         raise FlightLogReadError(f"cannot open flight log {path}: {exc.strerror}") from exc
     if size < len(MAGIC):
         raise NotAFlightLogError(f"{path}: not an MCAP flight log ({size} bytes, no MCAP magic)")
-    col = _Collector(path, with_frames)
     with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         if bytes(buf[: len(MAGIC)]) != MAGIC:
             raise NotAFlightLogError(f"{path}: not an MCAP file (bad magic bytes at offset 0)")
         summary = _read_summary(buf)
         if summary is not None:
-            topic_ids = None
-            if with_frames:
-                topic_ids = {c.id for c in summary.channels if c.topic == TOPIC_IMAGE}
-            _read_indexed(buf, summary, col, topic_ids)
-            finalised = True
+            ids = None
+            if only_topic is not None:
+                ids = {c.id for c in summary.channels if c.topic == only_topic}
+            yield True, _iter_indexed(buf, summary, damage.append, ids)
         else:
-            for offset, rec in scan(buf, col.damage.append):
-                col.record(offset, rec)
-            finalised = False
+            yield False, scan(buf, damage.append)
+
+
+def _load(path: str) -> tuple[_Collector, bool]:
+    """Read ``path`` (camera frames excepted) into a collector; returns (collector, finalised)."""
+    col = _Collector(path)
+    with _records(path, col.damage) as (finalised, records):
+        for offset, rec in records:
+            col.record(offset, rec)
     if col.meta is None and not any(c.topic == TOPIC_TICK for c in col.channels.values()) \
             and not (col.library or "").startswith(LIBRARY_PREFIX):
         raise NotAFlightLogError(
@@ -360,7 +377,7 @@ class FlightLog:
         listed in ``damage`` and, with ``warn``, emitted as :class:`FlightLogDamageWarning`.
         """
         p = os.fspath(path)
-        col, finalised = _load(p, with_frames=False)
+        col, finalised = _load(p)
         log = cls(p, col, finalised)
         if warn:
             for d in log.damage:
@@ -368,9 +385,20 @@ class FlightLog:
         return log
 
     def frames(self) -> Iterator[Frame]:
-        """Iterate the recorded camera frames (re-reads the file; frames are not kept)."""
-        col, _ = _load(self.path, with_frames=True)
-        yield from col.frames
+        """Iterate the recorded camera frames, one at a time (frames are not kept in memory).
+
+        Re-reads the file; on a finalised log only the chunks holding frames are read. Damage is
+        not reported again (see ``damage``); an undecodable frame is skipped."""
+        col = _Collector(self.path)
+        with _records(self.path, [], only_topic=TOPIC_IMAGE) as (_finalised, records):
+            for _offset, rec in records:
+                if not isinstance(rec, Message):
+                    col.record(_offset, rec)
+                elif col.topic(rec.channel_id) == TOPIC_IMAGE:
+                    try:
+                        yield _decode_frame(rec, json.loads(rec.data))
+                    except (ValueError, KeyError, TypeError, binascii.Error):
+                        continue
 
     @property
     def schema_version(self) -> int:

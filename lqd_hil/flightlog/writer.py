@@ -433,6 +433,13 @@ class FlightLogWriter:
                 )
                 self._mcap.finish()
                 self._flush(fsync=True)
+            else:
+                # best effort: hand what was written before the failure to the OS (the file
+                # stays unfinalised; the reader scans it)
+                try:
+                    self._flush(fsync=True)
+                except Exception:  # the original error is the one to report
+                    pass
         except OSError as exc:
             error = exc
         finally:

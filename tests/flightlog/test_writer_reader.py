@@ -21,7 +21,9 @@ from pymavlink import mavutil
 
 from lqd_hil.flightlog import (
     FlightLog,
+    FlightLogDamageWarning,
     FlightLogError,
+    FlightLogWriteError,
     FlightLogWriter,
     TickRecord,
     WriterOptions,
@@ -224,3 +226,33 @@ def test_ticks_keep_record_type(written_log: WrittenLog) -> None:
     assert [c.topic for c in log.channels] == TOPICS
     assert {c.schema_name for c in log.channels} >= {"lqd_hil.TickRecord",
                                                      "foxglove.CompressedImage"}
+
+
+def test_writer_failure_is_reported_not_raised_on_the_tick(tmp_path: Path) -> None:
+    path = tmp_path / "fail.mcap"
+    w = FlightLogWriter(path, {}, t0_s=0.0)
+    rng = np.random.default_rng(10)
+    original = w._write_item
+    calls = {"n": 0}
+
+    def failing(kind: str, item: object) -> None:
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise OSError(28, "No space left on device")
+        original(kind, item)
+
+    w._write_item = failing  # type: ignore[method-assign]
+    for i in range(4):
+        w.write_tick(synthetic_tick(i, 0.05 * i, rng))
+    deadline = threading.Event()
+    for _ in range(300):  # wait for the writer thread to meet the error (bounded)
+        if w.error is not None:
+            break
+        deadline.wait(0.01)
+    assert isinstance(w.error, OSError)
+    assert w.write_tick(synthetic_tick(4, 0.2, rng)) is False  # dropped, not raised
+    with pytest.raises(FlightLogWriteError, match="No space left on device"):
+        w.close("docked")
+    with pytest.warns(FlightLogDamageWarning, match="not finalised"):
+        log = FlightLog.open(path)
+    assert [t.seq for t in log.ticks] == [0, 1, 2]
