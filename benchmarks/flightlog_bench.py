@@ -41,8 +41,26 @@ def _packets() -> list[tuple[str, bytes]]:
     ]
 
 
+class _NullWriter:
+    """Baseline: same calls, nothing queued; shows what the machine itself adds (jitter)."""
+
+    def __init__(self) -> None:
+        self.items: list[object] = []
+
+    def write_tick(self, rec: TickRecord) -> bool:
+        self.items.append(rec)
+        return True
+
+    def write_mavlink(self, t_s: float, direction: str, data: bytes) -> bool:
+        self.items.append(data)
+        return True
+
+    def write_frame(self, t_s: float, frame_id: int, image: object) -> bool:
+        return True
+
+
 def run(name: str, seconds: float, frame: object | None, compression: str,
-        out_dir: str) -> dict[str, float]:
+        out_dir: str, baseline: bool = False) -> dict[str, float]:
     rng = np.random.default_rng(1)
     n = round(seconds / TICK_S)
     template = [synthetic_tick(i, 0.0, rng) for i in range(64)]
@@ -51,7 +69,11 @@ def run(name: str, seconds: float, frame: object | None, compression: str,
     packets = _packets()
     path = os.path.join(out_dir, f"{name}.mcap")
     opts = WriterOptions(compression=compression, frame_decimation=4)
-    writer = FlightLogWriter(path, {"bench": True}, {"source": "benchmark"}, options=opts)
+    writer: FlightLogWriter | _NullWriter
+    if baseline:
+        writer = _NullWriter()
+    else:
+        writer = FlightLogWriter(path, {"bench": True}, {"source": "benchmark"}, options=opts)
     build_us, enqueue_us = [], []
     t_next = time.monotonic()
     for i in range(n):
@@ -70,14 +92,20 @@ def run(name: str, seconds: float, frame: object | None, compression: str,
         enqueue_us.append((t2 - t1) / 1e3)
         t_next += TICK_S
         time.sleep(max(0.0, t_next - time.monotonic()))
+    enq = statistics.median(enqueue_us)
+    build = statistics.median(build_us)
+    if isinstance(writer, _NullWriter):
+        return {"ticks": n, "build_med_us": build, "enqueue_med_us": enq,
+                "enqueue_p99_us": float(np.percentile(enqueue_us, 99)),
+                "enqueue_max_us": max(enqueue_us), "writer_cpu_per_tick_us": 0.0,
+                "total_pct_budget": (build + enq) / (TICK_S * 1e6) * 100, "bytes_per_s": 0.0,
+                "dropped": 0, "close_ms": 0.0}
     t_close = time.perf_counter()
     summary = writer.close("benchmark", name)
     close_ms = (time.perf_counter() - t_close) * 1e3
     log = FlightLog.open(path)
     assert len(log.ticks) == n, "benchmark lost ticks"
     writer_us = summary.writer_cpu_s / n * 1e6
-    enq = statistics.median(enqueue_us)
-    build = statistics.median(build_us)
     return {
         "ticks": n,
         "build_med_us": build,
@@ -107,16 +135,18 @@ def main() -> None:
               f"{'writer CPU us':>14}{'% of 50 ms':>11}{'kB/s':>8}{'dropped':>8}")
     print(header)
     with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
-        for name, frame in (("no frames", None), ("jpeg frames", jpeg),
-                            ("array frames", array)):
-            r = run(name, args.seconds, frame, args.compression, tmp)
+        for name, frame, baseline in (("baseline", jpeg, True), ("no frames", None, False),
+                                      ("jpeg frames", jpeg, False),
+                                      ("array frames", array, False)):
+            r = run(name, args.seconds, frame, args.compression, tmp, baseline)
             print(f"{name:<14}{r['build_med_us']:>9.1f}{r['enqueue_med_us']:>11.1f}"
                   f"{r['enqueue_p99_us']:>8.1f}{r['enqueue_max_us']:>8.0f}"
                   f"{r['writer_cpu_per_tick_us']:>14.1f}{r['total_pct_budget']:>10.2f}%"
                   f"{r['bytes_per_s'] / 1e3:>8.1f}{r['dropped']:>8}")
     print("build: TickRecord construction with validation (tick thread); enqueue: write_tick + "
           "4 x write_mavlink + write_frame (tick thread); writer CPU: writer-thread CPU time / "
-          "ticks; % of 50 ms = (build + enqueue + writer CPU) / 50 ms")
+          "ticks; % of 50 ms = (build + enqueue + writer CPU) / 50 ms; baseline: the same loop "
+          "appending to a list instead of logging (its max is the machine's own jitter)")
 
 
 if __name__ == "__main__":
