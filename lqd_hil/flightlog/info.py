@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import sys
 from collections import Counter
@@ -13,6 +14,7 @@ from .errors import FlightLogError
 from .reader import FlightLog
 
 _VERSION_KEYS = ("lqd_hil", "python", "numpy", "scipy", "mcap", "schema_version")
+_HIDDEN_META = (*_VERSION_KEYS, "lqd_schema_version", "started_wall_s")
 
 
 def log_summary(log: FlightLog) -> dict[str, Any]:
@@ -45,7 +47,8 @@ def log_summary(log: FlightLog) -> dict[str, Any]:
         "frames": log.frame_count,
         "mavlink_packets": len(log.mavlink),
         "versions": {k: log.meta[k] for k in _VERSION_KEYS if k in log.meta},
-        "meta": {k: v for k, v in log.meta.items() if k not in _VERSION_KEYS},
+        "started_utc": _utc(log.meta.get("started_wall_s")),
+        "meta": {k: v for k, v in log.meta.items() if k not in _HIDDEN_META},
         "channels": [
             {"topic": c.topic, "schema": c.schema_name, "encoding": c.message_encoding,
              "messages": c.message_count}
@@ -54,6 +57,16 @@ def log_summary(log: FlightLog) -> dict[str, Any]:
         "damage": [{"offset": d.offset, "length": d.length, "kind": d.kind, "message": d.message}
                    for d in log.damage],
     }
+
+
+def _utc(wall_s: str | None) -> str | None:
+    try:
+        t = float(wall_s) if wall_s is not None else None
+    except ValueError:
+        return None
+    if t is None:
+        return None
+    return datetime.datetime.fromtimestamp(t, datetime.UTC).isoformat(timespec="seconds")
 
 
 def _format(s: dict[str, Any]) -> str:
@@ -65,6 +78,7 @@ def _format(s: dict[str, Any]) -> str:
     lines = [
         f"log       {s['path']}" + ("" if s["finalised"] else "   (not finalised)"),
         f"result    {result}",
+        f"started   {s['started_utc'] or 'unknown'}",
         f"duration  {s['duration_s']:.2f} s",
         f"ticks     {s['ticks']}, late {s['late_ticks']}"
         + (f", max compute {s['max_compute_ms']:.2f} ms" if s["max_compute_ms"] is not None
