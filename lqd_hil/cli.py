@@ -98,19 +98,70 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from lqd_hil.sim.closed_loop import Scenario, run_once
-    from lqd_hil.sim.figures import plot_comparison
+def _setup_logging(verbose: bool) -> None:
+    import logging
 
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from lqd_hil.runtime.session import demo
+
+    _setup_logging(args.verbose)
     cfg = _load(args, controller={"kind": args.controller})
-    out = Path(args.out)
-    res, tr = run_once(cfg, Scenario.named("range-offset"), args.seed, 0, keep_trace=True)
-    assert tr is not None
-    png = plot_comparison([(args.controller.upper(), res, tr)], "offline docking, filter at 5 m, truth 6 m",
-                          out / "demo.png")
-    print(f"{'DOCKED' if res.docked else 'NOT DOCKED'}: final range {res.final_position_error_m:.2f} m, "
-          f"heading error {res.final_heading_error_deg:.1f} deg; plot {png}")
-    return 0 if res.docked else 1
+    sitl_args = ["--seed", str(args.seed), f"--start-north={5.0 - args.true_range}"]
+    if args.tuning:
+        sitl_args += ["--tuning", args.tuning]
+    print(f"demo: emulated rover {args.true_range:g} m from the pylon, filter starts at "
+          f"{cfg.estimator.initial_range_m:g} m, controller {args.controller.upper()}", flush=True)
+    outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
+    print(f"flight log {log_path}; plots {', '.join(map(str, pngs))}")
+    print(outcome.summary())
+    return outcome.exit_code
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from lqd_hil.runtime.session import run_docking
+
+    _setup_logging(not args.quiet)
+    over: dict[str, dict[str, Any]] = {}
+    if args.connect:
+        over["link"] = {"url": args.connect}
+    if args.camera:
+        over["runtime"] = {"camera": args.camera}
+    if args.controller:
+        over["controller"] = {"kind": args.controller}
+    cfg = _load(args, **over)
+    outcome = run_docking(cfg, Path(args.log) if args.log else None)
+    for w in outcome.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(outcome.summary())
+    return outcome.exit_code
+
+
+def cmd_detect(args: argparse.Namespace) -> int:
+    from lqd_hil.vision.detect_cli import detect_main
+
+    return detect_main(args.rest)
+
+
+def cmd_log(args: argparse.Namespace) -> int:
+    from lqd_hil.flightlog.info import info_main
+
+    if not args.rest or args.rest[0] != "info":
+        print("usage: lqd-hil log info LOG [--json]", file=sys.stderr)
+        return 2
+    return info_main(args.rest[1:])
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from lqd_hil.flightlog.plots import plot_log
+
+    record = json.loads(Path(args.sitl_record).read_text()) if args.sitl_record else None
+    for p in plot_log(Path(args.log), Path(args.out), record):
+        print(f"wrote {p}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -146,10 +197,39 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=1)
     b.add_argument("--json", action="store_true")
 
-    d = add("demo", cmd_demo, "Dock once and write a plot.")
+    d = add("demo", cmd_demo, "Dock the emulated rover on loopback; write the flight log and plots.")
     d.add_argument("--controller", choices=("lqd", "ce"), default="lqd")
     d.add_argument("--out", default="out/demo", help="output directory")
-    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--seed", type=int, default=1, help="emulator noise seed")
+    d.add_argument("--true-range", type=float, default=6.0,
+                   help="true start range in m (the filter starts at estimator.initial_range_m)")
+    d.add_argument("--tuning", choices=("default", "tuned"), default="tuned",
+                   help="emulated autopilot's steering/speed gains")
+    d.add_argument("-v", "--verbose", action="store_true")
+
+    g = add("run", cmd_run, "Dock a rover: camera -> LQD -> MAVLink, until docked or a failsafe.")
+    g.add_argument("--connect", metavar="URL", help="MAVLink URL (overrides link.url), e.g. "
+                   "serial:/dev/ttyAMA0:921600, tcp:127.0.0.1:5760, udpin:0.0.0.0:14550")
+    g.add_argument("--camera", metavar="SRC", help="camera index, MJPEG/RTSP URL, video file or "
+                   "image folder (overrides runtime.camera)")
+    g.add_argument("--controller", choices=("lqd", "ce"), default=None)
+    g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
+    g.add_argument("-q", "--quiet", action="store_true")
+
+    for name, fn, help_ in (
+        ("detect", cmd_detect, "Segment the pylon in images: lqd-hil detect IMAGE... [--json] "
+         "[--overlay DIR]"),
+        ("log", cmd_log, "Flight-log tools: lqd-hil log info LOG [--json]"),
+    ):
+        sp = sub.add_parser(name, help=help_, description=help_, add_help=False)
+        sp.set_defaults(func=fn)
+        sp.add_argument("rest", nargs=argparse.REMAINDER)
+
+    pl = sub.add_parser("plot", help="Plot a flight log (trajectory, range, Tr P, commands, timing).")
+    pl.set_defaults(func=cmd_plot)
+    pl.add_argument("log")
+    pl.add_argument("--out", required=True, help="output directory")
+    pl.add_argument("--sitl-record", help="emulator record JSON for the true track")
     return p
 
 

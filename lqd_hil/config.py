@@ -20,6 +20,8 @@ from typing import Any, Literal, get_args, get_origin
 
 import numpy as np
 
+from lqd_hil.vision.config import VisionConfig
+
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range.
@@ -259,6 +261,7 @@ class Config:
     docking: DockingConfig = field(default_factory=DockingConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
 
     def replace(self, **sections: Mapping[str, Any]) -> Config:
         """A copy with some keys changed: ``cfg.replace(controller={"kind": "ce"})``.
@@ -328,7 +331,16 @@ def _build(cls: type, key: str, values: Mapping[str, Any]) -> Any:
             kwargs[f.name] = _build(hint, sub, values[f.name])  # type: ignore[arg-type]
         else:
             kwargs[f.name] = _convert(sub, values[f.name], hint)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except ValueError as exc:  # a section's own validation (e.g. VisionConfig)
+        text = str(exc)
+        head, _, rest = text.partition(" ")
+        if head.startswith(f"{key}.") and rest:
+            raise ConfigError(head, rest) from None
+        raise ConfigError(key, text) from None
 
 
 def from_dict(values: Mapping[str, Any]) -> Config:

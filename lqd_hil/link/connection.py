@@ -172,34 +172,6 @@ def load_signing_key(path: str | Path) -> bytes:
     return key
 
 
-# --- .tlog ---------------------------------------------------------------------------------------
-
-
-class TlogWriter:
-    """Append raw MAVLink packets to a .tlog: 8-byte big-endian Unix time in microseconds, then the
-    packet, for everything sent and received (the format MAVProxy and pymavlink read back)."""
-
-    def __init__(self, path: str | Path, wall_clock_us: Callable[[], int] | None = None) -> None:
-        self.path = Path(path)
-        self._f = open(self.path, "wb")  # closed in close()
-        self._lock = threading.Lock()
-        self._clock = wall_clock_us or (lambda: time.time_ns() // 1000)
-        self.packets = 0
-
-    def write(self, packet: bytes) -> None:
-        stamp = self._clock().to_bytes(8, "big")
-        with self._lock:
-            if self._f.closed:
-                return
-            self._f.write(stamp + packet)
-            self._f.flush()
-            self.packets += 1
-
-    def close(self) -> None:
-        with self._lock:
-            self._f.close()
-
-
 # --- transports ----------------------------------------------------------------------------------
 
 
@@ -392,7 +364,7 @@ class MavlinkConnection:
         signing_key: bytes | None = None,
         accept_unsigned: bool = False,
         signing_link_id: int = 0,
-        tlog_path: str | Path | None = None,
+        raw_hook: Callable[[str, bytes], None] | None = None,
         statustext_maxlen: int = 256,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -411,7 +383,7 @@ class MavlinkConnection:
         self._signing_key = None if signing_key is None else bytes(signing_key)
         self._accept_unsigned = bool(accept_unsigned)
         self._signing_link_id = _check_id("signing_link_id", signing_link_id, 0)
-        self._tlog_path = None if tlog_path is None else Path(tlog_path)
+        self._raw_hook = raw_hook
         self.clock = clock
 
         self.telemetry = TelemetryStore(statustext_maxlen)
@@ -423,7 +395,6 @@ class MavlinkConnection:
         self._waiters_lock = threading.Lock()
         self._waiters: list[MessageWaiter] = []
         self._threads: list[threading.Thread] = []
-        self._tlog: TlogWriter | None = None
         self._t0 = time.monotonic()
         self._target: tuple[int, int] | None = None
         self._opened = False
@@ -447,8 +418,6 @@ class MavlinkConnection:
         except Exception as e:
             raise LinkDown(f"{self.endpoint}: cannot open: {_describe(e)}") from e
         self._opened = True
-        if self._tlog_path is not None:
-            self._tlog = TlogWriter(self._tlog_path)
         with self._io_lock:
             self._port = port
         self._threads = [
@@ -471,8 +440,6 @@ class MavlinkConnection:
             port, self._port = self._port, None
         if port is not None:
             _close_quietly(port)
-        if self._tlog is not None:
-            self._tlog.close()
         with self._changed:
             self._changed.notify_all()
 
@@ -508,8 +475,8 @@ class MavlinkConnection:
                 raise LinkDown(f"{self.endpoint}: write failed: {_describe(e)}") from e
             self._sent += 1
             packet = bytes(msg.get_msgbuf())
-        if self._tlog is not None:
-            self._tlog.write(packet)
+        if self._raw_hook is not None:
+            self._raw_hook("tx", packet)
 
     def heartbeat_message(self) -> Any:
         """The companion's HEARTBEAT: onboard controller (18), autopilot invalid (8), active."""
@@ -692,8 +659,8 @@ class MavlinkConnection:
             self._bad_data += 1
             return
         self._received += 1
-        if self._tlog is not None:
-            self._tlog.write(bytes(msg.get_msgbuf()))
+        if self._raw_hook is not None:
+            self._raw_hook("rx", bytes(msg.get_msgbuf()))
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self._target is None:
             if not is_vehicle_heartbeat(msg):
@@ -753,7 +720,6 @@ __all__ = [
     "LinkStatus",
     "MavlinkConnection",
     "MessageWaiter",
-    "TlogWriter",
     "load_signing_key",
     "parse_url",
 ]

@@ -354,13 +354,22 @@ def test_unsigned_peer_rejected_unless_allowed() -> None:
 
 
 def test_tlog_holds_everything_sent_and_received(fake: FakeAutopilot, tmp_path: Path) -> None:
+    from lqd_hil.flightlog.writer import FlightLogWriter
+
+    writer = FlightLogWriter(tmp_path / "link.mcap", {"test": True})
     path = tmp_path / "link.tlog"
     t_start_us = time.time_ns() // 1000
-    with MavlinkConnection(f"tcp:127.0.0.1:{fake.port}", tlog_path=path) as c:
+    t0 = time.monotonic()
+
+    def hook(direction: str, packet: bytes) -> None:
+        writer.write_mavlink(time.monotonic() - t0, direction, packet)
+
+    with MavlinkConnection(f"tcp:127.0.0.1:{fake.port}", raw_hook=hook) as c:
         wait_for(c.link_alive)
         fake.wait_for("HEARTBEAT")
         fake.send(mavlink.MAVLink_attitude_message(9, 0, 0, 0.3, 0, 0, 0))
         c.wait_until(lambda s: s.attitude is not None, 5.0, "ATTITUDE")
+    writer.close("test", "")
     t_end_us = time.time_ns() // 1000
     data = path.read_bytes()
     stamp = int.from_bytes(data[:8], "big")

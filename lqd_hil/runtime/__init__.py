@@ -1,0 +1,1 @@
+"""The companion computer's fixed-rate loop: camera -> segmentation -> estimator -> LQD -> MAVLink."""

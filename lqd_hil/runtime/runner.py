@@ -1,0 +1,354 @@
+"""The live docking run: link start-up, the fixed-rate tick, failsafes, shutdown.
+
+Phases (the supervisor of :mod:`lqd_hil.docking`, extended):
+
+``WAIT_LINK``    open the link, wait for the rover's heartbeat, request telemetry rates, read
+                 WP_SPEED and the failsafe parameters, switch to GUIDED and arm (each retried with
+                 the autopilot's reasons shown).
+``WAIT_TARGET``  tick at the control rate sending stop setpoints until the pylon has been seen in
+                 ``runtime.acquire_frames`` consecutive fresh frames; then the dock axis is fixed
+                 (the line of sight at acquisition, heading - bearing, unless
+                 ``runtime.dock_axis_deg`` gives it) and the filter starts at
+                 ``estimator.initial_range_m`` (or the pylon's apparent size, ``runtime.initial_range``).
+``APPROACH`` / ``STOPPING_ZONE`` / ``DOCKED``: the docking core's tick; the heading is predicted from
+                 the autopilot's measured yaw rate; in the stopping zone a pylon out of view is
+                 expected (dead reckoning), elsewhere it is a failsafe.
+
+Failsafes, each a stop command first, then HOLD, then the reason in the result:
+target lost longer than ``docking.target_lost_timeout_s``; telemetry (ATTITUDE, VFR_HUD) older than
+``docking.telemetry_timeout_s``; the autopilot's heartbeat lost (``link.link_timeout_s``); more than
+``runtime.max_consecutive_late`` late ticks in a row; SIGINT/SIGTERM (the ``stop_event``).
+
+Each tick reads the newest frame's detection and the newest telemetry and never blocks on I/O; the
+loop sleeps on a monotonic schedule and counts late ticks.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lqd_hil.config import Config, to_dict
+from lqd_hil.docking import Phase, Reason, exit_code
+from lqd_hil.flightlog.convert import tick_record
+from lqd_hil.flightlog.writer import FlightLogWriter
+from lqd_hil.link import frames
+from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
+from lqd_hil.link.connection import MavlinkConnection
+from lqd_hil.link.errors import CommandRejected, InvalidSetpoint, LinkError, LinkTimeout
+from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
+from lqd_hil.tick import DockingCore
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(slots=True)
+class RunOutcome:
+    """How a run ended, with its timing figures. ``exit_code`` per :data:`lqd_hil.docking.EXIT_CODES`."""
+
+    phase: Phase
+    reason: Reason
+    message: str
+    ticks: int = 0
+    late_ticks: int = 0
+    compute_ms_p50: float = math.nan
+    compute_ms_p99: float = math.nan
+    jitter_ms_p99: float = math.nan
+    final_estimate: tuple[float, ...] = ()
+    dock_axis_ned_rad: float | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        return exit_code(self.phase, self.reason)
+
+    def summary(self) -> str:
+        est = ""
+        if self.final_estimate:
+            est = f" rho_hat={self.final_estimate[0]:.2f}m"
+        return (f"RESULT {self.phase} reason={self.reason} ticks={self.ticks} late={self.late_ticks} "
+                f"compute p50/p99={self.compute_ms_p50:.2f}/{self.compute_ms_p99:.2f}ms{est}"
+                + (f": {self.message}" if self.message else ""))
+
+
+class Runtime:
+    """One docking run against an autopilot over ``conn`` with camera detections from ``vision``.
+
+    ``log_writer`` (optional) receives every tick and event. ``stop_event`` ends the run cleanly
+    (the signal handlers set it). ``clock`` is the monotonic clock; it is injectable for tests.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        conn: MavlinkConnection,
+        vision: DetectionWorker,
+        log_writer: FlightLogWriter | None = None,
+        stop_event: threading.Event | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        truth: Callable[[], dict[str, Any] | None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.conn = conn
+        self.rover = ArduPilotRover(conn, wheelbase_m=cfg.vehicle.wheelbase_m,
+                                    max_steer_rad=cfg.vehicle.max_steer_rad)
+        self.vision = vision
+        self.log = log_writer
+        self.stop_event = stop_event or threading.Event()
+        self.clock = clock
+        self.truth = truth
+        self.phase = Phase.WAIT_LINK
+        self.core: DockingCore | None = None
+        self.alpha: float | None = None
+        self.seq = 0
+        self._compute_ms: list[float] = []
+        self._jitter_ms: list[float] = []
+
+    # ---- events --------------------------------------------------------------------------------
+    def _event(self, t_s: float, kind: str, reason: str, detail: dict[str, Any] | None = None) -> None:
+        log.info("%s %s %s %s", kind, self.phase, reason, detail or "")
+        if self.log is not None:
+            self.log.event(t_s, kind, str(self.phase), reason, detail)
+
+    def _set_phase(self, t_s: float, phase: Phase, reason: str = "") -> None:
+        if phase != self.phase:
+            self.phase = phase
+            self._event(t_s, "phase_change", reason or str(phase).lower())
+
+    # ---- start-up ------------------------------------------------------------------------------
+    def _start_link(self, t0: float, warnings: list[str]) -> None:
+        lc = self.cfg.link
+        deadline = t0 + lc.connect_timeout_s
+        while True:
+            try:
+                self.conn.open()
+                break
+            except LinkError as exc:
+                if self.clock() > deadline or self.stop_event.is_set():
+                    raise LinkTimeout("link did not open", lc.connect_timeout_s, str(exc)) from exc
+                self.stop_event.wait(0.5)
+        self.rover.wait_heartbeat(timeout_s=lc.connect_timeout_s)
+        self.rover.request_message_intervals()
+        params = self.rover.read_vehicle_params()
+        for w in params.warnings(lc.system_id):
+            warnings.append(w)
+            log.warning("%s", w)
+        outcome = self.rover.set_guided(timeout_s=lc.mode_timeout_s)
+        if outcome.reasons:
+            log.info("GUIDED after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
+        outcome = self.rover.arm(timeout_s=lc.arm_timeout_s)
+        if outcome.reasons:
+            log.info("armed after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
+
+    # ---- the run -------------------------------------------------------------------------------
+    def run(self) -> RunOutcome:
+        t0 = self.clock()
+        warnings: list[str] = []
+        outcome = RunOutcome(Phase.WAIT_LINK, Reason.NONE, "", warnings=warnings)
+        self._event(0.0, "info", "start", {"config": to_dict(self.cfg)})
+        try:
+            self._start_link(t0, warnings)
+        except CommandRejected as exc:
+            return self._finish(outcome, Phase.ABORTED, Reason.AUTOPILOT_REFUSED, str(exc), t0)
+        except LinkError as exc:
+            return self._finish(outcome, Phase.ABORTED, Reason.LINK_LOST, str(exc), t0)
+        if self.stop_event.is_set():
+            return self._finish(outcome, Phase.ABORTED, Reason.INTERRUPTED, "interrupted", t0)
+        self._set_phase(self.clock() - t0, Phase.WAIT_TARGET)
+        return self._loop(outcome, t0)
+
+    def _loop(self, outcome: RunOutcome, t0: float) -> RunOutcome:
+        cfg = self.cfg
+        dt = cfg.controller.dt_s
+        rc = cfg.runtime
+        late_budget = (rc.late_factor - 1.0) * dt
+        t_wait_start = self.clock()
+        compute = self._compute_ms
+        jitter = self._jitter_ms
+        consecutive_late = 0
+        streak = 0
+        last_frame_id = -1
+        last_seen = self.clock()
+        terminal_ticks = 0
+        k = 0
+        t_sched0 = self.clock()
+        while True:
+            t_sched = t_sched0 + k * dt
+            delay = t_sched - self.clock()
+            if delay > 0 and self.stop_event.wait(delay):
+                pass
+            now = self.clock()
+            if self.stop_event.is_set():
+                self._safe_stop()
+                return self._finish(outcome, Phase.ABORTED, Reason.INTERRUPTED,
+                                    "stopped by signal: stop command sent", t0)
+            lateness = now - t_sched
+            jitter.append(lateness * 1e3)
+            late = lateness > late_budget
+            if lateness > dt:
+                # Far behind (a stall): re-anchor the schedule instead of bursting.
+                t_sched0 = now - k * dt
+            if late:
+                outcome.late_ticks += 1
+                consecutive_late += 1
+            else:
+                consecutive_late = 0
+            t_run = now - t0
+            tick_start = time.perf_counter()
+            snap = self.conn.snapshot()
+            # --- link and telemetry failsafes ---
+            if not self.conn.link_alive(now):
+                self._safe_stop()
+                return self._finish(outcome, Phase.ABORTED, Reason.LINK_LOST,
+                                    "autopilot heartbeat lost: stop sent, GUIDED stops the rover", t0)
+            stale = snap.stale_fields(cfg.docking.telemetry_timeout_s, now, ("attitude", "vfr_hud"))
+            if stale:
+                self._safe_stop()
+                return self._finish(outcome, Phase.ABORTED, Reason.TELEMETRY_STALE,
+                                    f"telemetry stale: {', '.join(stale)}", t0)
+            if consecutive_late > rc.max_consecutive_late:
+                self._safe_stop()
+                return self._finish(outcome, Phase.ABORTED, Reason.DEADLINE_MISSED,
+                                    f"{consecutive_late} late ticks in a row", t0)
+            assert snap.attitude is not None and snap.vfr_hud is not None
+            att = snap.attitude.value
+            yaw = att.yaw_ned_rad
+            speed = snap.vfr_hud.value.groundspeed_m_s
+            sighting = self.vision.latest()
+            fresh: Sighting | None = None
+            if sighting is not None and sighting.frame_id != last_frame_id:
+                last_frame_id = sighting.frame_id
+                if now - sighting.t_capture_s <= rc.frame_max_age_s:
+                    fresh = sighting
+            seen = (fresh is not None and fresh.detection.detected
+                    and fresh.detection.confidence >= rc.min_confidence
+                    and math.isfinite(fresh.detection.bearing_rad))
+            if seen:
+                last_seen = now
+            telemetry = {"yaw_ned_rad": yaw, "yaw_rate_ned_rad_s": att.yaw_rate_ned_rad_s,
+                         "speed_m_s": speed, "age_s": now - snap.attitude.t_rx_s}
+            sp: SteeringSetpoint | None = None
+            if self.phase == Phase.WAIT_TARGET:
+                streak = streak + 1 if seen else (streak if fresh is None else 0)
+                sp = self.rover.stop()
+                if streak >= rc.acquire_frames and fresh is not None:
+                    self._acquire(t_run, yaw, speed, fresh)
+                elif now - t_wait_start > rc.wait_target_timeout_s:
+                    return self._finish(outcome, Phase.ABORTED, Reason.TARGET_LOST,
+                                        f"pylon not seen within {rc.wait_target_timeout_s:.0f} s", t0)
+                else:
+                    compute.append((time.perf_counter() - tick_start) * 1e3)
+                    k += 1
+                    continue
+            core = self.core
+            assert core is not None and self.alpha is not None
+            if (core.phase == Phase.APPROACH
+                    and now - last_seen > cfg.docking.target_lost_timeout_s):
+                core.abort(t_run, Reason.TARGET_LOST)
+            z1 = fresh.detection.bearing_rad if (seen and fresh is not None) else None
+            z = (z1, frames.yaw_ned_to_dock_heading(yaw, self.alpha), speed)
+            yaw_rate = (frames.yaw_rate_ned_to_dock(att.yaw_rate_ned_rad_s)
+                        if rc.use_measured_yaw_rate else None)
+            before = core.phase
+            res = core.tick(t_run, z, yaw_rate)
+            if res.phase != before:
+                self._set_phase(t_run, res.phase, str(res.reason))
+            else:
+                self.phase = res.phase
+            if res.phase.moving:
+                try:
+                    sp = self.rover.send_steering(float(res.u[0]), float(res.u[1]), speed)
+                except InvalidSetpoint as exc:
+                    core.abort(t_run, Reason.SOLVER_FAILURE)
+                    self._event(t_run, "error", "invalid_setpoint", {"detail": str(exc)})
+                    sp = None
+            else:
+                sp = self.rover.stop()
+            compute.append((time.perf_counter() - tick_start) * 1e3)
+            if self.log is not None:
+                det = fresh.detection.to_dict() if fresh is not None else None
+                rec = tick_record(
+                    self.seq, res, time.time(), z=z,
+                    frame_id=fresh.frame_id if fresh is not None else None,
+                    frame_t_s=(fresh.t_capture_s - t0) if fresh is not None else None,
+                    detection=det, telemetry=telemetry,
+                    sent=None if sp is None else {"yaw_rate_ned_rad_s": sp.yaw_rate_ned_rad_s,
+                                                  "thrust": sp.thrust},
+                    late=late, truth=self._truth(),
+                )
+                self.log.write_tick(rec)
+            self.seq += 1
+            k += 1
+            if res.phase.terminal:
+                terminal_ticks += 1
+                if terminal_ticks >= round(1.0 / dt) or speed < 0.02:
+                    outcome.final_estimate = tuple(float(v) for v in res.estimate.x)
+                    outcome.ticks = k
+                    msg = {"DOCKED": "stopped at the dock", "STOPPED": "time limit"}.get(
+                        str(res.phase), str(res.reason))
+                    return self._finish(outcome, res.phase, res.reason, msg, t0)
+
+    def _acquire(self, t_run: float, yaw: float, speed: float, s: Sighting) -> None:
+        cfg = self.cfg
+        bearing = s.detection.bearing_rad
+        if cfg.runtime.dock_axis_deg is not None:
+            alpha = math.radians(cfg.runtime.dock_axis_deg)
+        else:
+            alpha = frames.line_of_sight_azimuth_ned(yaw, bearing)
+        psi = frames.yaw_ned_to_dock_heading(yaw, alpha)
+        rho0 = cfg.estimator.initial_range_m
+        if cfg.runtime.initial_range == "size" and math.isfinite(s.detection.range_m):
+            rho0 = float(s.detection.range_m)
+        x0 = np.array([rho0, frames.wrap_angle(psi + bearing), psi, speed])
+        self.alpha = alpha
+        self.core = DockingCore(cfg, x0, t_run)
+        self._set_phase(t_run, Phase.APPROACH, "target_acquired")
+        self._event(t_run, "info", "acquired", {
+            "dock_axis_ned_rad": alpha, "x0": [float(v) for v in x0], "frame_id": s.frame_id,
+        })
+
+    def _truth(self) -> dict[str, Any] | None:
+        if self.truth is None:
+            return None
+        return self.truth()
+
+    def _safe_stop(self) -> None:
+        try:
+            self.rover.stop()
+        except LinkError as exc:  # the link may be the thing that failed
+            log.warning("stop command not sent: %s", exc)
+
+    def _fill_timing(self, outcome: RunOutcome, compute: list[float], jitter: list[float]) -> None:
+        if compute:
+            outcome.compute_ms_p50 = float(np.percentile(compute, 50))
+            outcome.compute_ms_p99 = float(np.percentile(compute, 99))
+        if jitter:
+            outcome.jitter_ms_p99 = float(np.percentile(np.abs(jitter), 99))
+
+    def _finish(self, outcome: RunOutcome, phase: Phase, reason: Reason, message: str,
+                t0: float) -> RunOutcome:
+        t_run = self.clock() - t0
+        outcome.phase, outcome.reason, outcome.message = phase, reason, message
+        outcome.dock_axis_ned_rad = self.alpha
+        if self.core is not None and not outcome.final_estimate:
+            outcome.final_estimate = tuple(float(v) for v in self.core.estimate.x)
+        if outcome.ticks == 0:
+            outcome.ticks = len(self._compute_ms)
+        self._fill_timing(outcome, self._compute_ms, self._jitter_ms)
+        self._safe_stop()
+        if self.cfg.runtime.hold_on_exit:
+            try:
+                self.rover.request_mode(RoverMode.HOLD)
+            except LinkError as exc:
+                log.warning("HOLD not requested: %s", exc)
+        kind = "info" if phase == Phase.DOCKED else "failsafe"
+        self.phase = phase
+        self._event(t_run, kind, str(reason), {"message": message, "phase": str(phase)})
+        return outcome

@@ -1,0 +1,172 @@
+"""``lqd-hil run`` and ``lqd-hil demo``: build the runtime from the config, run it, clean up.
+
+``run`` docks a real rover (or anything that speaks ArduPilot Rover's MAVLink). ``demo`` starts the
+rover emulator (``python -m sitl``) as a subprocess on free loopback ports, docks it, and writes the
+flight log and a trajectory plot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lqd_hil.config import Config, to_dict
+from lqd_hil.flightlog.writer import FlightLogWriter, software_versions
+from lqd_hil.link.connection import MavlinkConnection, load_signing_key
+from lqd_hil.runtime.runner import RunOutcome, Runtime
+from lqd_hil.runtime.vision_worker import DetectionWorker
+from lqd_hil.sim.montecarlo import pin_blas_threads
+from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
+from lqd_hil.vision.segmentation import PylonDetector
+from lqd_hil.vision.sources import FrameGrabber, open_source
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _signals_set(event: threading.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``event`` (the loop then stops the rover before exiting)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        log.warning("signal %d: stopping the rover", signum)
+        event.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run_docking(
+    cfg: Config,
+    log_path: Path | None,
+    stop_event: threading.Event | None = None,
+    meta: dict[str, str] | None = None,
+) -> RunOutcome:
+    """One live docking with ``cfg.link.url`` and ``cfg.runtime.camera``; the flight log (MCAP,
+    with a .tlog beside it) goes to ``log_path`` when given."""
+    pin_blas_threads()
+    stop_event = stop_event or threading.Event()
+    camera = (load_camera_yaml(cfg.vision.camera_file) if cfg.vision.camera_file
+              else CameraModel.default())
+    spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
+    source = open_source(spec, (camera.width, camera.height))
+    worker = DetectionWorker(FrameGrabber(source), PylonDetector(cfg.vision, camera))
+    key = load_signing_key(cfg.link.signing_key_file) if cfg.link.signing_key_file else None
+    writer = None
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        writer = FlightLogWriter(log_path, to_dict(cfg), {**(meta or {}), "mode": "run"})
+    t0 = time.monotonic()
+    hook = None
+    if writer is not None:
+        w = writer
+
+        def hook(direction: str, packet: bytes) -> None:
+            w.write_mavlink(max(time.monotonic() - t0, 0.0), direction, packet)
+
+    conn = MavlinkConnection(cfg.link.url, source_system=cfg.link.system_id, signing_key=key,
+                             link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
+    outcome: RunOutcome | None = None
+    worker.start()
+    try:
+        with _signals_set(stop_event):
+            runtime = Runtime(cfg, conn, worker, writer, stop_event)
+            outcome = runtime.run()
+        return outcome
+    finally:
+        worker.stop()
+        conn.close()
+        if writer is not None:
+            result = outcome.phase if outcome is not None else "crashed"
+            reason = outcome.reason if outcome is not None else "exception"
+            writer.close(str(result), str(reason))
+
+
+@dataclass(frozen=True, slots=True)
+class Emulator:
+    """A running ``python -m sitl`` subprocess and where it listens."""
+
+    proc: subprocess.Popen[bytes]
+    tcp_port: int
+    camera_port: int
+    serial_pty: str | None
+    record: Path
+
+    @property
+    def url(self) -> str:
+        return f"tcp:127.0.0.1:{self.tcp_port}"
+
+    @property
+    def camera_url(self) -> str:
+        return f"http://127.0.0.1:{self.camera_port}/stream.mjpg"
+
+
+@contextlib.contextmanager
+def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> Iterator[Emulator]:
+    """Start the emulator on free ports with ``args``; stop it (SIGTERM, then kill) at exit."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    ready = workdir / "sitl-ready.json"
+    record = workdir / "sitl-record.json"
+    ready.unlink(missing_ok=True)
+    cmd = [sys.executable, "-m", "sitl", "--tcp-port", "0", "--camera-port", "0",
+           "--ready-file", str(ready), "--record", str(record), "--log-level", "WARNING", *args]
+    stderr = (workdir / "sitl.log").open("wb")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
+    try:
+        deadline = time.monotonic() + ready_timeout_s
+        while not ready.exists():
+            if proc.poll() is not None:
+                raise RuntimeError(f"emulator exited with {proc.returncode}; see {workdir / 'sitl.log'}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"emulator not ready within {ready_timeout_s} s")
+            time.sleep(0.02)
+        info = json.loads(ready.read_text())
+        yield Emulator(proc, int(info["tcp_port"]), int(info["camera_port"]), info.get("serial_pty"),
+                       record)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        stderr.close()
+
+
+def demo(
+    cfg: Config, out: Path, sitl_args: list[str] | None = None
+) -> tuple[RunOutcome, Path, list[Path]]:
+    """Dock the emulated rover on loopback; returns the outcome, the flight log and the plots."""
+    from lqd_hil.flightlog.plots import plot_log
+
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="lqd-demo-") as tmp, emulator(
+        Path(tmp), ["--prearm-delay", "1", "--ekf-delay", "0.5", *(sitl_args or [])]
+    ) as emu:
+        run_cfg = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
+        log_path = out / "flight.mcap"
+        outcome = run_docking(run_cfg, log_path, meta={"mode": "demo", **software_versions()})
+        emu.proc.send_signal(signal.SIGTERM)
+        emu.proc.wait(timeout=10)
+        record = json.loads(emu.record.read_text()) if emu.record.exists() else None
+        pngs = list(plot_log(log_path, out, record))
+    return outcome, log_path, pngs
+

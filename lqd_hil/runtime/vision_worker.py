@@ -1,0 +1,75 @@
+"""Segmentation off the tick thread: the newest frame is segmented as soon as it arrives.
+
+OpenCV releases the GIL while it works, so segmenting in this thread costs the tick nothing but a
+lock to read the latest result. A frame that cannot be segmented (corrupted, wrong size) is counted
+and reported, never raised into the tick.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+
+from lqd_hil.vision.errors import VisionError
+from lqd_hil.vision.segmentation import Detection, PylonDetector
+from lqd_hil.vision.sources import FrameGrabber
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Sighting:
+    """One segmented frame: its id, capture time (monotonic s) and the detection."""
+
+    frame_id: int
+    t_capture_s: float
+    detection: Detection
+
+
+class DetectionWorker:
+    """Segments every new frame of ``grabber`` with ``detector`` in a background thread."""
+
+    def __init__(self, grabber: FrameGrabber, detector: PylonDetector) -> None:
+        self.grabber = grabber
+        self.detector = detector
+        self._lock = threading.Lock()
+        self._latest: Sighting | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="lqd-vision", daemon=True)
+        self.frames = 0
+        self.bad_frames = 0
+        self.last_error: str | None = None
+
+    def start(self) -> DetectionWorker:
+        self.grabber.start()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.grabber.stop()
+
+    def latest(self) -> Sighting | None:
+        """The newest segmented frame (never blocks on I/O)."""
+        with self._lock:
+            return self._latest
+
+    def _run(self) -> None:
+        last_id = -1
+        while not self._stop.is_set():
+            frame = self.grabber.wait_for_frame(after_id=last_id, timeout_s=0.2)
+            if frame is None:
+                continue
+            last_id = frame.frame_id
+            try:
+                det = self.detector.detect(frame.image)
+            except VisionError as exc:
+                self.bad_frames += 1
+                self.last_error = str(exc)
+                log.warning("frame %d rejected: %s", frame.frame_id, exc)
+                continue
+            self.frames += 1
+            with self._lock:
+                self._latest = Sighting(frame.frame_id, frame.t_capture_s, det)
