@@ -1,0 +1,41 @@
+"""End-to-end fixtures: the rover emulator on free loopback ports and the runtime against it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from e2e_helpers import Docking
+
+from lqd_hil.config import Config
+from lqd_hil.runtime.session import Emulator, emulator
+
+
+@pytest.fixture
+def start_docking(tmp_path: Path) -> Iterator[Callable[..., tuple[Emulator, Docking]]]:
+    """``start_docking(sitl_args, cfg=None, serial=False)``: emulator up, runtime started."""
+    stack: list[Any] = []
+
+    def start(args: list[str], cfg: Config | None = None, serial: bool = False) -> tuple[Emulator, Docking]:
+        workdir = tmp_path / f"sitl{len(stack)}"
+        cm = emulator(workdir, [*args, *(["--serial-pty"] if serial else [])])
+        emu = cm.__enter__()
+        stack.append(cm)
+        url = f"serial:{emu.serial_pty}:115200" if serial else emu.url
+        c = (cfg or Config()).replace(link={"url": url}, runtime={"camera": emu.camera_url})
+        d = Docking(emu, c, workdir / "flight.mcap").start()
+        stack.append(d)
+        return emu, d
+
+    try:
+        yield start
+    finally:
+        for item in reversed(stack):
+            if isinstance(item, Docking):
+                item.stop.set()
+                if item.thread is not None:
+                    item.thread.join(15)
+            else:
+                item.__exit__(None, None, None)

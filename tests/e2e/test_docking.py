@@ -1,0 +1,59 @@
+"""End-to-end docking against the emulator on loopback (the paper's experiment, Figs. 11-12).
+
+The filter always starts at 5 m (estimator.initial_range_m); the emulated rover starts 5 or 6 m
+from the pylon on the centreline. Judged from the emulator's truth: final range <= 0.5 m,
+|heading| <= 10 deg, never past the dock plane (the pylon's north line).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from e2e_helpers import record, sitl_args, truth
+
+from lqd_hil.config import Config
+from lqd_hil.docking import Phase
+
+pytestmark = pytest.mark.sitl
+PYLON_NORTH = 5.0
+
+
+def _judge(emu):
+    t = truth(emu)
+    rec = record(emu)
+    max_north = max(p["north_m"] for p in rec["track"])
+    return t, rec, max_north
+
+
+@pytest.mark.parametrize(
+    ("true_range", "seed", "tuning", "serial"),
+    [
+        (5.0, 11, "tuned", False),
+        (6.0, 12, "tuned", True),  # over the pseudo-terminal serial port, with pyserial
+        (6.0, 13, "default", False),  # ArduPilot's default steering gains: poor turn-rate tracking
+    ],
+    ids=["5m-tcp", "6m-serial", "6m-default-gains"],
+)
+def test_lqd_docks(start_docking, true_range, seed, tuning, serial):
+    emu, run = start_docking(sitl_args(true_range, seed, tuning), Config(), serial=serial)
+    out = run.join(120)
+    t, rec, max_north = _judge(emu)
+    assert out.phase == Phase.DOCKED, out.summary()
+    assert t["range_m"] <= 0.5, f"stopped {t['range_m']:.2f} m from the pylon"
+    assert abs(math.degrees(t["yaw_ned_rad"])) <= 10.0
+    assert max_north < PYLON_NORTH, "passed the dock plane"
+    assert t["speed_m_s"] < 0.05
+    # The rover was driven by SET_ATTITUDE_TARGET turn rate + thrust in GUIDED.
+    assert any(s.get("accepted") for s in rec["setpoints"])
+    assert rec["track"][-1]["mode"] == 4  # HOLD after the run
+
+
+def test_ce_stops_short_when_the_range_is_wrong(start_docking):
+    # Paper Fig. 11: a straight approach never learns that the rover is 6 m, not 5 m, away.
+    emu, run = start_docking(sitl_args(6.0, 14, "tuned"), Config().replace(controller={"kind": "ce"}))
+    out = run.join(120)
+    t, _, max_north = _judge(emu)
+    assert out.phase == Phase.DOCKED, out.summary()  # it believes it docked
+    assert t["range_m"] > 0.6, f"CE unexpectedly reached {t['range_m']:.2f} m"
+    assert max_north < PYLON_NORTH
