@@ -95,8 +95,11 @@ class PylonDetector:
         k_open = c.morph_open_px
         self._k_open = (cv2.getStructuringElement(cv2.MORPH_RECT, (k_open, k_open))
                         if k_open > 1 else None)
-        self._k_close = (np.ones((c.morph_close_px, 1), np.uint8) if c.morph_close_px > 1 else None)
-        self._k_grow = np.ones((3, 3), np.uint8)
+        self._k_close = (np.ones((c.morph_close_px | 1, 1), np.uint8)
+                         if c.morph_close_px > 1 else None)
+        # Grows a component before it selects full-resolution pixels: two mask pixels up and down
+        # give back the cone's thin tip that the opening removed.
+        self._k_grow = np.ones((5, 3), np.uint8)
 
     def colour_mask(self, bgr: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """0/255 mask of the pylon colour (no morphology)."""
@@ -148,11 +151,11 @@ class PylonDetector:
         sy = min(int(stats[k, 1]) for k in ks)
         ex = max(int(stats[k, 0] + stats[k, 2]) for k in ks)
         ey = max(int(stats[k, 1] + stats[k, 3]) for k in ks)
-        x0, y0 = max((sx - 1) * d, 0), max((sy - 1) * d, 0)
-        x1, y1 = min((ex + 1) * d, w), min((ey + 1) * d, h)
+        x0, y0 = max((sx - 1) * d, 0), max((sy - 2) * d, 0)
+        x1, y1 = min((ex + 1) * d, w), min((ey + 2) * d, h)
         full = self.colour_mask(np.ascontiguousarray(img[y0:y1, x0:x1]))
         if d > 1:
-            sub = labels[max(sy - 1, 0): (y1 + d - 1) // d, max(sx - 1, 0): (x1 + d - 1) // d]
+            sub = labels[max(sy - 2, 0): (y1 + d - 1) // d, max(sx - 1, 0): (x1 + d - 1) // d]
             comp = np.isin(sub, ks).astype(np.uint8)
             comp = np.asarray(cv2.dilate(comp, self._k_grow), np.uint8)
             region = np.repeat(np.repeat(comp, d, axis=0), d, axis=1)[: y1 - y0, : x1 - x0] > 0
@@ -160,8 +163,14 @@ class PylonDetector:
             region = np.isin(labels[y0:y1, x0:x1], ks)
         sel: NDArray[np.bool_] = (full > 0) & region
         if self._k_close is not None:  # the same gap bridging at full resolution
-            kc = np.ones((self.config.morph_close_px * d, 1), np.uint8)
-            sel = (cv2.morphologyEx(sel.astype(np.uint8), cv2.MORPH_CLOSE, kc) > 0) & region
+            kc = np.ones((self.config.morph_close_px * d | 1, 1), np.uint8)  # odd: no shift
+            # Pad with empty rows first: at the ROI's edge OpenCV's default border would let the
+            # closing grow the blob up to the edge, a constant 0 border would erode it.
+            pad = kc.shape[0] // 2 + 1
+            padded = cv2.copyMakeBorder(sel.astype(np.uint8), pad, pad, 0, 0,
+                                        cv2.BORDER_CONSTANT, value=0)
+            closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kc)[pad:-pad]
+            sel = (closed > 0) & region
         area = int(np.count_nonzero(sel))
         if area < self.config.min_area_px:
             return None

@@ -67,7 +67,7 @@ def test_rough_range_and_confidence(rendered) -> None:
         det = detector.detect(s.image)
         assert 0.0 <= det.confidence <= 1.0
         if not s.occluded_part and not det.touches_border:
-            assert det.range_m == pytest.approx(s.range_m, rel=0.2), s.label
+            assert det.range_m == pytest.approx(s.range_m, rel=0.12), s.label
             assert det.confidence > 0.3, s.label
 
 
