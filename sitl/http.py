@@ -36,6 +36,17 @@ _log = logging.getLogger(__name__)
 _BOUNDARY = "frame"
 
 
+def _json_safe(obj: object) -> object:
+    """NaN and infinities (e.g. the pixel of a pylon behind the camera) as null: strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = False
     block_on_close = True
@@ -60,7 +71,7 @@ class _Handler(BaseHTTPRequestHandler):
         self.wfile.write(body)
 
     def _json(self, code: int, obj: object) -> None:
-        self._send(code, json.dumps(obj).encode(), "application/json")
+        self._send(code, json.dumps(obj, allow_nan=False).encode(), "application/json")
 
     def do_GET(self) -> None:
         owner = self.server.owner
@@ -71,7 +82,7 @@ class _Handler(BaseHTTPRequestHandler):
             elif url.path == "/frame.jpg":
                 self._send(200, owner.frame_fn(), "image/jpeg")
             elif url.path == "/truth":
-                self._json(200, owner.truth_fn())
+                self._json(200, _json_safe(owner.truth_fn()))
             elif url.path == "/occlude":
                 values = parse_qs(url.query).get("on", [])
                 if len(values) != 1 or values[0] not in ("0", "1"):

@@ -346,6 +346,7 @@ class FrameGrabber:
 
     def _publish(self, frame: Frame) -> None:
         # Renumber across reconnects so ids keep increasing for the consumer.
+        frame.image.setflags(write=False)  # shared with every consumer: read-only
         frame = Frame(frame.image, frame.t_capture_s, self._ids.take(), frame.source)
         with self._new_frame:
             if self._latest is not None and self._latest.frame_id != self._taken_id:

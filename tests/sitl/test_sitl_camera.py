@@ -190,3 +190,13 @@ def test_custom_intrinsics_and_stripes() -> None:
     vs = 125.0 + 310.0 * (0.20 - 0.6 * 0.46) / 3.0
     px = img[round(vs), round(u)].astype(int)
     assert px.min() > 150
+
+
+def test_camera_modules_do_not_import_lqd_hil() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, sitl.camera, sitl.http; "
+            "bad = [m for m in sys.modules if m.split('.')[0] == 'lqd_hil']; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

@@ -113,6 +113,21 @@ def test_truth_frame_and_occlusion_endpoints(served, measure_pylon) -> None:
     assert _get(server.url + "/nothing")[0] == 404
 
 
+def test_truth_with_nan_is_strict_json() -> None:
+    """The truth of a pylon behind the camera has no pixel: served as null, not NaN."""
+    r = Renderer(seed=0)
+    truth = r.pylon_truth(0.0, 0.0, 3.14159, 5.0, 0.0)
+    server = CameraServer("127.0.0.1", 0, lambda: b"", lambda: truth, lambda on: None)
+    server.start()
+    try:
+        status, body = _get(server.url + "/truth")
+    finally:
+        server.stop()
+    assert status == 200 and b"NaN" not in body
+    got = json.loads(body)
+    assert got["u_px"] is None and got["in_view"] is False and got["range_m"] == 5.0
+
+
 def test_failing_callback_gives_500_and_server_keeps_serving() -> None:
     def bad_truth() -> dict:
         raise RuntimeError("no pose yet")

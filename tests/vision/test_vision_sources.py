@@ -239,3 +239,27 @@ def test_corrupted_and_wrong_size_frames_in_stream_are_reported(renderer: Render
     finally:
         grabber.stop()
         server.stop()
+
+
+def test_source_kinds_and_read_only_frames(tmp_path: Path, renderer: Renderer) -> None:
+    cam = open_source("0")
+    assert isinstance(cam, CaptureSource) and cam.kind == "camera" and cam.live
+    url = open_source("rtsp://192.0.2.1/stream")
+    assert isinstance(url, CaptureSource) and url.kind == "stream" and url.live
+    cv2.imwrite(str(tmp_path / "a.png"), _frames(renderer, 1)[0])
+    grabber = FrameGrabber(ImageFolderSource(tmp_path, SIZE))
+    with grabber:
+        frame = grabber.wait_for_frame(-1, 5.0)
+    assert frame is not None
+    with pytest.raises(ValueError):
+        frame.image[0, 0, 0] = 1  # published frames are shared: read-only
+
+
+def test_vision_does_not_import_sitl() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, lqd_hil.vision, lqd_hil.vision.detect_cli; "
+            "bad = [m for m in sys.modules if m.split('.')[0] == 'sitl']; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
