@@ -61,10 +61,12 @@ def test_opencv_opens_the_mjpeg_stream_and_the_pylon_is_where_the_truth_says(
 ) -> None:
     server, scene = served
     assert server.port != 0
-    caps = [_open(server.url + "/stream.mjpg") for _ in range(2)]  # several clients at once
+    # Several clients at once; one opened exactly as a user would, without naming a backend.
+    caps = [_open(server.url + "/stream.mjpg"), cv2.VideoCapture(server.url + "/stream.mjpg")]
     try:
         for cap in caps:
             assert cap.isOpened()
+        assert caps[1].getBackendName() == "FFMPEG"
         u_true, v_true = scene.renderer.project_pylon(*POSE)
         for _ in range(3):
             for cap in caps:
