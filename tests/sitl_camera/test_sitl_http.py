@@ -61,10 +61,12 @@ def test_opencv_opens_the_mjpeg_stream_and_the_pylon_is_where_the_truth_says(
 ) -> None:
     server, scene = served
     assert server.port != 0
-    caps = [_open(server.url + "/stream.mjpg") for _ in range(2)]  # several clients at once
+    # Several clients at once; one opened exactly as a user would, without naming a backend.
+    caps = [_open(server.url + "/stream.mjpg"), cv2.VideoCapture(server.url + "/stream.mjpg")]
     try:
         for cap in caps:
             assert cap.isOpened()
+        assert caps[1].getBackendName() == "FFMPEG"
         u_true, v_true = scene.renderer.project_pylon(*POSE)
         for _ in range(3):
             for cap in caps:
@@ -111,6 +113,21 @@ def test_truth_frame_and_occlusion_endpoints(served, measure_pylon) -> None:
     assert _get(server.url + "/occlude?on=yes")[0] == 400
     assert _get(server.url + "/occlude")[0] == 400
     assert _get(server.url + "/nothing")[0] == 404
+
+
+def test_truth_with_nan_is_strict_json() -> None:
+    """The truth of a pylon behind the camera has no pixel: served as null, not NaN."""
+    r = Renderer(seed=0)
+    truth = r.pylon_truth(0.0, 0.0, 3.14159, 5.0, 0.0)
+    server = CameraServer("127.0.0.1", 0, lambda: b"", lambda: truth, lambda on: None)
+    server.start()
+    try:
+        status, body = _get(server.url + "/truth")
+    finally:
+        server.stop()
+    assert status == 200 and b"NaN" not in body
+    got = json.loads(body)
+    assert got["u_px"] is None and got["in_view"] is False and got["range_m"] == 5.0
 
 
 def test_failing_callback_gives_500_and_server_keeps_serving() -> None:
