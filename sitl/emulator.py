@@ -487,7 +487,9 @@ class Emulator:
         elif msgid == MSG_SYS_STATUS:
             sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_MAG
                        | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-            mav.sys_status_send(sensors, sensors, sensors, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+            fence = M.MAV_SYS_STATUS_GEOFENCE  # present and healthy, not enabled (no fence)
+            mav.sys_status_send(sensors | fence, sensors, sensors | fence, 100, 12600, -1, -1,
+                                0, 0, 0, 0, 0, 0)
         elif msgid == MSG_WHEEL_DISTANCE:
             # two wheel encoders at the front axle, track 0.25 m: left runs on the outside of a
             # right (clockwise) turn

@@ -47,16 +47,15 @@ def test_mavproxy_sees_rover_and_switches_to_guided(mavproxy: Path, sitl_factory
     watcher.wait_heartbeat()
     log_dir = Path(s.record_path).parent / "mavproxy"
     log_dir.mkdir()
-    # MAVProxy reads its console from a terminal (as under ArduPilot's autotest): give it a pty
-    pty_master, pty_slave = os.openpty()
+    # headless: --daemon (no console); the mode change is MAVProxy's start-up command, run
+    # once it has the vehicle's heartbeat (so it knows the Rover mode names)
     out_path = log_dir / "console.txt"
     with open(out_path, "wb") as out:
         proc = subprocess.Popen(
             [str(mavproxy), "--master", s.tcp, "--source-system", "250", "--daemon",
-             "--state-basedir", str(log_dir)],
-            stdin=pty_slave, stdout=out, stderr=subprocess.STDOUT, cwd=log_dir,
+             "--state-basedir", str(log_dir), "--cmd", "mode GUIDED"],
+            stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, cwd=log_dir,
             env=dict(os.environ, MAVLINK20="1", DISPLAY=""))
-    os.close(pty_slave)
     try:
         def console() -> str:
             return out_path.read_text(errors="replace")
@@ -66,15 +65,12 @@ def test_mavproxy_sees_rover_and_switches_to_guided(mavproxy: Path, sitl_factory
             assert proc.poll() is None, f"MAVProxy exited: {console()[-2000:]}"
             assert time.monotonic() < deadline, f"MAVProxy saw no vehicle: {console()[-2000:]}"
             time.sleep(0.1)
-        hb = None
-        while time.monotonic() < deadline and hb is None and proc.poll() is None:
-            os.write(pty_master, b"mode GUIDED\n")
-            try:
-                hb = watcher.wait_msg("HEARTBEAT", 2.0,
-                                      lambda m: m.get_srcSystem() == 1 and m.custom_mode == 15)
-            except AssertionError:
-                pass
-        assert hb is not None, f"MAVProxy did not switch to GUIDED: {console()[-2000:]}"
+        try:
+            hb = watcher.wait_msg("HEARTBEAT", 20.0,
+                                  lambda m: m.get_srcSystem() == 1 and m.custom_mode == 15)
+        except AssertionError:
+            msg = f"MAVProxy did not switch to GUIDED: {console()[-2000:]}"
+            raise AssertionError(msg) from None
         assert hb.type == mavutil.mavlink.MAV_TYPE_GROUND_ROVER
         print(console()[-1500:], file=sys.stderr)
     finally:
@@ -85,4 +81,3 @@ def test_mavproxy_sees_rover_and_switches_to_guided(mavproxy: Path, sitl_factory
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(5)
-        os.close(pty_master)
