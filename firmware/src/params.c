@@ -18,7 +18,7 @@ static const param_info_t TABLE[P_COUNT] = {
     [P_FS_ACTION] = {"FS_ACTION", TYPE_INT8, 2.0f, 0.0f, 2.0f},
     [P_MAV_GCS_SYSID] = {"MAV_GCS_SYSID", TYPE_INT16, 255.0f, 1.0f, 255.0f},
     [P_ATC_STR_RAT_P] = {"ATC_STR_RAT_P", TYPE_REAL32, 1.0f, 0.0f, 10.0f},
-    [P_ATC_STR_RAT_I] = {"ATC_STR_RAT_I", TYPE_REAL32, 2.0f, 0.0f, 10.0f},
+    [P_ATC_STR_RAT_I] = {"ATC_STR_RAT_I", TYPE_REAL32, 6.0f, 0.0f, 10.0f},
     [P_ATC_STR_RAT_D] = {"ATC_STR_RAT_D", TYPE_REAL32, 0.0f, 0.0f, 1.0f},
     [P_ATC_STR_RAT_FF] = {"ATC_STR_RAT_FF", TYPE_REAL32, 3.0f, 0.0f, 10.0f},
     [P_ATC_STR_RAT_IMAX] = {"ATC_STR_RAT_IMAX", TYPE_REAL32, 1.0f, 0.0f, 1.0f},
@@ -51,8 +51,12 @@ void params_defaults(params_t *p)
 int params_find(const char *id16)
 {
     char name[17];
-    memcpy(name, id16, 16);
-    name[16] = '\0';
+    size_t n = 0;
+    while (n < 16 && id16[n] != '\0') { /* never reads past a NUL or the 16-byte field */
+        name[n] = id16[n];
+        n++;
+    }
+    name[n] = '\0';
     for (int i = 0; i < P_COUNT; i++) {
         if (strcmp(name, TABLE[i].name) == 0) {
             return i;
