@@ -9,7 +9,7 @@ PYTHON ?= python3
 CC ?= cc
 BUILD := build
 FUZZ_FRAMES ?= 200000
-FUZZ_FRAMES_TEST ?= 20000
+FUZZ_FRAMES_TEST ?= $(FUZZ_FRAMES)
 FUZZ_SEED ?= 1
 
 WARN := -Wall -Wextra -Werror -Wshadow -Wstrict-prototypes -Wmissing-prototypes
