@@ -70,7 +70,7 @@ size_t hal_uart_write(const uint8_t *buf, size_t len)
 
 void hal_pwm_write(hal_pwm_channel_t channel, uint16_t pulse_us)
 {
-    if ((int)channel >= 0 && channel < HAL_PWM_COUNT) {
+    if ((unsigned)channel < (unsigned)HAL_PWM_COUNT) {
         H.pwm[channel] = pulse_us;
     }
 }

@@ -35,7 +35,7 @@ static const param_info_t TABLE[P_COUNT] = {
 
 const param_info_t *params_info(param_id_t id)
 {
-    if ((int)id < 0 || id >= P_COUNT) {
+    if ((unsigned)id >= (unsigned)P_COUNT) {
         return NULL;
     }
     return &TABLE[id];
