@@ -13,6 +13,7 @@ os.environ["MAVLINK20"] = "1"
 
 import selectors
 import shutil
+import socket
 import subprocess
 import sys
 import time
@@ -336,3 +337,116 @@ def test_bad_arguments_are_refused(firmware_binary: Path) -> None:
         )
         assert result.returncode == 2 or result.returncode == 1, args
         assert needle in result.stderr, (args, result.stderr)
+
+
+class FakePhysics:
+    """A scripted physics peer for the socket protocol (firmware/README.md "Physics link")."""
+
+    def __init__(self, listener: socket.socket) -> None:
+        listener.settimeout(10.0)
+        self.sock, _ = listener.accept()
+        self.sock.setblocking(False)
+        self.lines: list[str] = []
+        self._buf = b""
+        self.ticks = 0
+
+    def pump(self, heading_cdeg: int, ticks_per_call: int, gyro_mrad_s: int | None) -> None:
+        try:
+            while True:
+                chunk = self.sock.recv(4096)
+                if not chunk:
+                    break
+                self._buf += chunk
+        except BlockingIOError:
+            pass
+        *done, self._buf = self._buf.split(b"\n")
+        self.lines.extend(x.decode() for x in done)
+        self.ticks += ticks_per_call
+        rate = "x" if gyro_mrad_s is None else str(gyro_mrad_s)
+        self.sock.sendall(
+            f"SEN {int(time.monotonic() * 1000)} {self.ticks} {heading_cdeg} {rate}\n".encode()
+        )
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.mark.parametrize("family", ["tcp", "unix"])
+def test_physics_socket_protocol(
+    firmware_binary: Path,
+    start_firmware: Callable[..., RunningFirmware],
+    companion_factory: Callable[[str], Companion],
+    tmp_path: Path,
+    family: str,
+) -> None:
+    if family == "tcp":
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.bind(("127.0.0.1", 0))
+        spec = f"127.0.0.1:{listener.getsockname()[1]}"
+    else:
+        listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        path = tmp_path / "phys.sock"
+        listener.bind(str(path))
+        spec = f"unix:{path}"
+    listener.listen(1)
+    physics: FakePhysics | None = None
+    try:
+        proc = subprocess.Popen(
+            [str(firmware_binary), "--physics", spec],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        try:
+            pty_path = _read_pty_line(proc, timeout_s=10.0)
+            physics = FakePhysics(listener)
+            c = companion_factory(pty_path)
+            phys = physics
+            # heading 90 deg (east), no gyro: the firmware reports the compass heading
+            att = c.wait(
+                "ATTITUDE",
+                lambda m: abs(m.yaw - 1.5708) < 0.01,
+                every=lambda: phys.pump(9000, 0, None),
+                why="with yaw = SEN heading",
+            )
+            assert abs(att.yawspeed) < 0.01
+            assert phys.lines[0] == "HELLO lqd-fw 1"
+            # one ACT per 50 Hz control step
+            c.wait(
+                "ATTITUDE",
+                lambda m: sum(ln.startswith("ACT ") for ln in phys.lines) > 10,
+                every=lambda: phys.pump(9000, 0, None),
+                why="after 10 ACT lines",
+            )
+            acts = [ln.split(" ") for ln in phys.lines[1:] if ln.startswith("ACT ")]
+            assert all(len(a) == 4 for a in acts)
+            times = [int(a[1]) for a in acts]
+            assert times == sorted(times)
+            assert all(float(a[2]) == 0.0 and float(a[3]) == 0.0 for a in acts)  # disarmed
+            ok = mavutil.mavlink.MAV_RESULT_ACCEPTED
+            c.wait("HEARTBEAT", every=lambda: phys.pump(9000, 0, None))
+            assert c.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED) == ok
+            assert c.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
+
+            def drive() -> None:
+                c.setpoint(0.0, 0.5)
+                phys.pump(9000, 0, 0)
+
+            c.wait("SERVO_OUTPUT_RAW", lambda m: m.servo3_raw > PWM_NEUTRAL_US, every=drive)
+            last = [ln.split(" ") for ln in phys.lines if ln.startswith("ACT ")][-1]
+            assert float(last[3]) > 0.0  # throttle forward reaches the physics
+            # physics goes silent: the firmware stops within the sensor timeout
+            c.wait(
+                "SERVO_OUTPUT_RAW",
+                lambda m: m.servo3_raw == PWM_NEUTRAL_US,
+                timeout_s=3.0,
+                every=lambda: c.setpoint(0.0, 0.5),
+                why="neutral after the physics went silent",
+            )
+            assert "Sensors stale: stopping" in c.statustexts
+        finally:
+            _stop(proc)
+    finally:
+        if physics is not None:
+            physics.close()
+        listener.close()
