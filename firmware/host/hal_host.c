@@ -11,6 +11,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/ioctl.h>
 #include <sys/socket.h>
 #include <sys/un.h>
 #include <termios.h>
@@ -24,6 +25,10 @@
 
 #define PI_F 3.14159265358979f
 #define RECONNECT_MS 500u
+/* Bytes queued towards the pty client beyond this mean nobody is reading: drop them, as a UART
+ * with no listener loses them, so a client that connects later sees fresh telemetry only. */
+#define PTY_STALE_BYTES 3072 /* the line discipline buffers at most 4095 */
+#define PTY_CHECK_MS 100u
 
 static struct {
     int master;
@@ -38,6 +43,7 @@ static struct {
     bool unix_sock;
     int sock;
     uint32_t next_connect_ms;
+    uint32_t next_pty_check_ms;
     phys_linebuf_t lb;
     bool have_sen;
     uint32_t sen_rx_ms; /* local time of the last valid SEN */
@@ -286,8 +292,22 @@ bool host_hal_open(const host_hal_config_t *cfg)
 
 const char *host_hal_pty_path(void) { return H.pty_path; }
 
+static void drop_unread_pty_output(void)
+{
+    const uint32_t now = hal_millis();
+    if ((int32_t)(now - H.next_pty_check_ms) < 0) {
+        return;
+    }
+    H.next_pty_check_ms = now + PTY_CHECK_MS;
+    int queued = 0;
+    if (ioctl(H.slave, FIONREAD, &queued) == 0 && queued > PTY_STALE_BYTES) {
+        tcflush(H.slave, TCIFLUSH);
+    }
+}
+
 void host_hal_wait(int timeout_ms)
 {
+    drop_unread_pty_output();
     if (!H.internal && H.sock < 0) {
         try_connect();
     }

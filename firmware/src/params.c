@@ -77,6 +77,9 @@ bool params_set(params_t *p, param_id_t id, float value)
     if (value < info->min || value > info->max) {
         return false;
     }
+    if (id == P_FS_ACTION && value == 1.0f) {
+        return false; /* Rover's 1 is RTL: this firmware has no RTL, refuse rather than ignore */
+    }
     p->v[id] = value;
     return true;
 }

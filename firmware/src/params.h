@@ -16,7 +16,7 @@ typedef enum {
     P_FS_GCS_ENABLE,   /* 0 disabled, 1 enabled */
     P_FS_GCS_TIMEOUT,  /* s without a heartbeat from MAV_GCS_SYSID before the link counts as lost */
     P_FS_TIMEOUT,      /* s the loss must persist before FS_ACTION */
-    P_FS_ACTION,       /* 0 nothing (warn), 2 Hold */
+    P_FS_ACTION,       /* 0 nothing (warn), 2 Hold; 1 (RTL on Rover) is refused */
     P_MAV_GCS_SYSID,   /* system id whose heartbeats keep the GCS failsafe off */
     P_ATC_STR_RAT_P,   /* steering output per rad/s of turn-rate error */
     P_ATC_STR_RAT_I,

@@ -53,6 +53,8 @@ static void test_table(void)
     CHECK(params_set(&p, P_WP_SPEED, 0.5f) && param(&p, P_WP_SPEED) == 0.5f);
     CHECK(params_set(&p, P_CRUISE_THROTTLE, 42.6f) && param(&p, P_CRUISE_THROTTLE) == 43.0f);
     CHECK(!params_set(&p, P_FS_GCS_ENABLE, 3.0f));
+    CHECK(!params_set(&p, P_FS_ACTION, 1.0f) && param(&p, P_FS_ACTION) == 2.0f);
+    CHECK(params_set(&p, P_FS_ACTION, 0.0f));
     CHECK_NEAR(params_ticks_per_m(&p), 1024.0 / (2.0 * 3.14159265 * 0.05), 0.01);
 }
 
