@@ -42,6 +42,8 @@ static struct {
     char port[16];
     bool unix_sock;
     int sock;
+    int pending; /* socket with a connect in progress */
+    unsigned attempt;
     uint32_t next_connect_ms;
     uint32_t next_pty_check_ms;
     phys_linebuf_t lb;
@@ -51,7 +53,7 @@ static struct {
     uint32_t bad_lines;
     uint16_t pwm[HAL_PWM_COUNT];
     struct timespec t0;
-} H = {.master = -1, .slave = -1, .sock = -1};
+} H = {.master = -1, .slave = -1, .sock = -1, .pending = -1};
 
 uint32_t hal_millis(void)
 {
@@ -175,44 +177,8 @@ static bool parse_physics(const char *spec)
     return true;
 }
 
-static void try_connect(void)
+static void on_connected(int fd)
 {
-    const uint32_t now = hal_millis();
-    if ((int32_t)(now - H.next_connect_ms) < 0) {
-        return;
-    }
-    H.next_connect_ms = now + RECONNECT_MS;
-    int fd = -1;
-    if (H.unix_sock) {
-        struct sockaddr_un a;
-        memset(&a, 0, sizeof(a));
-        a.sun_family = AF_UNIX;
-        memcpy(a.sun_path, H.host, strlen(H.host) + 1); /* length checked in parse_physics */
-        fd = socket(AF_UNIX, SOCK_STREAM, 0);
-        if (fd >= 0 && connect(fd, (struct sockaddr *)&a, sizeof(a)) != 0) {
-            close(fd);
-            fd = -1;
-        }
-    } else {
-        struct addrinfo hints, *res = NULL;
-        memset(&hints, 0, sizeof(hints));
-        hints.ai_socktype = SOCK_STREAM;
-        if (getaddrinfo(H.host, H.port, &hints, &res) != 0) {
-            return;
-        }
-        for (struct addrinfo *ai = res; ai != NULL && fd < 0; ai = ai->ai_next) {
-            fd = socket(ai->ai_family, ai->ai_socktype, ai->ai_protocol);
-            if (fd >= 0 && connect(fd, ai->ai_addr, ai->ai_addrlen) != 0) {
-                close(fd);
-                fd = -1;
-            }
-        }
-        freeaddrinfo(res);
-    }
-    if (fd < 0) {
-        return;
-    }
-    fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK);
     H.sock = fd;
     phys_linebuf_init(&H.lb);
     char hello[32];
@@ -223,6 +189,74 @@ static void try_connect(void)
         return;
     }
     fprintf(stderr, "lqd-fw: physics connected\n");
+}
+
+/* Start a non-blocking connect (never stalls the control loop); each retry uses the next
+ * address getaddrinfo returned, so "localhost" reaches a server on either 127.0.0.1 or ::1. */
+static void try_connect(void)
+{
+    const uint32_t now = hal_millis();
+    if (H.pending >= 0 || (int32_t)(now - H.next_connect_ms) < 0) {
+        return;
+    }
+    H.next_connect_ms = now + RECONNECT_MS;
+    int fd = -1;
+    int rc = -1;
+    if (H.unix_sock) {
+        struct sockaddr_un a;
+        memset(&a, 0, sizeof(a));
+        a.sun_family = AF_UNIX;
+        memcpy(a.sun_path, H.host, strlen(H.host) + 1); /* length checked in parse_physics */
+        fd = socket(AF_UNIX, SOCK_STREAM, 0);
+        if (fd >= 0) {
+            fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK);
+            rc = connect(fd, (struct sockaddr *)&a, sizeof(a));
+        }
+    } else {
+        struct addrinfo hints, *res = NULL;
+        memset(&hints, 0, sizeof(hints));
+        hints.ai_socktype = SOCK_STREAM;
+        if (getaddrinfo(H.host, H.port, &hints, &res) != 0) {
+            return;
+        }
+        unsigned count = 0;
+        for (struct addrinfo *ai = res; ai != NULL; ai = ai->ai_next) {
+            count++;
+        }
+        struct addrinfo *ai = res;
+        for (unsigned k = H.attempt++ % count; k > 0; k--) {
+            ai = ai->ai_next;
+        }
+        fd = socket(ai->ai_family, ai->ai_socktype, ai->ai_protocol);
+        if (fd >= 0) {
+            fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK);
+            rc = connect(fd, ai->ai_addr, ai->ai_addrlen);
+        }
+        freeaddrinfo(res);
+    }
+    if (fd < 0) {
+        return;
+    }
+    if (rc == 0) {
+        on_connected(fd);
+    } else if (errno == EINPROGRESS || errno == EAGAIN) {
+        H.pending = fd;
+    } else {
+        close(fd);
+    }
+}
+
+static void finish_connect(void)
+{
+    int err = 0;
+    socklen_t len = sizeof(err);
+    const int fd = H.pending;
+    H.pending = -1;
+    if (getsockopt(fd, SOL_SOCKET, SO_ERROR, &err, &len) == 0 && err == 0) {
+        on_connected(fd);
+    } else {
+        close(fd);
+    }
 }
 
 static void drop_socket(void)
@@ -311,18 +345,32 @@ void host_hal_wait(int timeout_ms)
     if (!H.internal && H.sock < 0) {
         try_connect();
     }
-    struct pollfd fds[2];
+    struct pollfd fds[3];
     nfds_t nfds = 0;
     fds[nfds].fd = H.master;
     fds[nfds].events = POLLIN;
     nfds++;
+    const nfds_t sock_i = nfds;
     if (H.sock >= 0) {
         fds[nfds].fd = H.sock;
         fds[nfds].events = POLLIN;
         nfds++;
     }
-    if (poll(fds, nfds, timeout_ms) > 0 && nfds == 2 && (fds[1].revents & (POLLIN | POLLHUP | POLLERR))) {
-        read_socket();
+    const nfds_t pend_i = nfds;
+    if (H.pending >= 0) {
+        fds[nfds].fd = H.pending;
+        fds[nfds].events = POLLOUT;
+        nfds++;
+    }
+    if (poll(fds, nfds, timeout_ms) > 0) {
+        if (H.sock >= 0 && sock_i < nfds && fds[sock_i].fd == H.sock &&
+            (fds[sock_i].revents & (POLLIN | POLLHUP | POLLERR))) {
+            read_socket();
+        }
+        if (H.pending >= 0 && pend_i < nfds && fds[pend_i].fd == H.pending &&
+            (fds[pend_i].revents & (POLLOUT | POLLHUP | POLLERR))) {
+            finish_connect();
+        }
     }
     if (H.internal) {
         const uint32_t now = hal_millis();
@@ -359,6 +407,9 @@ void host_hal_close(void)
     }
     if (H.sock >= 0) {
         close(H.sock);
+    }
+    if (H.pending >= 0) {
+        close(H.pending);
     }
     if (H.slave >= 0) {
         close(H.slave);
