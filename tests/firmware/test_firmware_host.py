@@ -281,9 +281,12 @@ def test_guided_speed_then_timeout_neutralises(
     stopped = c.wait("SERVO_OUTPUT_RAW", neutral, timeout_s=6.0, why="with neutral outputs")
     stop_after_ms = stopped.time_usec // 1000 - t_last_fw_ms
     # ArduPilot Rover: GUIDED stops 3 s after the last turn-rate setpoint; allow the 100 ms
-    # SERVO_OUTPUT_RAW period and the 50 ms ATTITUDE period used to date the last setpoint.
-    assert stop_after_ms <= GUIDED_TIMEOUT_MS + 100 + 50 + 20
-    assert last_moving_ms is not None and last_moving_ms - t_last_fw_ms >= GUIDED_TIMEOUT_MS - 200
+    # SERVO_OUTPUT_RAW period and the 50 ms ATTITUDE period used to date the last setpoint, plus
+    # 250 ms for the firmware process being scheduled late on a loaded machine. The exact 3001 ms
+    # is asserted by the C unit test on simulated time.
+    assert stop_after_ms <= GUIDED_TIMEOUT_MS + 100 + 50 + 250
+    # ... and it kept driving until then (the stop is the timeout, nothing earlier)
+    assert last_moving_ms is not None and last_moving_ms - t_last_fw_ms >= GUIDED_TIMEOUT_MS - 500
     c.wait("HEARTBEAT", timeout_s=2.0)  # the warning is sent before the next heartbeat
     assert "target not received last 3.0 secs, stopping" in c.statustexts
     hud = c.wait("VFR_HUD")
@@ -449,4 +452,35 @@ def test_physics_socket_protocol(
     finally:
         if physics is not None:
             physics.close()
+        listener.close()
+
+
+def test_physics_server_started_after_firmware(
+    start_firmware: Callable[..., RunningFirmware],
+) -> None:
+    """The emulator may come up after the firmware: it keeps retrying and then talks."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    fw = start_firmware("--physics", f"localhost:{port}")
+    with pytest.raises(ConnectionRefusedError):  # nobody listens yet, the firmware runs anyway
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+    assert fw.proc.poll() is None
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        listener.bind(("127.0.0.1", port))
+        listener.listen(1)
+        physics = FakePhysics(listener)
+        try:
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline and len(physics.lines) < 3:
+                physics.pump(0, 0, 0)
+                time.sleep(0.02)
+            assert physics.lines[:1] == ["HELLO lqd-fw 1"]
+            assert physics.lines[1].startswith("ACT ")
+        finally:
+            physics.close()
+    finally:
         listener.close()
