@@ -100,8 +100,9 @@ static void send_sys_status(fw_t *fw, uint32_t now_ms)
     mavlink_msg_sys_status_pack_chan(
         fw->gcs.sysid, fw->gcs.compid, MAVLINK_COMM_0, &msg, present, present, health,
         0 /* load */, UINT16_MAX /* voltage unknown */, -1 /* current unknown */,
-        drop_rate, (uint16_t)(fw->gcs.rx_bad_crc > UINT16_MAX ? UINT16_MAX : fw->gcs.rx_bad_crc),
-        0, 0, 0, 0, -1 /* battery remaining unknown */, 0, 0, 0);
+        -1 /* battery remaining unknown */, drop_rate,
+        (uint16_t)(fw->gcs.rx_bad_crc > UINT16_MAX ? UINT16_MAX : fw->gcs.rx_bad_crc), 0, 0, 0, 0,
+        0, 0, 0);
     send_msg(fw, &msg);
 }
 
@@ -117,15 +118,16 @@ static void send_attitude(fw_t *fw, uint32_t now_ms)
 static void send_vfr_hud(fw_t *fw)
 {
     mavlink_message_t msg;
-    float heading_deg = fw->est.yaw_rad * (180.0f / PI_F);
-    if (heading_deg < 0.0f) {
-        heading_deg += 360.0f;
+    /* as ArduPilot: heading = (yaw in whole centidegrees 0..35999) / 100 */
+    long cdeg = lroundf(fw->est.yaw_rad * (18000.0f / PI_F)) % 36000L;
+    if (cdeg < 0) {
+        cdeg += 36000L;
     }
     const float ground = fabsf(fw->est.speed_m_s);
-    const int16_t throttle = (int16_t)lroundf(fw->veh.throttle_out * 100.0f);
+    /* VFR_HUD.throttle is unsigned: ArduPilot reports the magnitude in percent */
+    const uint16_t throttle = (uint16_t)lroundf(fabsf(fw->veh.throttle_out) * 100.0f);
     mavlink_msg_vfr_hud_pack_chan(fw->gcs.sysid, fw->gcs.compid, MAVLINK_COMM_0, &msg, ground,
-                                  ground, (int16_t)((int)lroundf(heading_deg) % 360), throttle,
-                                  0.0f, 0.0f);
+                                  ground, (int16_t)(cdeg / 100), throttle, 0.0f, 0.0f);
     send_msg(fw, &msg);
 }
 

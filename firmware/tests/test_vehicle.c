@@ -164,6 +164,19 @@ static void test_attitude_target(void)
     CHECK_NEAR(fw.veh.target_rate_rad_s, 0.1f, 1e-7);
     run_ms(100);
     CHECK(T.pwm[HAL_PWM_THROTTLE] > 1500 && T.pwm[HAL_PWM_STEERING] > 1500);
+    /* reverse: VFR_HUD.throttle is the unsigned magnitude, as ArduPilot reports it */
+    attitude_target(131, 0.0f, -0.3f);
+    run_ms(200);
+    CHECK(fw.veh.throttle_out < 0.0f);
+    test_hal_drain();
+    run_ms(100);
+    {
+        mavlink_message_t m;
+        CHECK(test_find_message(MAVLINK_MSG_ID_VFR_HUD, &m));
+        const uint16_t thr = mavlink_msg_vfr_hud_get_throttle(&m);
+        CHECK(thr > 0 && thr <= 100);
+        CHECK_NEAR(thr, -100.0f * fw.veh.throttle_out, 5.0);
+    }
     /* WP_SPEED scales thrust, CRUISE_SPEED does not */
     params_set(&fw.params, P_WP_SPEED, 0.5f);
     params_set(&fw.params, P_CRUISE_SPEED, 2.0f);
@@ -364,6 +377,24 @@ static void test_telemetry(void)
     CHECK(mavlink_msg_vfr_hud_get_groundspeed(&m) < 0.05f); /* stopped again */
     CHECK(test_find_message(MAVLINK_MSG_ID_SYS_STATUS, &m) || (run_ms(1000), test_find_message(MAVLINK_MSG_ID_SYS_STATUS, &m)));
     CHECK(mavlink_msg_sys_status_get_onboard_control_sensors_health(&m) & MAV_SYS_STATUS_SENSOR_3D_MAG);
+    CHECK(mavlink_msg_sys_status_get_battery_remaining(&m) == -1);
+    CHECK(mavlink_msg_sys_status_get_voltage_battery(&m) == UINT16_MAX);
+    CHECK(mavlink_msg_sys_status_get_drop_rate_comm(&m) == 0 && mavlink_msg_sys_status_get_errors_comm(&m) == 0);
+    /* a corrupted frame shows up in errors_comm and drop_rate_comm */
+    {
+        mavlink_message_t hb;
+        uint8_t buf[MAVLINK_MAX_PACKET_LEN];
+        mavlink_msg_heartbeat_pack(255, 191, &hb, MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0);
+        const uint16_t n = mavlink_msg_to_send_buffer(buf, &hb);
+        fw_rx_bytes(&fw, buf, n, T.now_ms);
+        buf[n - 1] ^= 0x55u;
+        fw_rx_bytes(&fw, buf, n, T.now_ms);
+        test_hal_drain();
+        run_ms(1000);
+        CHECK(test_find_message(MAVLINK_MSG_ID_SYS_STATUS, &m));
+        CHECK(mavlink_msg_sys_status_get_errors_comm(&m) == 1);
+        CHECK(mavlink_msg_sys_status_get_drop_rate_comm(&m) == 5000); /* 1 of 2, in 0.01 % */
+    }
     test_hal_drain();
     run_ms(200);
     CHECK(test_find_message(MAVLINK_MSG_ID_LOCAL_POSITION_NED, &m));
