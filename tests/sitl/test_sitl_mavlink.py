@@ -246,14 +246,13 @@ def test_signing_rejects_unsigned_commands(sitl_factory, client_factory) -> None
     unsigned = client_factory(s.tcp)
     unsigned.wait_heartbeat()
     with pytest.raises(WaitTimeout):
-        unsigned.set_mode_result = unsigned.command(ML.MAV_CMD_DO_SET_MODE, 1, HOLD,
-                                                    timeout_s=1.5)
+        unsigned.command(ML.MAV_CMD_DO_SET_MODE, 1, HOLD, timeout_s=1.5)
     wrong = client_factory(s.tcp, key=bytes(32))
     with pytest.raises(WaitTimeout):
         wrong.command(ML.MAV_CMD_DO_SET_MODE, 1, HOLD, timeout_s=1.5)
     signed = client_factory(s.tcp, key=key)
     assert signed.set_mode(HOLD) == ML.MAV_RESULT_ACCEPTED
-    assert signed.wait_mode(HOLD).get_signed() if hasattr(signed.m.mav, "signing") else True
+    assert signed.wait_mode(HOLD).get_signed()  # the vehicle signs what it sends
 
 
 def test_serial_over_pty_with_pyserial(sitl_factory) -> None:
