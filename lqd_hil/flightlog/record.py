@@ -42,6 +42,8 @@ class RecordError(ValueError):
 class Spec:
     """A field shape: JSON schema, validation of Python values, JSON encoding and decoding."""
 
+    description: str = ""
+
     def schema(self) -> dict[str, Any]:
         raise NotImplementedError
 
@@ -576,3 +578,42 @@ def tick_json_schema() -> dict[str, Any]:
 def event_json_schema() -> dict[str, Any]:
     """JSON schema (draft 2020-12) of an :class:`Event` message on ``/lqd/events``."""
     return Event.json_schema()
+
+
+def _type_text(s: Spec) -> str:
+    if isinstance(s, OptionalSpec):
+        return _type_text(s.inner) + " or null"
+    if isinstance(s, FloatSpec):
+        return "float" if s.minimum is None else f"float ≥ {s.minimum:g}"
+    if isinstance(s, IntSpec):
+        return "int" if s.minimum is None else f"int ≥ {s.minimum}"
+    if isinstance(s, BoolSpec):
+        return "bool"
+    if isinstance(s, StrSpec):
+        return "string" if s.choices is None else " / ".join(s.choices)
+    if isinstance(s, TupleSpec):
+        return " or ".join(map(str, s.lengths)) + " × " + _type_text(s.item)
+    if isinstance(s, ObjectSpec):
+        return "object (below)"
+    if isinstance(s, JsonValueSpec):
+        return "JSON object or null"
+    raise TypeError(type(s).__name__)
+
+
+def schema_markdown() -> str:
+    """The field tables of docs/flightlog.md, generated from the field specifications."""
+    out: list[str] = []
+    for cls in (TickRecord, Event):
+        out += [f"#### `{cls.SCHEMA_NAME}`", "", "| field | type | meaning, units |",
+                "|---|---|---|"]
+        out += [f"| `{f.name}` | {_type_text(f.metadata['spec'])} | {f.metadata['doc']} |"
+                for f in fields(cls)]
+        out.append("")
+    out += ["#### Objects inside `TickRecord`", "", "| object.key | type | meaning, units |",
+            "|---|---|---|"]
+    for name, spec in (("detection", DETECTION_SPEC), ("telemetry", TELEMETRY_SPEC),
+                       ("sent", SENT_SPEC), ("solver", SOLVER_SPEC), ("truth", TRUTH_SPEC)):
+        for key, s in spec.props.items():
+            doc = s.description or (s.inner.description if isinstance(s, OptionalSpec) else "")
+            out.append(f"| `{name}.{key}` | {_type_text(s)} | {doc} |")
+    return "\n".join(out) + "\n"
