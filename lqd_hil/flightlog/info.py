@@ -33,6 +33,7 @@ def log_summary(log: FlightLog) -> dict[str, Any]:
         "duration_s": log.duration_s,
         "ticks": len(ticks),
         "late_ticks": sum(1 for t in ticks if t.late),
+        "missing_ticks": [list(g) for g in log.missing_seqs],
         "max_compute_ms": max((t.compute_ms for t in ticks), default=None),
         "phases": phases,
         "events": dict(kinds),
@@ -86,6 +87,9 @@ def _format(s: dict[str, Any]) -> str:
         f"phases    {' -> '.join(s['phases']) or '-'}",
         f"events    {', '.join(f'{k} {v}' for k, v in sorted(s['events'].items())) or 'none'}",
     ]
+    if s["missing_ticks"]:
+        lines.append("missing   ticks " + ", ".join(
+            f"{a}" if a == b else f"{a}-{b}" for a, b in s["missing_ticks"]))
     for f in s["failsafes"]:
         lines.append(f"failsafe  t={f['t_s']:.2f} s  phase {f['phase']}: {f['reason']}")
     for e in s["errors"]:

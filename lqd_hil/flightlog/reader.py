@@ -301,7 +301,11 @@ def _records(path: str, damage: list[Damage],
         raise FlightLogReadError(f"cannot open flight log {path}: {exc.strerror}") from exc
     if size < len(MAGIC):
         raise NotAFlightLogError(f"{path}: not an MCAP flight log ({size} bytes, no MCAP magic)")
-    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise FlightLogReadError(f"cannot open flight log {path}: {exc.strerror}") from exc
+    with f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         if bytes(buf[: len(MAGIC)]) != MAGIC:
             raise NotAFlightLogError(f"{path}: not an MCAP file (bad magic bytes at offset 0)")
         summary = _read_summary(buf)
@@ -399,6 +403,19 @@ class FlightLog:
                         yield _decode_frame(rec, json.loads(rec.data))
                     except (ValueError, KeyError, TypeError, binascii.Error):
                         continue
+
+    @property
+    def missing_seqs(self) -> list[tuple[int, int]]:
+        """Gaps in the tick sequence as inclusive ``(first, last)`` seq ranges: ticks lost to
+        damage or dropped on queue overflow (before the first read tick: from 0). Replay of a log
+        with gaps cannot be bit-exact across them."""
+        gaps: list[tuple[int, int]] = []
+        expected = 0
+        for t in self.ticks:
+            if t.seq > expected:
+                gaps.append((expected, t.seq - 1))
+            expected = max(expected, t.seq + 1)
+        return gaps
 
     @property
     def schema_version(self) -> int:

@@ -187,11 +187,30 @@ class FlightLogWriter:
         self._writer_cpu_s = 0.0
         self._last_t_ns = seconds_to_ns(t0)
 
-        self._file: IO[bytes] = open(self.path, "wb")
         self._tlog_path = tlog_path_for(self.path) if self.options.tlog else None
-        self._tlog: IO[bytes] | None = (
-            open(self._tlog_path, "wb") if self._tlog_path else None
-        )
+        self._tlog: IO[bytes] | None = None
+        try:
+            self._file: IO[bytes] = open(self.path, "wb")
+        except OSError as exc:
+            raise FlightLogWriteError(
+                f"cannot create flight log {self.path}: {exc.strerror}") from exc
+        try:
+            self._tlog = open(self._tlog_path, "wb") if self._tlog_path else None
+            self._start(config_json, meta_str, t0)
+        except BaseException as exc:
+            self._file.close()
+            if self._tlog is not None:
+                self._tlog.close()
+            if isinstance(exc, OSError):
+                raise FlightLogWriteError(
+                    f"cannot write flight log {self.path}: {exc.strerror}") from exc
+            raise
+
+        self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
+        self._thread.start()
+
+    def _start(self, config_json: str, meta_str: dict[str, str], t0: float) -> None:
+        """Header, meta record, schemas, channels and the config message, flushed at once."""
         versions = software_versions()
         self._mcap = Writer(
             self._file,
@@ -217,9 +236,6 @@ class FlightLogWriter:
         t0_ns = seconds_to_ns(t0)
         self._mcap.add_message(self._channel[TOPIC_CONFIG], t0_ns, config_json.encode(), t0_ns)
         self._flush(fsync=True)
-
-        self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
-        self._thread.start()
 
     # ---- producer side (tick thread, link thread): never blocks -----------------------------
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -24,6 +25,7 @@ from lqd_hil.flightlog import (
     UnsupportedSchemaVersionError,
     WriterOptions,
 )
+from lqd_hil.flightlog.info import info_main
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -92,7 +94,8 @@ def test_sigkill_mid_run_leaves_log_readable_to_its_last_second(tmp_path: Path) 
     assert n >= 2 * (len(seqs) - 2)
 
 
-def test_corrupted_chunk_in_finalised_log_is_reported_and_skipped(tmp_path: Path) -> None:
+def test_corrupted_chunk_in_finalised_log_is_reported_and_skipped(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     w = _many_chunks(tmp_path)
     spans = _chunk_spans(w.path)
     assert len(spans) >= 10
@@ -109,6 +112,11 @@ def test_corrupted_chunk_in_finalised_log_is_reported_and_skipped(tmp_path: Path
     lost = sorted(set(range(80)) - set(seqs))
     assert 1 <= len(lost) <= 3 and seqs == sorted(seqs)
     assert max(seqs) == 79  # everything after the damage was recovered
+    assert log.missing_seqs == [(lost[0], lost[-1])]
+    assert info_main([str(bad), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["missing_ticks"] == [[lost[0], lost[-1]]]
+    assert info["damage"][0]["offset"] == start and info["damage"][0]["kind"] == "corrupt"
     by_seq = {t.seq: t for t in w.ticks}
     assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
     assert log.result is not None and log.result.code == "docked"
@@ -190,6 +198,8 @@ def test_unknown_schema_version_is_refused_clearly(tmp_path: Path,
 def test_files_that_are_not_flight_logs(tmp_path: Path) -> None:
     with pytest.raises(FlightLogReadError, match="cannot open flight log"):
         FlightLog.open(tmp_path / "missing.mcap")
+    with pytest.raises(FlightLogReadError, match="cannot open flight log"):
+        FlightLog.open(tmp_path)  # a directory
     text = tmp_path / "notes.mcap"
     text.write_text("hello, this is not a log\n")
     with pytest.raises(NotAFlightLogError, match="bad magic"):

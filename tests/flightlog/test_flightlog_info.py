@@ -35,7 +35,7 @@ def test_info_json(written_log: WrittenLog, capsys: pytest.CaptureFixture[str]) 
     assert s["frames"] == 30 and s["mavlink_packets"] == 240
     assert s["versions"]["schema_version"] == "1"
     assert {c["topic"]: c["messages"] for c in s["channels"]}["/lqd/tick"] == 120
-    assert s["damage"] == []
+    assert s["damage"] == [] and s["missing_ticks"] == []
 
 
 def test_info_reports_damage_and_missing_result(written_log: WrittenLog, tmp_path: Path,

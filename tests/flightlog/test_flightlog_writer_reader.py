@@ -174,10 +174,15 @@ def test_queue_overflow_drops_and_counts_without_blocking(tmp_path: Path) -> Non
     summary = w.close("aborted", "test")
     assert summary.dropped["tick"] == 6 and summary.written["tick"] == 5
     log = FlightLog.open(path)
-    assert [t.seq for t in log.ticks] == [0, 1, 2, 3, 4]
+    assert [t.seq for t in log.ticks] == [0, 1, 2, 3, 4] and log.missing_seqs == []
     (ev,) = [e for e in log.events if e.reason == "log_queue_overflow"]
     assert ev.kind == "error" and ev.detail is not None and ev.detail["dropped"]["tick"] == 6
     assert log.result is not None and log.result.counters["dropped_tick"] == "6"
+
+
+def test_writer_cannot_create_file(tmp_path: Path) -> None:
+    with pytest.raises(FlightLogWriteError, match="cannot create flight log .*No such file"):
+        FlightLogWriter(tmp_path / "no" / "such" / "dir.mcap", {})
 
 
 def test_writer_rejects_bad_input(tmp_path: Path) -> None:
