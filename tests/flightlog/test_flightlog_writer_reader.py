@@ -181,7 +181,7 @@ def test_queue_overflow_drops_and_counts_without_blocking(tmp_path: Path) -> Non
 
 
 def test_writer_cannot_create_file(tmp_path: Path) -> None:
-    with pytest.raises(FlightLogWriteError, match="cannot create flight log .*No such file"):
+    with pytest.raises(FlightLogWriteError, match=r"cannot create flight log .*No such file"):
         FlightLogWriter(tmp_path / "no" / "such" / "dir.mcap", {})
 
 
