@@ -326,9 +326,10 @@ def _load(path: str) -> tuple[_Collector, bool]:
             col.record(offset, rec)
     if col.meta is None and not any(c.topic == TOPIC_TICK for c in col.channels.values()) \
             and not (col.library or "").startswith(LIBRARY_PREFIX):
+        why = f"; the file is damaged: {col.damage[0].message}" if col.damage else ""
         raise NotAFlightLogError(
             f"{path}: an MCAP file, but not an lqd-hil flight log (no {META_NAME} metadata, no "
-            f"{TOPIC_TICK} channel)")
+            f"{TOPIC_TICK} channel){why}")
     if col.meta is None:
         col.damage.append(Damage(0, 0, "bad_message",
                                  f"{META_NAME} metadata record missing: versions unknown"))

@@ -150,14 +150,24 @@ def _check_chunk(chunk: Chunk) -> None:
     chunk.compression = ""
 
 
+# Records that lqd-hil writes only inside chunks (and, for schemas and channels, repeated in the
+# summary). Inside an uncompressed chunk they look like top-level records, so they are never
+# accepted as resynchronisation points: resuming there could accept a message from the damaged
+# chunk itself, whose CRC failed.
+_NOT_RESYNC = frozenset((Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL))
+
+
 def _resync(buf: Any, start: int, end: int) -> int | None:
-    """Offset of the next plausible record at or after ``start``, or None."""
+    """Offset of the next plausible top-level record at or after ``start``, or None."""
     pos = start
     while True:
         m = _CANDIDATE.search(buf, pos, end)
         if m is None:
             return None
         cand = m.start()
+        if buf[cand] in _NOT_RESYNC:
+            pos = cand + 1
+            continue
         try:
             record, nxt = _parse(buf, cand, end)
             if not isinstance(record, Chunk) and nxt < end:

@@ -214,3 +214,50 @@ def test_files_that_are_not_flight_logs(tmp_path: Path) -> None:
         mw.finish()
     with pytest.raises(NotAFlightLogError, match="not an lqd-hil flight log"):
         FlightLog.open(other)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_random_damage_never_yields_wrong_records(tmp_path: Path, compression: str,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Seeded fuzz: flipped bytes, cuts and inserted noise anywhere. The reader either reads
+    (ticks it returns are exactly the written ones) or raises a FlightLogError; nothing else."""
+    import warnings
+
+    import numpy as np
+
+    from lqd_hil.flightlog import FlightLogError
+
+    # the writer stamps start and close wall times into metadata: fix them, so that the file,
+    # and with it every seeded damage offset, is the same on every run
+    monkeypatch.setattr(writer_module.time, "time", lambda: 1.7e9)
+    w = write_run(tmp_path / "src.mcap", 60, seed=5, frames=False,
+                  options=WriterOptions(chunk_size_bytes=4096, compression=compression))
+    data = w.path.read_bytes()
+    by_seq = {t.seq: t for t in w.ticks}
+    rng = np.random.default_rng(2024)
+    recovered = []
+    monkeypatch.undo()
+    assert len(set(_chunk_spans(w.path))) >= 10
+    for case in range(60):
+        b = bytearray(data)
+        mode = case % 3
+        if mode == 0:
+            for off in rng.integers(8, len(b), size=int(rng.integers(1, 6))):
+                b[int(off)] ^= int(rng.integers(1, 256))
+        elif mode == 1:
+            b = b[: int(rng.integers(8, len(b)))]
+        else:
+            at = int(rng.integers(8, len(b)))
+            noise = rng.integers(0, 256, size=int(rng.integers(1, 3000))).astype(np.uint8)
+            b[at:at] = noise.tobytes()
+        path = tmp_path / f"case{case}.mcap"
+        path.write_bytes(bytes(b))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FlightLogDamageWarning)
+                log = FlightLog.open(path)
+        except FlightLogError:
+            continue
+        assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
+        recovered.append(len(log.ticks))
+    assert len(recovered) >= 45 and sum(recovered) >= 45 * 30
