@@ -74,6 +74,9 @@ class WriterOptions:
     """Write the ``.tlog`` of the MAVLink traffic beside the MCAP file."""
     chunk_size_bytes: int = 1 << 20
     """Also close a chunk when it grows beyond this size."""
+    block_when_full: bool = False
+    """Offline (simulator, replay): wait for room in the queue instead of dropping. Never in a
+    real-time loop: it lets a slow disk stall the tick."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.frame_decimation, int) or self.frame_decimation < 0:
@@ -253,6 +256,12 @@ class FlightLogWriter:
                 return True
             except queue.Full:
                 pass
+            while self.options.block_when_full and self._error is None:
+                try:
+                    self._queue.put((kind, item), timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
         with self._drop_lock:
             self._counters.dropped[kind] += 1
         return False

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import os
 import shutil
@@ -261,3 +262,18 @@ def test_writer_failure_is_reported_not_raised_on_the_tick(tmp_path: Path) -> No
     with pytest.warns(FlightLogDamageWarning, match="not finalised"):
         log = FlightLog.open(path)
     assert [t.seq for t in log.ticks] == [0, 1, 2]
+
+
+def test_offline_mode_blocks_instead_of_dropping(tmp_path: Path) -> None:
+    # a simulator produces ticks far faster than real time: nothing may be lost
+    path = tmp_path / "sim.mcap"
+    rng = np.random.default_rng(12)
+    recs = [synthetic_tick(i, 0.05 * i, rng) for i in range(8)]
+    opts = WriterOptions(queue_size=2, block_when_full=True, tlog=False)
+    with FlightLogWriter(path, {}, {"source": "sim"}, t0_s=0.0, options=opts) as w:
+        for i in range(1500):
+            assert w.write_tick(dataclasses.replace(recs[i % 8], seq=i, t_s=0.05 * i))
+        summary = w.close("docked")
+    assert summary.dropped["tick"] == 0 and summary.written["tick"] == 1500
+    assert summary.tlog_path is None and not path.with_suffix(".tlog").exists()
+    assert [t.seq for t in FlightLog.open(path).ticks] == list(range(1500))
