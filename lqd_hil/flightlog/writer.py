@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import os
 import platform
 import queue
@@ -177,8 +178,12 @@ class FlightLogWriter:
             config_json = json.dumps(json_plain(config, "config"), allow_nan=False)
         except RecordError as exc:
             raise ValueError(f"config cannot be logged: {exc}") from None
+        if not isinstance(self.options, WriterOptions):
+            raise TypeError(f"options must be WriterOptions, got {type(self.options).__name__}")
         meta_str = {str(k): str(v) for k, v in (meta or {}).items()}
         t0 = time.monotonic() if t0_s is None else float(t0_s)
+        if not 0.0 <= t0 < math.inf:
+            raise ValueError(f"t0_s must be a finite time >= 0 on the run clock, got {t0_s!r}")
 
         self._queue: queue.Queue[tuple[str, Any]] = queue.Queue(self.options.queue_size)
         self._counters = _Counters()
@@ -249,7 +254,8 @@ class FlightLogWriter:
 
     def _offer(self, kind: str, item: Any) -> bool:
         if self._closed:
-            raise FlightLogError("the flight log is closed")
+            # e.g. the link thread still receiving while the run shuts down: not an error
+            return False
         if self._error is None:
             try:
                 self._queue.put_nowait((kind, item))
@@ -267,7 +273,8 @@ class FlightLogWriter:
         return False
 
     def write_tick(self, record: TickRecord) -> bool:
-        """Queue one tick record; False when it was dropped (queue full or writer failed)."""
+        """Queue one tick record; False when it was dropped (queue full, writer failed, or the
+        log already closed)."""
         if type(record) is not TickRecord:
             raise TypeError(f"write_tick needs a TickRecord, got {type(record).__name__}")
         return self._offer(_TICK, record)

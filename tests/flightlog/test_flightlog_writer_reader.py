@@ -201,8 +201,11 @@ def test_writer_rejects_bad_input(tmp_path: Path) -> None:
             w.write_frame(0.0, 0, b"PNG....")
         with pytest.raises(ValueError, match="direction must be"):
             w.write_mavlink(0.0, "up", b"\xfd")
-    with pytest.raises(FlightLogError, match="closed"):
-        w.write_tick(synthetic_tick(0, 0.0, np.random.default_rng(0)))
+    # a late write (e.g. from the link thread during shutdown) is refused quietly
+    assert w.write_tick(synthetic_tick(0, 0.0, np.random.default_rng(0))) is False
+    assert w.write_mavlink(0.0, "rx", b"\xfd") is False
+    with pytest.raises(ValueError, match="t0_s must be a finite time"):
+        FlightLogWriter(tmp_path / "c.mcap", {}, t0_s=-1.0)
     with pytest.raises(FlightLogError, match="already closed"):
         w.close("docked")
 
