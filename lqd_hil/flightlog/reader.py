@@ -131,7 +131,6 @@ class _Collector:
         self.events: list[Event] = []
         self.mavlink: list[MavlinkPacket] = []
         self.damage: list[Damage] = []
-        self.used_fallback_channels = False
 
     def record(self, offset: int, rec: Any) -> None:
         if isinstance(rec, Message):
@@ -168,8 +167,14 @@ class _Collector:
         if self.library is not None and self.library.startswith(LIBRARY_PREFIX):
             defs = channel_defs()
             if 1 <= channel_id <= len(defs):
-                self.used_fallback_channels = True
-                return defs[channel_id - 1].topic
+                d = defs[channel_id - 1]
+                self.schemas.setdefault(channel_id, Schema(
+                    id=channel_id, data=d.schema_bytes(), encoding="jsonschema",
+                    name=d.schema_name))
+                self.channels[channel_id] = Channel(
+                    id=channel_id, topic=d.topic, message_encoding="json", schema_id=channel_id,
+                    metadata={"recovered": "by the writer's fixed channel order"})
+                return d.topic
         return None
 
     def message(self, offset: int, msg: Message) -> None:

@@ -261,3 +261,24 @@ def test_random_damage_never_yields_wrong_records(tmp_path: Path, compression: s
         assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
         recovered.append(len(log.ticks))
     assert len(recovered) >= 45 and sum(recovered) >= 45 * 30
+
+
+def test_lost_first_chunk_still_assigns_channels(tmp_path: Path) -> None:
+    # the first chunk holds the schema and channel records and the config; without a summary
+    # the reader falls back to the writer's fixed channel order
+    w = _many_chunks(tmp_path)
+    spans = _chunk_spans(w.path)
+    data = w.path.read_bytes()
+    start, length = spans[0]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_flip(data[: spans[-1][0] + spans[-1][1]], [start + length // 2]))
+    with pytest.warns(FlightLogDamageWarning) as rec:
+        log = FlightLog.open(bad)
+    assert any(f"byte offset {start}" in str(r.message) for r in rec)
+    assert log.config is None and log.meta["source"] == "test"
+    assert [t.seq for t in log.ticks] == list(range(80))  # the first chunk held no ticks
+    assert {c.topic for c in log.channels} >= {"/lqd/tick", "/lqd/events", "/mavlink/raw"}
+    assert all(c.metadata.get("recovered") for c in log.channels)
+    assert {c.schema_name for c in log.channels} >= {"lqd_hil.TickRecord", "lqd_hil.Event"}
+    by_seq = {t.seq: t for t in w.ticks}
+    assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
