@@ -131,7 +131,6 @@ class _Collector:
         self.events: list[Event] = []
         self.mavlink: list[MavlinkPacket] = []
         self.damage: list[Damage] = []
-        self.used_fallback_channels = False
 
     def record(self, offset: int, rec: Any) -> None:
         if isinstance(rec, Message):
@@ -168,8 +167,14 @@ class _Collector:
         if self.library is not None and self.library.startswith(LIBRARY_PREFIX):
             defs = channel_defs()
             if 1 <= channel_id <= len(defs):
-                self.used_fallback_channels = True
-                return defs[channel_id - 1].topic
+                d = defs[channel_id - 1]
+                self.schemas.setdefault(channel_id, Schema(
+                    id=channel_id, data=d.schema_bytes(), encoding="jsonschema",
+                    name=d.schema_name))
+                self.channels[channel_id] = Channel(
+                    id=channel_id, topic=d.topic, message_encoding="json", schema_id=channel_id,
+                    metadata={"recovered": "by the writer's fixed channel order"})
+                return d.topic
         return None
 
     def message(self, offset: int, msg: Message) -> None:
@@ -301,7 +306,11 @@ def _records(path: str, damage: list[Damage],
         raise FlightLogReadError(f"cannot open flight log {path}: {exc.strerror}") from exc
     if size < len(MAGIC):
         raise NotAFlightLogError(f"{path}: not an MCAP flight log ({size} bytes, no MCAP magic)")
-    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise FlightLogReadError(f"cannot open flight log {path}: {exc.strerror}") from exc
+    with f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         if bytes(buf[: len(MAGIC)]) != MAGIC:
             raise NotAFlightLogError(f"{path}: not an MCAP file (bad magic bytes at offset 0)")
         summary = _read_summary(buf)
@@ -322,9 +331,10 @@ def _load(path: str) -> tuple[_Collector, bool]:
             col.record(offset, rec)
     if col.meta is None and not any(c.topic == TOPIC_TICK for c in col.channels.values()) \
             and not (col.library or "").startswith(LIBRARY_PREFIX):
+        why = f"; the file is damaged: {col.damage[0].message}" if col.damage else ""
         raise NotAFlightLogError(
             f"{path}: an MCAP file, but not an lqd-hil flight log (no {META_NAME} metadata, no "
-            f"{TOPIC_TICK} channel)")
+            f"{TOPIC_TICK} channel){why}")
     if col.meta is None:
         col.damage.append(Damage(0, 0, "bad_message",
                                  f"{META_NAME} metadata record missing: versions unknown"))
@@ -399,6 +409,19 @@ class FlightLog:
                         yield _decode_frame(rec, json.loads(rec.data))
                     except (ValueError, KeyError, TypeError, binascii.Error):
                         continue
+
+    @property
+    def missing_seqs(self) -> list[tuple[int, int]]:
+        """Gaps in the tick sequence as inclusive ``(first, last)`` seq ranges: ticks lost to
+        damage or dropped on queue overflow (before the first read tick: from 0). Replay of a log
+        with gaps cannot be bit-exact across them."""
+        gaps: list[tuple[int, int]] = []
+        expected = 0
+        for t in self.ticks:
+            if t.seq > expected:
+                gaps.append((expected, t.seq - 1))
+            expected = max(expected, t.seq + 1)
+        return gaps
 
     @property
     def schema_version(self) -> int:

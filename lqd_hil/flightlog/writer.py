@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import os
 import platform
 import queue
@@ -74,6 +75,9 @@ class WriterOptions:
     """Write the ``.tlog`` of the MAVLink traffic beside the MCAP file."""
     chunk_size_bytes: int = 1 << 20
     """Also close a chunk when it grows beyond this size."""
+    block_when_full: bool = False
+    """Offline (simulator, replay): wait for room in the queue instead of dropping. Never in a
+    real-time loop: it lets a slow disk stall the tick."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.frame_decimation, int) or self.frame_decimation < 0:
@@ -174,8 +178,12 @@ class FlightLogWriter:
             config_json = json.dumps(json_plain(config, "config"), allow_nan=False)
         except RecordError as exc:
             raise ValueError(f"config cannot be logged: {exc}") from None
+        if not isinstance(self.options, WriterOptions):
+            raise TypeError(f"options must be WriterOptions, got {type(self.options).__name__}")
         meta_str = {str(k): str(v) for k, v in (meta or {}).items()}
         t0 = time.monotonic() if t0_s is None else float(t0_s)
+        if not 0.0 <= t0 < math.inf:
+            raise ValueError(f"t0_s must be a finite time >= 0 on the run clock, got {t0_s!r}")
 
         self._queue: queue.Queue[tuple[str, Any]] = queue.Queue(self.options.queue_size)
         self._counters = _Counters()
@@ -187,11 +195,30 @@ class FlightLogWriter:
         self._writer_cpu_s = 0.0
         self._last_t_ns = seconds_to_ns(t0)
 
-        self._file: IO[bytes] = open(self.path, "wb")
         self._tlog_path = tlog_path_for(self.path) if self.options.tlog else None
-        self._tlog: IO[bytes] | None = (
-            open(self._tlog_path, "wb") if self._tlog_path else None
-        )
+        self._tlog: IO[bytes] | None = None
+        try:
+            self._file: IO[bytes] = open(self.path, "wb")
+        except OSError as exc:
+            raise FlightLogWriteError(
+                f"cannot create flight log {self.path}: {exc.strerror}") from exc
+        try:
+            self._tlog = open(self._tlog_path, "wb") if self._tlog_path else None
+            self._start(config_json, meta_str, t0)
+        except BaseException as exc:
+            self._file.close()
+            if self._tlog is not None:
+                self._tlog.close()
+            if isinstance(exc, OSError):
+                raise FlightLogWriteError(
+                    f"cannot write flight log {self.path}: {exc.strerror}") from exc
+            raise
+
+        self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
+        self._thread.start()
+
+    def _start(self, config_json: str, meta_str: dict[str, str], t0: float) -> None:
+        """Header, meta record, schemas, channels and the config message, flushed at once."""
         versions = software_versions()
         self._mcap = Writer(
             self._file,
@@ -218,9 +245,6 @@ class FlightLogWriter:
         self._mcap.add_message(self._channel[TOPIC_CONFIG], t0_ns, config_json.encode(), t0_ns)
         self._flush(fsync=True)
 
-        self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
-        self._thread.start()
-
     # ---- producer side (tick thread, link thread): never blocks -----------------------------
 
     @property
@@ -230,19 +254,27 @@ class FlightLogWriter:
 
     def _offer(self, kind: str, item: Any) -> bool:
         if self._closed:
-            raise FlightLogError("the flight log is closed")
+            # e.g. the link thread still receiving while the run shuts down: not an error
+            return False
         if self._error is None:
             try:
                 self._queue.put_nowait((kind, item))
                 return True
             except queue.Full:
                 pass
+            while self.options.block_when_full and self._error is None:
+                try:
+                    self._queue.put((kind, item), timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
         with self._drop_lock:
             self._counters.dropped[kind] += 1
         return False
 
     def write_tick(self, record: TickRecord) -> bool:
-        """Queue one tick record; False when it was dropped (queue full or writer failed)."""
+        """Queue one tick record; False when it was dropped (queue full, writer failed, or the
+        log already closed)."""
         if type(record) is not TickRecord:
             raise TypeError(f"write_tick needs a TickRecord, got {type(record).__name__}")
         return self._offer(_TICK, record)

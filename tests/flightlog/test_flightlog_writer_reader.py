@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import os
 import shutil
@@ -174,10 +175,15 @@ def test_queue_overflow_drops_and_counts_without_blocking(tmp_path: Path) -> Non
     summary = w.close("aborted", "test")
     assert summary.dropped["tick"] == 6 and summary.written["tick"] == 5
     log = FlightLog.open(path)
-    assert [t.seq for t in log.ticks] == [0, 1, 2, 3, 4]
+    assert [t.seq for t in log.ticks] == [0, 1, 2, 3, 4] and log.missing_seqs == []
     (ev,) = [e for e in log.events if e.reason == "log_queue_overflow"]
     assert ev.kind == "error" and ev.detail is not None and ev.detail["dropped"]["tick"] == 6
     assert log.result is not None and log.result.counters["dropped_tick"] == "6"
+
+
+def test_writer_cannot_create_file(tmp_path: Path) -> None:
+    with pytest.raises(FlightLogWriteError, match=r"cannot create flight log .*No such file"):
+        FlightLogWriter(tmp_path / "no" / "such" / "dir.mcap", {})
 
 
 def test_writer_rejects_bad_input(tmp_path: Path) -> None:
@@ -195,8 +201,11 @@ def test_writer_rejects_bad_input(tmp_path: Path) -> None:
             w.write_frame(0.0, 0, b"PNG....")
         with pytest.raises(ValueError, match="direction must be"):
             w.write_mavlink(0.0, "up", b"\xfd")
-    with pytest.raises(FlightLogError, match="closed"):
-        w.write_tick(synthetic_tick(0, 0.0, np.random.default_rng(0)))
+    # a late write (e.g. from the link thread during shutdown) is refused quietly
+    assert w.write_tick(synthetic_tick(0, 0.0, np.random.default_rng(0))) is False
+    assert w.write_mavlink(0.0, "rx", b"\xfd") is False
+    with pytest.raises(ValueError, match="t0_s must be a finite time"):
+        FlightLogWriter(tmp_path / "c.mcap", {}, t0_s=-1.0)
     with pytest.raises(FlightLogError, match="already closed"):
         w.close("docked")
 
@@ -256,3 +265,18 @@ def test_writer_failure_is_reported_not_raised_on_the_tick(tmp_path: Path) -> No
     with pytest.warns(FlightLogDamageWarning, match="not finalised"):
         log = FlightLog.open(path)
     assert [t.seq for t in log.ticks] == [0, 1, 2]
+
+
+def test_offline_mode_blocks_instead_of_dropping(tmp_path: Path) -> None:
+    # a simulator produces ticks far faster than real time: nothing may be lost
+    path = tmp_path / "sim.mcap"
+    rng = np.random.default_rng(12)
+    recs = [synthetic_tick(i, 0.05 * i, rng) for i in range(8)]
+    opts = WriterOptions(queue_size=2, block_when_full=True, tlog=False)
+    with FlightLogWriter(path, {}, {"source": "sim"}, t0_s=0.0, options=opts) as w:
+        for i in range(1500):
+            assert w.write_tick(dataclasses.replace(recs[i % 8], seq=i, t_s=0.05 * i))
+        summary = w.close("docked")
+    assert summary.dropped["tick"] == 0 and summary.written["tick"] == 1500
+    assert summary.tlog_path is None and not path.with_suffix(".tlog").exists()
+    assert [t.seq for t in FlightLog.open(path).ticks] == list(range(1500))

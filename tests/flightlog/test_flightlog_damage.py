@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -24,6 +25,7 @@ from lqd_hil.flightlog import (
     UnsupportedSchemaVersionError,
     WriterOptions,
 )
+from lqd_hil.flightlog.info import info_main
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -92,7 +94,8 @@ def test_sigkill_mid_run_leaves_log_readable_to_its_last_second(tmp_path: Path) 
     assert n >= 2 * (len(seqs) - 2)
 
 
-def test_corrupted_chunk_in_finalised_log_is_reported_and_skipped(tmp_path: Path) -> None:
+def test_corrupted_chunk_in_finalised_log_is_reported_and_skipped(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     w = _many_chunks(tmp_path)
     spans = _chunk_spans(w.path)
     assert len(spans) >= 10
@@ -109,6 +112,11 @@ def test_corrupted_chunk_in_finalised_log_is_reported_and_skipped(tmp_path: Path
     lost = sorted(set(range(80)) - set(seqs))
     assert 1 <= len(lost) <= 3 and seqs == sorted(seqs)
     assert max(seqs) == 79  # everything after the damage was recovered
+    assert log.missing_seqs == [(lost[0], lost[-1])]
+    assert info_main([str(bad), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["missing_ticks"] == [[lost[0], lost[-1]]]
+    assert info["damage"][0]["offset"] == start and info["damage"][0]["kind"] == "corrupt"
     by_seq = {t.seq: t for t in w.ticks}
     assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
     assert log.result is not None and log.result.code == "docked"
@@ -190,6 +198,8 @@ def test_unknown_schema_version_is_refused_clearly(tmp_path: Path,
 def test_files_that_are_not_flight_logs(tmp_path: Path) -> None:
     with pytest.raises(FlightLogReadError, match="cannot open flight log"):
         FlightLog.open(tmp_path / "missing.mcap")
+    with pytest.raises(FlightLogReadError, match="cannot open flight log"):
+        FlightLog.open(tmp_path)  # a directory
     text = tmp_path / "notes.mcap"
     text.write_text("hello, this is not a log\n")
     with pytest.raises(NotAFlightLogError, match="bad magic"):
@@ -204,3 +214,71 @@ def test_files_that_are_not_flight_logs(tmp_path: Path) -> None:
         mw.finish()
     with pytest.raises(NotAFlightLogError, match="not an lqd-hil flight log"):
         FlightLog.open(other)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_random_damage_never_yields_wrong_records(tmp_path: Path, compression: str,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Seeded fuzz: flipped bytes, cuts and inserted noise anywhere. The reader either reads
+    (ticks it returns are exactly the written ones) or raises a FlightLogError; nothing else."""
+    import warnings
+
+    import numpy as np
+
+    from lqd_hil.flightlog import FlightLogError
+
+    # the writer stamps start and close wall times into metadata: fix them, so that the file,
+    # and with it every seeded damage offset, is the same on every run
+    monkeypatch.setattr(writer_module.time, "time", lambda: 1.7e9)
+    w = write_run(tmp_path / "src.mcap", 60, seed=5, frames=False,
+                  options=WriterOptions(chunk_size_bytes=4096, compression=compression))
+    data = w.path.read_bytes()
+    by_seq = {t.seq: t for t in w.ticks}
+    rng = np.random.default_rng(2024)
+    recovered = []
+    monkeypatch.undo()
+    assert len(set(_chunk_spans(w.path))) >= 10
+    for case in range(60):
+        b = bytearray(data)
+        mode = case % 3
+        if mode == 0:
+            for off in rng.integers(8, len(b), size=int(rng.integers(1, 6))):
+                b[int(off)] ^= int(rng.integers(1, 256))
+        elif mode == 1:
+            b = b[: int(rng.integers(8, len(b)))]
+        else:
+            at = int(rng.integers(8, len(b)))
+            noise = rng.integers(0, 256, size=int(rng.integers(1, 3000))).astype(np.uint8)
+            b[at:at] = noise.tobytes()
+        path = tmp_path / f"case{case}.mcap"
+        path.write_bytes(bytes(b))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FlightLogDamageWarning)
+                log = FlightLog.open(path)
+        except FlightLogError:
+            continue
+        assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
+        recovered.append(len(log.ticks))
+    assert len(recovered) >= 45 and sum(recovered) >= 45 * 30
+
+
+def test_lost_first_chunk_still_assigns_channels(tmp_path: Path) -> None:
+    # the first chunk holds the schema and channel records and the config; without a summary
+    # the reader falls back to the writer's fixed channel order
+    w = _many_chunks(tmp_path)
+    spans = _chunk_spans(w.path)
+    data = w.path.read_bytes()
+    start, length = spans[0]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_flip(data[: spans[-1][0] + spans[-1][1]], [start + length // 2]))
+    with pytest.warns(FlightLogDamageWarning) as rec:
+        log = FlightLog.open(bad)
+    assert any(f"byte offset {start}" in str(r.message) for r in rec)
+    assert log.config is None and log.meta["source"] == "test"
+    assert [t.seq for t in log.ticks] == list(range(80))  # the first chunk held no ticks
+    assert {c.topic for c in log.channels} >= {"/lqd/tick", "/lqd/events", "/mavlink/raw"}
+    assert all(c.metadata.get("recovered") for c in log.channels)
+    assert {c.schema_name for c in log.channels} >= {"lqd_hil.TickRecord", "lqd_hil.Event"}
+    by_seq = {t.seq: t for t in w.ticks}
+    assert all(t.identical(by_seq[t.seq]) for t in log.ticks)
