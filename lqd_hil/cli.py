@@ -155,6 +155,12 @@ def cmd_log(args: argparse.Namespace) -> int:
     return info_main(args.rest[1:])
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from lqd_hil.flightlog.replay import replay_main
+
+    return replay_main(args.rest)
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from lqd_hil.flightlog.plots import plot_log
 
@@ -220,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("detect", cmd_detect, "Segment the pylon in images: lqd-hil detect IMAGE... [--json] "
          "[--overlay DIR]"),
         ("log", cmd_log, "Flight-log tools: lqd-hil log info LOG [--json]"),
+        ("replay", cmd_replay, "Replay a flight log through the estimator and controller: "
+         "lqd-hil replay LOG [--config FILE] [--json] [--plot FILE] [--frames]"),
     ):
         sp = sub.add_parser(name, help=help_, description=help_, add_help=False)
         sp.set_defaults(func=fn)

@@ -81,8 +81,10 @@ class RunOutcome:
 class Runtime:
     """One docking run against an autopilot over ``conn`` with camera detections from ``vision``.
 
-    ``log_writer`` (optional) receives every tick and event. ``stop_event`` ends the run cleanly
-    (the signal handlers set it). ``clock`` is the monotonic clock; it is injectable for tests.
+    ``log_writer`` (optional) receives every tick and event; ``t0_s`` is the origin of the run
+    clock that the ticks, events, frames and MAVLink packets of the log share. ``stop_event``
+    ends the run cleanly (the signal handlers set it). ``clock`` is the monotonic clock
+    (injectable for tests).
     """
 
     def __init__(
@@ -94,6 +96,7 @@ class Runtime:
         stop_event: threading.Event | None = None,
         clock: Callable[[], float] = time.monotonic,
         truth: Callable[[], dict[str, Any] | None] | None = None,
+        t0_s: float | None = None,
     ) -> None:
         self.cfg = cfg
         self.conn = conn
@@ -104,6 +107,7 @@ class Runtime:
         self.stop_event = stop_event or threading.Event()
         self.clock = clock
         self.truth = truth
+        self.t0_s = t0_s  # origin of the run clock (monotonic s); default: when run() starts
         self.phase = Phase.WAIT_LINK
         self.core: DockingCore | None = None
         self.alpha: float | None = None
@@ -149,7 +153,7 @@ class Runtime:
 
     # ---- the run -------------------------------------------------------------------------------
     def run(self) -> RunOutcome:
-        t0 = self.clock()
+        t0 = self.clock() if self.t0_s is None else self.t0_s
         warnings: list[str] = []
         outcome = RunOutcome(Phase.WAIT_LINK, Reason.NONE, "", warnings=warnings)
         self._event(0.0, "info", "start", {"config": to_dict(self.cfg)})

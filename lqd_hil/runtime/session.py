@@ -22,12 +22,13 @@ from pathlib import Path
 from typing import Any
 
 from lqd_hil.config import Config, to_dict
-from lqd_hil.flightlog.writer import FlightLogWriter, software_versions
+from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions, software_versions
 from lqd_hil.link.connection import MavlinkConnection, load_signing_key
 from lqd_hil.runtime.runner import RunOutcome, Runtime
 from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.sim.montecarlo import pin_blas_threads
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
+from lqd_hil.vision.frames import Frame
 from lqd_hil.vision.segmentation import PylonDetector
 from lqd_hil.vision.sources import FrameGrabber, open_source
 
@@ -67,19 +68,25 @@ def run_docking(
               else CameraModel.default())
     spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
     source = open_source(spec, (camera.width, camera.height))
-    worker = DetectionWorker(FrameGrabber(source), PylonDetector(cfg.vision, camera))
     key = load_signing_key(cfg.link.signing_key_file) if cfg.link.signing_key_file else None
     writer = None
+    t0 = time.monotonic()
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        writer = FlightLogWriter(log_path, to_dict(cfg), {**(meta or {}), "mode": "run"})
-    t0 = time.monotonic()
+        writer = FlightLogWriter(log_path, to_dict(cfg), {"mode": "run", **(meta or {})}, t0_s=t0,
+                                 options=WriterOptions(tlog=cfg.link.tlog))
     hook = None
+    on_frame = None
     if writer is not None:
         w = writer
 
         def hook(direction: str, packet: bytes) -> None:
             w.write_mavlink(max(time.monotonic() - t0, 0.0), direction, packet)
+
+        def on_frame(frame: Frame) -> None:
+            w.write_frame(max(frame.t_capture_s - t0, 0.0), frame.frame_id, frame.image)
+
+    worker = DetectionWorker(FrameGrabber(source), PylonDetector(cfg.vision, camera), on_frame)
 
     conn = MavlinkConnection(cfg.link.url, source_system=cfg.link.system_id, signing_key=key,
                              link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
@@ -87,7 +94,7 @@ def run_docking(
     worker.start()
     try:
         with _signals_set(stop_event):
-            runtime = Runtime(cfg, conn, worker, writer, stop_event)
+            runtime = Runtime(cfg, conn, worker, writer, stop_event, t0_s=t0)
             outcome = runtime.run()
         return outcome
     finally:

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from lqd_hil.vision.errors import VisionError
+from lqd_hil.vision.frames import Frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 from lqd_hil.vision.sources import FrameGrabber
 
@@ -30,8 +32,10 @@ class Sighting:
 class DetectionWorker:
     """Segments every new frame of ``grabber`` with ``detector`` in a background thread."""
 
-    def __init__(self, grabber: FrameGrabber, detector: PylonDetector) -> None:
+    def __init__(self, grabber: FrameGrabber, detector: PylonDetector,
+                 on_frame: Callable[[Frame], None] | None = None) -> None:
         self.grabber = grabber
+        self.on_frame = on_frame
         self.detector = detector
         self._lock = threading.Lock()
         self._latest: Sighting | None = None
@@ -73,3 +77,5 @@ class DetectionWorker:
             self.frames += 1
             with self._lock:
                 self._latest = Sighting(frame.frame_id, frame.t_capture_s, det)
+            if self.on_frame is not None:
+                self.on_frame(frame)  # the flight recorder (decimates and encodes off this thread)

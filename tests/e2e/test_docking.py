@@ -14,6 +14,8 @@ from e2e_helpers import record, sitl_args, truth
 
 from lqd_hil.config import Config
 from lqd_hil.docking import Phase
+from lqd_hil.flightlog.reader import FlightLog
+from lqd_hil.flightlog.replay import replay
 
 pytestmark = pytest.mark.sitl
 PYLON_NORTH = 5.0
@@ -47,6 +49,11 @@ def test_lqd_docks(start_docking, true_range, seed, tuning, serial):
     # The rover was driven by SET_ATTITUDE_TARGET turn rate + thrust in GUIDED.
     assert any(s.get("accepted") for s in rec["setpoints"])
     assert rec["track"][-1]["mode"] == 4  # HOLD after the run
+    # The flight log replays bit for bit with the recorded config.
+    result = replay(FlightLog.open(run.log_path))
+    assert result.t_s.size > 100
+    assert result.bit_exact and result.max_abs_diff == 0.0
+    assert result.phases_identical and result.phase_replayed[-1] == "DOCKED"
 
 
 def test_ce_stops_short_when_the_range_is_wrong(start_docking):
