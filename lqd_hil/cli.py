@@ -68,7 +68,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     scenario = Scenario("fig8", 5.0, 5.0, 0.0)
     runs = []
     for kind in ("ce", "lqd"):
-        res, tr = run_once(cfg.replace(controller={"kind": kind}), scenario, args.seed, 0, keep_trace=True)
+        log = Path(args.log) / f"{args.figure}-{kind}.mcap" if args.log else None
+        res, tr = run_once(cfg.replace(controller={"kind": kind}), scenario, args.seed, 0, keep_trace=True,
+                           log_path=log)
         assert tr is not None
         label = "CE (LQG)" if kind == "ce" else "LQD"
         runs.append((label, res, tr))
@@ -197,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("figure", choices=("fig7", "fig8"))
     r.add_argument("--out", default="out", help="output directory")
     r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--log", metavar="DIR", help="also write each run as a flight log into DIR")
 
     b = add("bench", cmd_bench, "Median time per control step of LQD and CE, BLAS on one thread.")
     b.add_argument("--runs", type=int, default=5)

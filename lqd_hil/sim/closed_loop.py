@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -108,8 +109,14 @@ def run_once(
     run_index: int = 0,
     horizon_s: float | None = None,
     keep_trace: bool = False,
+    log_path: Path | None = None,
 ) -> tuple[RunResult, Trace | None]:
-    """Simulate one docking with the generator ``default_rng([seed, run_index])``."""
+    """Simulate one docking with the generator ``default_rng([seed, run_index])``.
+
+    With ``log_path`` the run is also written as a flight log (the runtime's schema, with truth;
+    the dock axis points north, the pylon at the origin), which ``lqd-hil replay`` and
+    ``lqd-hil plot`` read.
+    """
     rng = np.random.default_rng([seed, run_index])
     dt = cfg.controller.dt_s
     horizon = cfg.docking.max_duration_s if horizon_s is None else horizon_s
@@ -119,7 +126,20 @@ def run_once(
     q = np.asarray(cfg.estimator.process_noise, dtype=float)
     pose = scenario.draw_truth(cfg, rng)
     rho0 = pose.range_m
-    core = DockingCore(cfg, np.array([scenario.filter_range_m, 0.0, 0.0, 0.0]), 0.0)
+    x0 = np.array([scenario.filter_range_m, 0.0, 0.0, 0.0])
+    core = DockingCore(cfg, x0, 0.0)
+    writer = None
+    if log_path is not None:
+        from lqd_hil.config import to_dict
+        from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions
+
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        writer = FlightLogWriter(
+            log_path, to_dict(cfg),
+            {"mode": "simulate", "scenario": scenario.name, "seed": str(seed), "run": str(run_index)},
+            t0_s=0.0, options=WriterOptions(tlog=False, block_when_full=True))
+        writer.event(0.0, "info", "APPROACH", "acquired",
+                     {"dock_axis_ned_rad": 0.0, "x0": [float(v) for v in x0]})
     qc = np.asarray(cfg.controller.state_weight)
     rc = np.asarray(cfg.controller.control_weight)
     psi_f = cfg.controller.final_heading_rad
@@ -162,6 +182,13 @@ def run_once(
             if tt not in trace_p_at and t >= tt - 1e-9:
                 trace_p_at[tt] = est.trace_p
         max_lat = max(max_lat, abs(pose.y_m))
+        if writer is not None:
+            from lqd_hil.flightlog.convert import tick_record
+
+            writer.write_tick(tick_record(k, res, float(t), z=z, truth={
+                "rho_m": pose.range_m, "beta_rad": pose.bearing_rad, "psi_rad": pose.theta_rad,
+                "speed_m_s": pose.speed_m_s, "north_m": pose.x_m, "east_m": -pose.y_m,
+                "yaw_ned_rad": -pose.theta_rad}))
         if trace is not None:
             trace.t.append(t)
             trace.truth.append((pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s))
@@ -196,6 +223,9 @@ def run_once(
         and final_range <= DOCKED_RANGE_M
         and heading_err <= DOCKED_HEADING_DEG
     )
+    if writer is not None:
+        writer.close(str(res.phase) if docked or res.phase != Phase.DOCKED else "STOPPED_SHORT",
+                     str(res.reason))
     result = RunResult(
         seed=seed,
         run_index=run_index,

@@ -30,7 +30,6 @@ def plot_comparison(runs: list[tuple[str, RunResult, Trace]], title: str, out: P
             a = np.linspace(np.pi / 2, 3 * np.pi / 2, 60)
             ax.plot(r_circle * np.cos(a), r_circle * np.sin(a), style, lw=0.8)
         ax.axvline(0.0, color="k", lw=0.5)
-        ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         verdict = "docked" if res.docked else ("collision" if res.collision else "not docked")
@@ -52,6 +51,19 @@ def plot_comparison(runs: list[tuple[str, RunResult, Trace]], title: str, out: P
         ax.set_ylabel("Tr P")
         ax.set_title(f"{label}: c) uncertainty level Tr(P)")
         ax.grid(True, which="both", alpha=0.3)
+    # Shared scales so that the columns compare at a glance (CE's flat Tr P against LQD's fall).
+    for row in (1, 2):
+        lo = min(ax.get_ylim()[0] for ax in axes[row])
+        hi = max(ax.get_ylim()[1] for ax in axes[row])
+        for ax in axes[row]:
+            ax.set_ylim(lo, hi)
+    xl = (min(ax.get_xlim()[0] for ax in axes[0]), max(ax.get_xlim()[1] for ax in axes[0]))
+    yl = (min(ax.get_ylim()[0] for ax in axes[0]), max(ax.get_ylim()[1] for ax in axes[0]))
+    half = max(xl[1] - xl[0], yl[1] - yl[0]) / 2 * 0.55
+    mid = (yl[0] + yl[1]) / 2
+    for ax in axes[0]:
+        ax.set_xlim(*xl)
+        ax.set_ylim(mid - half, mid + half)
     fig.suptitle(title)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
