@@ -28,14 +28,19 @@ from lqd_hil.config import Config
 #: Measurement matrix of eq. 36 (constant: z is linear in x).
 H = np.array([[0.0, 1.0, -1.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
+_TWO_PI = 2.0 * math.pi
 N_X = 4
 N_U = 2
 N_Z = 3
 
 
 def wrap_angle(a: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """Wrap an angle to [-pi, pi) (the one implementation; :mod:`lqd_hil.link.frames` validates
+    and calls it)."""
+    w = (a + math.pi) % _TWO_PI - math.pi
+    if w >= math.pi:  # (tiny negative) % 2pi can round up to 2pi
+        w -= _TWO_PI
+    return w
 
 
 def sinc(e: float) -> float:

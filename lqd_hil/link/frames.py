@@ -34,6 +34,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from lqd_hil.model import wrap_angle as _wrap
+
 #: Wheelbase l_a of the reference rover (m), CONVENTIONS.md.
 DEFAULT_WHEELBASE_M = 0.335
 #: Steering limit |delta| of the reference rover (rad): 16 degrees.
@@ -41,7 +43,6 @@ DEFAULT_MAX_STEER_RAD = math.radians(16.0)
 #: Below this |speed| (m/s) a turn rate cannot be converted back to a steering angle.
 MIN_SPEED_FOR_STEERING_M_S = 1e-6
 
-_TWO_PI = 2.0 * math.pi
 
 
 def _finite(name: str, value: float) -> float:
@@ -53,11 +54,7 @@ def _finite(name: str, value: float) -> float:
 
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle to [-pi, pi)."""
-    a = _finite("angle_rad", angle_rad)
-    w = (a + math.pi) % _TWO_PI - math.pi
-    if w >= math.pi:  # (tiny negative) % 2pi can round up to 2pi
-        w -= _TWO_PI
-    return w
+    return _wrap(_finite("angle_rad", angle_rad))
 
 
 # --- headings and rates -------------------------------------------------------------------------
