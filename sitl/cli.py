@@ -18,11 +18,15 @@ from typing import Any
 
 from .autopilot import BootConfig
 from .emulator import Emulator, EmulatorConfig, EmulatorConfigError, Scene
+from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
 from .mavlink_server import TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
 from .physics import PhysicsConfigError, VehicleConfig, noiseless
 
 log = logging.getLogger("sitl")
+
+#: the firmware's rover (firmware/README.md): about 2 m/s at full throttle
+FIRMWARE_DRIVE_FULL_SPEED_M_S = 2.0
 
 
 def _port(text: str) -> int:
@@ -84,6 +88,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--signing-key", type=signing_key_from, default=None,
                    help="MAVLink 2 signing key: 64 hex digits or a file; unsigned or wrongly "
                         "signed messages are then rejected (RADIO_STATUS excepted)")
+    g = ap.add_argument_group("firmware in the loop")
+    g.add_argument("--firmware", default=None, metavar="PATH",
+                   help="run this host build of the rover-base firmware (firmware/build/lqd-fw) "
+                        "as the autopilot: the emulator serves it physics and sensors over a "
+                        "loopback socket and the camera; MAVLink is the firmware's own, on the "
+                        "pty in the ready file (serial_pty). The MAVLink transport, lockstep, "
+                        "speedup and autopilot options do not apply; --param, --param-file and "
+                        "--sysid go to the firmware")
+    g.add_argument("--firmware-no-gyro", action="store_true",
+                   help="send no gyro rate to the firmware (it differentiates the compass)")
     g = ap.add_argument_group("time")
     g.add_argument("--speedup", type=float, default=1.0,
                    help="simulation seconds per wall second")
@@ -123,7 +137,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--compass-bias-deg", type=float, default=0.0,
                    help="compass reads this much clockwise of the true heading")
     g.add_argument("--speed-sensor-scale", type=float, default=1.0,
-                   help="reported ground speed = scale * true")
+                   help="reported ground speed (with --firmware: encoder distance) = scale * true")
+    g.add_argument("--drive-full-speed", type=float, default=None, metavar="M_S",
+                   help="speed the drive delivers at full throttle (default 12 m/s for the "
+                        "emulator's autopilot, 2 m/s with --firmware)")
+    g.add_argument("--steer-full-scale-deg", type=float, default=None,
+                   help="wheel angle the servo would reach at full output before the 16 deg "
+                        "stop (default 60 for the emulator's autopilot, 16 with --firmware: "
+                        "delta = steer_norm x 16 deg)")
     g = ap.add_argument_group("camera (needs sitl.camera and sitl.http)")
     g.add_argument("--no-camera", action="store_true", help="do not serve the camera")
     g.add_argument("--camera-host", default="127.0.0.1")
@@ -176,16 +197,54 @@ def make_renderer(args: argparse.Namespace) -> Any | None:
     return camera.Renderer(camera=cam, pylon=pylon, scene=scene, seed=args.seed)
 
 
+def _vehicle(args: argparse.Namespace, firmware: bool) -> VehicleConfig:
+    base = VehicleConfig()
+    full_speed = args.drive_full_speed
+    if full_speed is None:
+        full_speed = FIRMWARE_DRIVE_FULL_SPEED_M_S if firmware else base.drive_full_speed_m_s
+    steer_full = (math.radians(args.steer_full_scale_deg) if args.steer_full_scale_deg is not None
+                  else base.max_steer_rad if firmware else base.steer_full_scale_rad)
+    vehicle = dataclasses.replace(base, compass_bias_rad=math.radians(args.compass_bias_deg),
+                                  speed_sensor_scale=args.speed_sensor_scale,
+                                  drive_full_speed_m_s=full_speed,
+                                  steer_full_scale_rad=steer_full)
+    return noiseless(vehicle) if args.no_noise else vehicle
+
+
+def _scene(args: argparse.Namespace) -> Scene:
+    return Scene(start_north_m=args.start_north, start_east_m=args.start_east,
+                 start_yaw_ned_rad=math.radians(args.start_yaw_deg),
+                 pylon_north_m=args.pylon_north, pylon_east_m=args.pylon_east,
+                 home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
+                 home_alt_m=args.home_alt)
+
+
+def build_firmware(args: argparse.Namespace) -> FirmwareConfig:
+    """Firmware in the loop: the firmware is the autopilot; its parameters pass through."""
+    if args.lockstep:
+        raise EmulatorConfigError("--lockstep is not available with --firmware: the firmware "
+                                  "runs on the wall clock")
+    if args.speedup != 1.0:
+        raise EmulatorConfigError("--speedup must be 1 with --firmware: the firmware runs on "
+                                  "the wall clock")
+    params: list[tuple[str, float]] = []
+    if args.param_file:
+        params += list(load_param_file(args.param_file).items())
+    params += list(args.param)
+    return FirmwareConfig(
+        binary=args.firmware, params=tuple(params), sysid=args.sysid,
+        vehicle=_vehicle(args, firmware=True), scene=_scene(args), seed=args.seed,
+        duration_s=args.duration, record_path=args.record, ready_file=args.ready_file,
+        gyro=not args.firmware_no_gyro)
+
+
 def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
     overrides: dict[str, float] = dict(profile_overrides(args.tuning))
     if args.param_file:
         overrides.update(load_param_file(args.param_file))
     overrides.update(dict(args.param))
     params = ParamStore(overrides)
-    vehicle = VehicleConfig(compass_bias_rad=math.radians(args.compass_bias_deg),
-                            speed_sensor_scale=args.speed_sensor_scale)
-    if args.no_noise:
-        vehicle = noiseless(vehicle)
+    vehicle = _vehicle(args, firmware=False)
     cfg = EmulatorConfig(
         host=args.host,
         tcp_port=None if args.no_tcp else args.tcp_port,
@@ -200,11 +259,7 @@ def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
         signing_key=args.signing_key,
         boot=BootConfig(prearm_delay_s=args.prearm_delay, ekf_delay_s=args.ekf_delay),
         vehicle=vehicle,
-        scene=Scene(start_north_m=args.start_north, start_east_m=args.start_east,
-                    start_yaw_ned_rad=math.radians(args.start_yaw_deg),
-                    pylon_north_m=args.pylon_north, pylon_east_m=args.pylon_east,
-                    home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
-                    home_alt_m=args.home_alt),
+        scene=_scene(args),
         duration_s=args.duration,
         record_path=args.record,
         ready_file=args.ready_file,
@@ -218,14 +273,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="lqd-sitl %(levelname)s %(message)s",
                         stream=sys.stderr)
+    emu: Emulator | FirmwareLoop
     try:
-        cfg, params = build(args)
-    except (ParamError, PhysicsConfigError, EmulatorConfigError, ValueError) as exc:
+        if args.firmware is not None:
+            fw_cfg = build_firmware(args)
+        else:
+            cfg, params = build(args)
+    except (ParamError, PhysicsConfigError, EmulatorConfigError, FirmwareError,
+            ValueError) as exc:
         parser.error(str(exc))
     try:
         renderer = make_renderer(args)
-        emu = Emulator(cfg, params, renderer)
-    except TransportError as exc:
+        emu = FirmwareLoop(fw_cfg, renderer) if args.firmware else Emulator(cfg, params, renderer)
+    except (TransportError, FirmwareError, OSError) as exc:
         log.error("%s", exc)
         return 2
     except (TypeError, ValueError) as exc:
@@ -253,6 +313,8 @@ def main(argv: list[str] | None = None) -> int:
     emu.write_ready_file()
     emu.run()
     log.info("stopped at t=%.2f s", emu.t_s)
+    if isinstance(emu, FirmwareLoop) and emu.failure is not None:
+        return 1
     return 0
 
 

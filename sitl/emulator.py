@@ -22,18 +22,12 @@ Simulation time advances in fixed ticks of ``TICK_S`` = 0.01 s (autopilot loop a
 
 from __future__ import annotations
 
-import contextlib
-import json
 import logging
 import math
-import os
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from .autopilot import (
     ARM_FORCE_MAGIC,
@@ -49,11 +43,11 @@ from .autopilot import (
 )
 from .mavlink_server import Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
-from .physics import VehicleConfig, VehicleState, sense, step, wrap_pi
+from .physics import VehicleConfig, wrap_pi
+from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
 
-TICK_S = 0.01
 EARTH_RADIUS_M = 6378137.0
 M = mavlink2
 
@@ -181,37 +175,24 @@ def quaternion_yaw(q: Any) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-class Emulator:
+class Emulator(World):
     """One emulated rover. ``run()`` blocks until ``stop()`` (or the duration) ends it."""
 
     def __init__(self, cfg: EmulatorConfig, params: ParamStore,
                  renderer: Any | None = None) -> None:
+        super().__init__(cfg.vehicle, cfg.scene, cfg.seed, cfg.record_dt_s, cfg.ready_file,
+                         renderer)
         self.cfg = cfg
         self.params = params
         self.ap = Autopilot(params, cfg.boot)
-        self.rng = np.random.default_rng(cfg.seed)
-        sc = cfg.scene
-        self.state = VehicleState(north_m=sc.start_north_m, east_m=sc.start_east_m,
-                                  yaw_ned_rad=wrap_pi(sc.start_yaw_ned_rad))
-        self.sensor = sense(self.state, cfg.vehicle, self.rng)
-        self.ticks = 0
-        self.renderer = renderer
-        self.occluded = False
-        self._render_lock = threading.Lock()
-        self._frame_cache: tuple[tuple[float, bool], bytes] | None = None
-        self._stop = threading.Event()
         self._lockstep_source: tuple[int, int] | None = None
         self._wall_hb_next = 0.0
         self.unix_at_boot_s = time.time()
-        self.record_track: list[dict[str, float]] = []
         self.record_setpoints: list[dict[str, Any]] = []
-        self.record_events: list[dict[str, Any]] = []
         self.stats = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "bad_frames": 0,
                       "foreign_target": 0, "overruns": 0, "lockstep_steps": 0}
-        self._next_record_t = 0.0
         self.server = MavlinkServer(cfg.sysid, cfg.host, cfg.tcp_port, cfg.udp_port,
                                     cfg.serial_pty, cfg.signing_key, DEFAULT_INTERVALS_S)
-        self.camera_server: Any | None = None
         if cfg.lockstep:
             # heartbeats are wall-clock driven while time is frozen
             for link in self.server.links:
@@ -220,21 +201,13 @@ class Emulator:
                                                if k != MSG_HEARTBEAT}
 
     # --- clock --------------------------------------------------------------------------------
-    @property
-    def t_s(self) -> float:
-        return self.ticks * TICK_S
-
     def _tick(self) -> None:
         t = self.t_s
         steering, throttle = self.ap.update(t, TICK_S, self.sensor, self.state.north_m,
                                             self.state.east_m)
-        self.state = step(self.state, self.cfg.vehicle, steering, throttle, TICK_S, self.rng)
-        self.ticks += 1
-        self.sensor = sense(self.state, self.cfg.vehicle, self.rng)
+        self.step_physics(steering, throttle)
         self._flush_events()
-        if self.t_s + 1e-9 >= self._next_record_t:
-            self._record_pose()
-            self._next_record_t += self.cfg.record_dt_s
+        self.record_pose_if_due()
 
     def advance(self, n_ticks: int) -> None:
         """Advance simulation time by ``n_ticks``, sending telemetry as it falls due."""
@@ -242,42 +215,21 @@ class Emulator:
             self._tick()
             self._send_due_telemetry()
 
-    def stop(self) -> None:
-        self._stop.set()
-
     # --- run ----------------------------------------------------------------------------------
-    def start_camera(self, host: str, port: int) -> None:
-        if self.renderer is None:
-            return
-        from .http import CameraServer  # the camera package is optional at import time
-
-        self.camera_server = CameraServer(host, port, self.frame_jpeg, self.truth,
-                                          self.set_occluded)
-        self.camera_server.start()
-
     def ready_info(self) -> dict[str, Any]:
         ep = self.server.endpoints
         return {
-            "pid": os.getpid(),
+            **super().ready_info(),
             "host": ep.host,
             "tcp_port": ep.tcp_port,
             "udp_port": ep.udp_port,
             "serial_pty": ep.pty_path,
-            "camera_port": getattr(self.camera_server, "port", None),
             "sysid": self.cfg.sysid,
             "lockstep": self.cfg.lockstep,
             "lockstep_dt_s": self.cfg.lockstep_dt_s,
             "speedup": self.cfg.speedup,
             "signing": self.cfg.signing_key is not None,
         }
-
-    def write_ready_file(self) -> None:
-        if not self.cfg.ready_file:
-            return
-        path = Path(self.cfg.ready_file)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.ready_info()), encoding="utf-8")
-        os.replace(tmp, path)
 
     def run(self) -> None:
         """Serve until stopped. Real time / speedup, or lockstep."""
@@ -319,68 +271,20 @@ class Emulator:
             self.close()
 
     def close(self) -> None:
-        if self.camera_server is not None:
-            with contextlib.suppress(Exception):
-                self.camera_server.stop()
-            self.camera_server = None
+        self.stop_camera()
         self.server.close()
         if self.cfg.record_path:
             self.write_record(self.cfg.record_path)
 
-    # --- camera hooks (called from the HTTP thread) -------------------------------------------
-    def truth(self) -> dict[str, Any]:
-        st = self.state
-        sc = self.cfg.scene
-        dn, de = sc.pylon_north_m - st.north_m, sc.pylon_east_m - st.east_m
-        azimuth = math.atan2(de, dn)
-        return {
-            "t_s": st.t_s,
-            "north_m": st.north_m,
-            "east_m": st.east_m,
-            "yaw_ned_rad": st.yaw_ned_rad,
-            "speed_m_s": st.speed_m_s,
-            "yaw_rate_ned_rad_s": st.yaw_rate_ned_rad_s,
-            "steer_rad": st.steer_rad,
-            "pylon_north_m": sc.pylon_north_m,
-            "pylon_east_m": sc.pylon_east_m,
-            "range_m": math.hypot(dn, de),
-            "bearing_left_rad": wrap_pi(st.yaw_ned_rad - azimuth),
-            "mode": int(self.ap.mode),
-            "mode_name": self.ap.mode.name,
-            "armed": self.ap.armed,
-            "occluded": self.occluded,
-            "failsafe": self.ap.in_failsafe,
-        }
+    # --- status for /truth and the track ------------------------------------------------------
+    def truth_status(self) -> dict[str, Any]:
+        return {"mode": int(self.ap.mode), "mode_name": self.ap.mode.name,
+                "armed": self.ap.armed, "failsafe": self.ap.in_failsafe}
 
-    def frame_jpeg(self) -> bytes:
-        if self.renderer is None:
-            raise RuntimeError("camera disabled")
-        st = self.state
-        key = (st.t_s, self.occluded)
-        cache = self._frame_cache
-        if cache is not None and cache[0] == key:
-            return cache[1]
-        with self._render_lock:
-            sc = self.cfg.scene
-            jpeg: bytes = self.renderer.render_jpeg(st.north_m, st.east_m, st.yaw_ned_rad,
-                                                    sc.pylon_north_m, sc.pylon_east_m,
-                                                    self.occluded, st.t_s)
-        self._frame_cache = (key, jpeg)
-        return jpeg
-
-    def set_occluded(self, on: bool) -> None:
-        self.occluded = bool(on)
+    def track_status(self) -> dict[str, Any]:
+        return {"mode": int(self.ap.mode), "armed": self.ap.armed}
 
     # --- record -------------------------------------------------------------------------------
-    def _record_pose(self) -> None:
-        st = self.state
-        self.record_track.append({
-            "t_s": round(st.t_s, 6), "north_m": st.north_m, "east_m": st.east_m,
-            "yaw_ned_rad": st.yaw_ned_rad, "speed_m_s": st.speed_m_s,
-            "yaw_rate_ned_rad_s": st.yaw_rate_ned_rad_s, "steer_rad": st.steer_rad,
-            "mode": int(self.ap.mode), "armed": self.ap.armed,
-        })
-
     def write_record(self, path: str) -> None:
         doc = {
             "format": "lqd-sitl-record/1",
@@ -398,10 +302,7 @@ class Emulator:
             "stats": self.stats,
             "end_t_s": self.t_s,
         }
-        p = Path(path)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(doc), encoding="utf-8")
-        os.replace(tmp, p)
+        write_json_atomic(Path(path), doc)
 
     # --- outgoing -----------------------------------------------------------------------------
     def _flush_events(self) -> None:
