@@ -104,13 +104,15 @@ class Emulator:
     """A running ``python -m sitl`` subprocess and where it listens."""
 
     proc: subprocess.Popen[bytes]
-    tcp_port: int
+    tcp_port: int | None  # None with ``--firmware``: the firmware serves MAVLink on serial_pty
     camera_port: int
     serial_pty: str | None
     record: Path
 
     @property
     def url(self) -> str:
+        if self.tcp_port is None:
+            raise RuntimeError(f"the emulator serves no TCP MAVLink; use serial:{self.serial_pty}")
         return f"tcp:127.0.0.1:{self.tcp_port}"
 
     @property
@@ -138,8 +140,9 @@ def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> I
                 raise RuntimeError(f"emulator not ready within {ready_timeout_s} s")
             time.sleep(0.02)
         info = json.loads(ready.read_text())
-        yield Emulator(proc, int(info["tcp_port"]), int(info["camera_port"]), info.get("serial_pty"),
-                       record)
+        tcp = info["tcp_port"]
+        yield Emulator(proc, None if tcp is None else int(tcp), int(info["camera_port"]),
+                       info.get("serial_pty"), record)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)

@@ -14,13 +14,21 @@ from lqd_hil.runtime.session import Emulator, emulator
 
 
 @pytest.fixture
-def start_docking(tmp_path: Path) -> Iterator[Callable[..., tuple[Emulator, Docking]]]:
-    """``start_docking(sitl_args, cfg=None, serial=False)``: emulator up, runtime started."""
+def start_docking(
+    tmp_path: Path, request: pytest.FixtureRequest
+) -> Iterator[Callable[..., tuple[Emulator, Docking]]]:
+    """``start_docking(sitl_args, cfg=None, serial=False, firmware=False)``: emulator up, runtime
+    started. ``firmware=True``: the host firmware (built once per session) is the autopilot
+    (``--firmware PATH``) and the runtime connects to its pty."""
     stack: list[Any] = []
 
-    def start(args: list[str], cfg: Config | None = None, serial: bool = False) -> tuple[Emulator, Docking]:
+    def start(
+        args: list[str], cfg: Config | None = None, serial: bool = False, firmware: bool = False
+    ) -> tuple[Emulator, Docking]:
         workdir = tmp_path / f"sitl{len(stack)}"
-        cm = emulator(workdir, [*args, *(["--serial-pty"] if serial else [])])
+        extra = ["--firmware", str(request.getfixturevalue("firmware_binary"))] if firmware else []
+        serial = serial or firmware
+        cm = emulator(workdir, [*args, *extra, *(["--serial-pty"] if serial and not firmware else [])])
         emu = cm.__enter__()
         stack.append(cm)
         url = f"serial:{emu.serial_pty}:115200" if serial else emu.url

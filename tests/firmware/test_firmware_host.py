@@ -12,10 +12,8 @@ import os
 os.environ["MAVLINK20"] = "1"
 
 import selectors
-import shutil
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -24,10 +22,6 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
-
-REPO = Path(__file__).resolve().parents[2]
-FIRMWARE_DIR = REPO / "firmware"
-BINARY = FIRMWARE_DIR / "build" / "lqd-fw"
 
 COMPANION_SYSID = 255
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
@@ -40,23 +34,6 @@ GUIDED_TIMEOUT_MS = 3000
 
 class FirmwareTimeout(AssertionError):
     """A condition on the firmware's telemetry was not met in time."""
-
-
-@pytest.fixture(scope="session")
-def firmware_binary() -> Path:
-    """Build firmware/build/lqd-fw with the MAVLink headers from this interpreter's pymavlink."""
-    if shutil.which("make") is None or shutil.which(os.environ.get("CC", "cc")) is None:
-        pytest.skip("make or a C compiler is not installed")
-    result = subprocess.run(
-        ["make", "-C", str(FIRMWARE_DIR), f"PYTHON={sys.executable}"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert result.returncode == 0, f"firmware build failed:\n{result.stdout}\n{result.stderr}"
-    assert BINARY.is_file()
-    return BINARY
 
 
 @dataclass(frozen=True)
