@@ -34,6 +34,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 from .physics import VehicleConfig
 from .world import TICK_S, World, write_json_atomic
 
@@ -45,6 +47,7 @@ DEFAULT_WENC_CPR = 1024.0
 DEFAULT_WENC_RADIUS_M = 0.05
 MAX_LINE_BYTES = 127
 MAX_YAW_RATE_MRAD_S = 100_000
+MAX_DELAY_SAMPLES = 200_000
 _PR_SET_PDEATHSIG = 1
 
 
@@ -243,6 +246,8 @@ class FirmwareLoop(World):
         self._hello_seen = False
         self._record_written = False
         self._last_act_wall = -math.inf
+        #: arrival wall time - the firmware's stamp, per ACT: its spread is the delivery delay
+        self._act_offsets_s: list[float] = []
         self._act_timed_out = True
         self._reader = LineReader()
         self._conn: socket.socket | None = None
@@ -345,8 +350,10 @@ class FirmwareLoop(World):
             if self.stats["act_bad"] <= 5:
                 log.warning("ignoring malformed line from the firmware: %.60r", line)
             return
-        _, self.steer_norm, self.throttle_norm = act
+        t_ms, self.steer_norm, self.throttle_norm = act
         self.stats["act"] += 1
+        if len(self._act_offsets_s) < MAX_DELAY_SAMPLES:
+            self._act_offsets_s.append(time.monotonic() - t_ms * 1e-3)
         self._last_act_wall = wall_now
         if self._act_timed_out:
             self._act_timed_out = False
@@ -458,6 +465,17 @@ class FirmwareLoop(World):
             "physics_port": self.physics_port,
         }
 
+    def act_delay_ms(self) -> dict[str, float] | None:
+        """How late ACT lines arrive relative to the earliest one (ms; the firmware's clock and
+        the emulator's have an unknown offset, so this is delay above the best case): median,
+        p95, max. Includes the firmware's own scheduling and the emulator's polling."""
+        if len(self._act_offsets_s) < 2:
+            return None
+        d = (np.asarray(self._act_offsets_s) - min(self._act_offsets_s)) * 1e3
+        med, p95, mx = np.percentile(d, [50, 95, 100])
+        return {"median": round(float(med), 3), "p95": round(float(p95), 3),
+                "max": round(float(mx), 3), "n": len(d)}
+
     def write_record(self, path: str) -> None:
         cfg = self.cfg
         doc = {
@@ -473,7 +491,7 @@ class FirmwareLoop(World):
             "track": self.record_track,
             "setpoints": [],  # sent to the firmware over MAVLink: not seen by the emulator
             "events": self.record_events,
-            "stats": self.stats,
+            "stats": {**self.stats, "act_delay_ms": self.act_delay_ms()},
             "failure": self.failure,
             "end_t_s": self.t_s,
         }
