@@ -229,7 +229,7 @@ def build_firmware(args: argparse.Namespace) -> FirmwareConfig:
                                   "the wall clock")
     params: list[tuple[str, float]] = []
     if args.param_file:
-        params += list(load_param_file(args.param_file).items())
+        params += list(load_param_file(args.param_file, check_names=False).items())
     params += list(args.param)
     return FirmwareConfig(
         binary=args.firmware, params=tuple(params), sysid=args.sysid,

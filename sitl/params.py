@@ -179,8 +179,10 @@ def profile_overrides(name: str) -> Mapping[str, float]:
             f"unknown tuning profile {name!r}; choose one of {sorted(PROFILES)}") from None
 
 
-def parse_param_lines(lines: Iterable[str], source: str = "<params>") -> dict[str, float]:
-    """Parse ArduPilot parameter-file lines (``NAME VALUE`` or ``NAME,VALUE``, ``#`` comments)."""
+def parse_param_lines(lines: Iterable[str], source: str = "<params>",
+                      check_names: bool = True) -> dict[str, float]:
+    """Parse ArduPilot parameter-file lines (``NAME VALUE`` or ``NAME,VALUE``, ``#`` comments).
+    ``check_names=False`` accepts names the emulator does not know (for the firmware to check)."""
     out: dict[str, float] = {}
     for lineno, raw in enumerate(lines, start=1):
         line = raw.split("#", 1)[0].strip()
@@ -190,7 +192,7 @@ def parse_param_lines(lines: Iterable[str], source: str = "<params>") -> dict[st
         if len(parts) != 2:
             raise ParamError(f"{source}:{lineno}: expected 'NAME VALUE', got {raw.strip()!r}")
         name, text = parts
-        if name not in SPEC_BY_NAME:
+        if check_names and name not in SPEC_BY_NAME:
             raise ParamError(f"{source}:{lineno}: unknown parameter {name!r}")
         try:
             out[name] = float(text)
@@ -199,11 +201,11 @@ def parse_param_lines(lines: Iterable[str], source: str = "<params>") -> dict[st
     return out
 
 
-def load_param_file(path: str | Path) -> dict[str, float]:
+def load_param_file(path: str | Path, check_names: bool = True) -> dict[str, float]:
     """Read an ArduPilot-style parameter file; raises ParamError with file:line on bad input."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParamError(f"cannot read parameter file {p}: {exc.strerror}") from None
-    return parse_param_lines(text.splitlines(), source=str(p))
+    return parse_param_lines(text.splitlines(), source=str(p), check_names=check_names)

@@ -227,6 +227,27 @@ def test_firmware_exit_stops_the_emulator(start_sitl: Callable[..., Sitl]) -> No
     assert "firmware exited" in rec["failure"]
 
 
+@pytest.mark.sitl
+def test_parameters_go_to_the_firmware(start_sitl: Callable[..., Sitl], tmp_path: Path) -> None:
+    pfile = tmp_path / "fw.parm"
+    pfile.write_text("# encoder with twice the resolution\nWENC_CPR 2048\nWP_SPEED,0.5\n")
+    sitl = start_sitl("--param-file", str(pfile), "--param", "WP_SPEED=0.8")
+    c = Companion(sitl.info["serial_pty"])
+    try:
+        got = {}
+        for name in ("WENC_CPR", "WP_SPEED"):
+            c.conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+            got[name] = c.wait("PARAM_VALUE", lambda m, n=name: m.param_id == n).param_value
+    finally:
+        c.close()
+    assert got == {"WENC_CPR": 2048.0, "WP_SPEED": pytest.approx(0.8)}  # --param wins
+    sitl.proc.send_signal(signal.SIGTERM)
+    assert sitl.proc.wait(timeout=10) == 0
+    rec = json.loads(sitl.record.read_text())
+    # the emulator's encoder uses the resolution the firmware was given
+    assert rec["config"]["ticks_per_m"] == pytest.approx(2048 / (2 * math.pi * 0.05))
+
+
 def test_bad_firmware_options_are_refused(start_sitl: Callable[..., Sitl], tmp_path: Path) -> None:
     missing = start_sitl(binary=tmp_path / "no-such-fw", expect_ready=False)
     assert missing.proc.wait(timeout=20) == 2
