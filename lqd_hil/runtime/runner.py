@@ -16,8 +16,17 @@ Phases (the supervisor of :mod:`lqd_hil.docking`, extended):
 
 Failsafes, each a stop command first, then HOLD, then the reason in the result:
 target lost longer than ``docking.target_lost_timeout_s``; telemetry (ATTITUDE, VFR_HUD) older than
-``docking.telemetry_timeout_s``; the autopilot's heartbeat lost (``link.link_timeout_s``); more than
+``docking.telemetry_timeout_s`` (stop at once; the reason is ``telemetry_stale`` once a later
+heartbeat shows the link alive, ``link_lost`` if none comes); more than
 ``runtime.max_consecutive_late`` late ticks in a row; SIGINT/SIGTERM (the ``stop_event``).
+An exception inside the loop sends a stop (and HOLD) before it propagates.
+
+Link lost (the autopilot's heartbeat older than ``link.link_timeout_s``, or the transport failing a
+write): the loop stops sending; the autopilot's own GUIDED timeout (3 s after the last setpoint)
+stops the rover. The runtime then waits up to ``link.connect_timeout_s`` for the link to come back
+(transport open and a new heartbeat) and only then aborts: stop command, HOLD, ``link_lost``. If
+the link stays down it gives up after that time with the same reason (the rover is stopped by the
+autopilot, in GUIDED).
 
 Each tick reads the newest frame's detection and the newest telemetry and never blocks on I/O; the
 loop sleeps on a monotonic schedule and counts late ticks.
@@ -42,7 +51,7 @@ from lqd_hil.flightlog.writer import FlightLogWriter
 from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
 from lqd_hil.link.connection import MavlinkConnection
-from lqd_hil.link.errors import CommandRejected, InvalidSetpoint, LinkError, LinkTimeout
+from lqd_hil.link.errors import CommandRejected, InvalidSetpoint, LinkDown, LinkError, LinkTimeout
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
 
@@ -60,7 +69,11 @@ class RunOutcome:
     late_ticks: int = 0
     compute_ms_p50: float = math.nan
     compute_ms_p99: float = math.nan
+    control_compute_ms_p50: float = math.nan
+    control_compute_ms_p99: float = math.nan
     jitter_ms_p99: float = math.nan
+    capture_to_send_ms_p50: float = math.nan
+    capture_to_send_ms_p99: float = math.nan
     final_estimate: tuple[float, ...] = ()
     dock_axis_ned_rad: float | None = None
     warnings: list[str] = field(default_factory=list)
@@ -108,14 +121,23 @@ class Runtime:
         self.core: DockingCore | None = None
         self.alpha: float | None = None
         self.seq = 0
+        self.t0: float | None = None
         self._compute_ms: list[float] = []
+        self._control_compute_ms: list[float] = []
         self._jitter_ms: list[float] = []
+        self._latency_ms: list[float] = []
 
     # ---- events --------------------------------------------------------------------------------
     def _event(self, t_s: float, kind: str, reason: str, detail: dict[str, Any] | None = None) -> None:
         log.info("%s %s %s %s", kind, self.phase, reason, detail or "")
         if self.log is not None:
             self.log.event(t_s, kind, str(self.phase), reason, detail)
+
+    def report(self, kind: str, reason: str, detail: dict[str, Any] | None = None) -> None:
+        """An event from another component (camera, link) into the flight log, on the run clock
+        (0 before the run starts). Safe to call from any thread."""
+        t = 0.0 if self.t0 is None else max(self.clock() - self.t0, 0.0)
+        self._event(t, kind, reason, detail)
 
     def _set_phase(self, t_s: float, phase: Phase, reason: str = "") -> None:
         if phase != self.phase:
@@ -149,7 +171,7 @@ class Runtime:
 
     # ---- the run -------------------------------------------------------------------------------
     def run(self) -> RunOutcome:
-        t0 = self.clock()
+        t0 = self.t0 = self.clock()
         warnings: list[str] = []
         outcome = RunOutcome(Phase.WAIT_LINK, Reason.NONE, "", warnings=warnings)
         self._event(0.0, "info", "start", {"config": to_dict(self.cfg)})
@@ -162,7 +184,15 @@ class Runtime:
         if self.stop_event.is_set():
             return self._finish(outcome, Phase.ABORTED, Reason.INTERRUPTED, "interrupted", t0)
         self._set_phase(self.clock() - t0, Phase.WAIT_TARGET)
-        return self._loop(outcome, t0)
+        try:
+            return self._loop(outcome, t0)
+        except LinkDown as exc:  # a write failed: the transport is gone
+            return self._link_lost(outcome, t0, f"link write failed: {exc}")
+        except BaseException as exc:
+            # Never leave the rover driving on the last setpoint: stop (and HOLD) first.
+            self._event(self.clock() - t0, "error", "exception", {"detail": repr(exc)})
+            self._finish(outcome, Phase.ABORTED, Reason.NONE, f"exception: {exc!r}", t0)
+            raise
 
     def _loop(self, outcome: RunOutcome, t0: float) -> RunOutcome:
         cfg = self.cfg
@@ -177,6 +207,8 @@ class Runtime:
         last_frame_id = -1
         last_seen = self.clock()
         terminal_ticks = 0
+        stale_since: float | None = None
+        stale_names: tuple[str, ...] = ()
         k = 0
         t_sched0 = self.clock()
         while True:
@@ -205,14 +237,25 @@ class Runtime:
             snap = self.conn.snapshot()
             # --- link and telemetry failsafes ---
             if not self.conn.link_alive(now):
-                self._safe_stop()
-                return self._finish(outcome, Phase.ABORTED, Reason.LINK_LOST,
-                                    "autopilot heartbeat lost: stop sent, GUIDED stops the rover", t0)
+                return self._link_lost(outcome, t0, "autopilot heartbeat lost")
             stale = snap.stale_fields(cfg.docking.telemetry_timeout_s, now, ("attitude", "vfr_hud"))
-            if stale:
+            if stale and stale_since is None:
+                # Stop at once. Whether the telemetry alone stopped or the whole link went
+                # silent shows only at the autopilot's next (1 Hz) heartbeat: decide then.
                 self._safe_stop()
-                return self._finish(outcome, Phase.ABORTED, Reason.TELEMETRY_STALE,
-                                    f"telemetry stale: {', '.join(stale)}", t0)
+                stale_since = now
+                stale_names = stale
+                if self.core is not None:
+                    self.core.abort(t_run, Reason.TELEMETRY_STALE)
+                self._event(t_run, "failsafe", "telemetry_stale_stop", {"stale": list(stale)})
+            if stale_since is not None:
+                hb = snap.heartbeat
+                if hb is not None and hb.t_rx_s > stale_since:  # link alive, telemetry missing
+                    return self._finish(outcome, Phase.ABORTED, Reason.TELEMETRY_STALE,
+                                        f"telemetry stale: {', '.join(stale_names)}: stop sent", t0)
+                self._safe_stop()
+                k += 1
+                continue
             if consecutive_late > rc.max_consecutive_late:
                 self._safe_stop()
                 return self._finish(outcome, Phase.ABORTED, Reason.DEADLINE_MISSED,
@@ -265,6 +308,8 @@ class Runtime:
             if res.phase.moving:
                 try:
                     sp = self.rover.send_steering(float(res.u[0]), float(res.u[1]), speed)
+                    if fresh is not None:
+                        self._latency_ms.append((self.clock() - fresh.t_capture_s) * 1e3)
                 except InvalidSetpoint as exc:
                     core.abort(t_run, Reason.SOLVER_FAILURE)
                     self._event(t_run, "error", "invalid_setpoint", {"detail": str(exc)})
@@ -272,6 +317,7 @@ class Runtime:
             else:
                 sp = self.rover.stop()
             compute.append((time.perf_counter() - tick_start) * 1e3)
+            self._control_compute_ms.append(compute[-1])
             if self.log is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
@@ -314,6 +360,31 @@ class Runtime:
             "dock_axis_ned_rad": alpha, "x0": [float(v) for v in x0], "frame_id": s.frame_id,
         })
 
+    def _link_lost(self, outcome: RunOutcome, t0: float, what: str) -> RunOutcome:
+        """Stop sending (the autopilot's GUIDED timeout stops the rover), wait for the link to
+        come back, then abort with the stop command and HOLD (see the module doc)."""
+        t_lost = self.clock()
+        if self.core is not None:
+            self.core.abort(t_lost - t0, Reason.LINK_LOST)
+        self._event(t_lost - t0, "failsafe", "link_lost", {
+            "detail": what, "link": self.conn.describe_state(),
+            "wait_s": self.cfg.link.connect_timeout_s})
+        deadline = t_lost + self.cfg.link.connect_timeout_s
+        back = False
+        while not self.stop_event.is_set() and self.clock() < deadline:
+            hb = self.conn.snapshot().heartbeat
+            if (self.conn.status().transport_open and hb is not None and hb.t_rx_s > t_lost
+                    and self.conn.link_alive()):
+                back = True
+                break
+            self.stop_event.wait(0.05)
+        if back:
+            msg = f"{what}; link back after {self.clock() - t_lost:.1f} s: stop and HOLD sent"
+        else:
+            msg = (f"{what}; link not back within {self.cfg.link.connect_timeout_s:.0f} s: "
+                   "the autopilot's GUIDED timeout stops the rover")
+        return self._finish(outcome, Phase.ABORTED, Reason.LINK_LOST, msg, t0)
+
     def _truth(self) -> dict[str, Any] | None:
         if self.truth is None:
             return None
@@ -325,12 +396,26 @@ class Runtime:
         except LinkError as exc:  # the link may be the thing that failed
             log.warning("stop command not sent: %s", exc)
 
-    def _fill_timing(self, outcome: RunOutcome, compute: list[float], jitter: list[float]) -> None:
-        if compute:
-            outcome.compute_ms_p50 = float(np.percentile(compute, 50))
-            outcome.compute_ms_p99 = float(np.percentile(compute, 99))
-        if jitter:
-            outcome.jitter_ms_p99 = float(np.percentile(np.abs(jitter), 99))
+    def _fill_timing(self, outcome: RunOutcome) -> None:
+        if self._compute_ms:
+            outcome.compute_ms_p50, outcome.compute_ms_p99 = _p50_p99(self._compute_ms)
+        if self._control_compute_ms:
+            outcome.control_compute_ms_p50, outcome.control_compute_ms_p99 = _p50_p99(
+                self._control_compute_ms)
+        if self._latency_ms:
+            outcome.capture_to_send_ms_p50, outcome.capture_to_send_ms_p99 = _p50_p99(
+                self._latency_ms)
+        if self._jitter_ms:
+            outcome.jitter_ms_p99 = float(np.percentile(np.abs(self._jitter_ms), 99))
+
+    @property
+    def timing_samples(self) -> dict[str, list[float]]:
+        """The raw per-tick figures (ms): whole-tick compute, compute of the ticks that ran the
+        docking core, schedule lateness (jitter), frame capture -> setpoint written."""
+        return {"compute_ms": list(self._compute_ms),
+                "control_compute_ms": list(self._control_compute_ms),
+                "jitter_ms": list(self._jitter_ms),
+                "capture_to_send_ms": list(self._latency_ms)}
 
     def _finish(self, outcome: RunOutcome, phase: Phase, reason: Reason, message: str,
                 t0: float) -> RunOutcome:
@@ -341,7 +426,7 @@ class Runtime:
             outcome.final_estimate = tuple(float(v) for v in self.core.estimate.x)
         if outcome.ticks == 0:
             outcome.ticks = len(self._compute_ms)
-        self._fill_timing(outcome, self._compute_ms, self._jitter_ms)
+        self._fill_timing(outcome)
         self._safe_stop()
         if self.cfg.runtime.hold_on_exit:
             try:
@@ -352,3 +437,8 @@ class Runtime:
         self.phase = phase
         self._event(t_run, kind, str(reason), {"message": message, "phase": str(phase)})
         return outcome
+
+
+def _p50_p99(values: list[float]) -> tuple[float, float]:
+    p50, p99 = np.percentile(values, [50, 99])
+    return float(p50), float(p99)

@@ -29,7 +29,7 @@ from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.sim.montecarlo import pin_blas_threads
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.segmentation import PylonDetector
-from lqd_hil.vision.sources import FrameGrabber, open_source
+from lqd_hil.vision.sources import FrameGrabber, SourceEvent, open_source
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +67,17 @@ def run_docking(
               else CameraModel.default())
     spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
     source = open_source(spec, (camera.width, camera.height))
-    worker = DetectionWorker(FrameGrabber(source), PylonDetector(cfg.vision, camera))
+    runtime_ref: list[Runtime] = []
+
+    def camera_event(ev: SourceEvent) -> None:
+        # Camera trouble (an undecodable or wrong-size frame, the source lost or refusing to
+        # open) goes into the flight log beside the ticks; the tick sees it as frames missing.
+        if runtime_ref:
+            kind = "info" if ev.kind == "opened" else "error"
+            runtime_ref[0].report(kind, f"camera_{ev.kind}", {"message": ev.message})
+
+    grabber = FrameGrabber(source, on_event=camera_event)
+    worker = DetectionWorker(grabber, PylonDetector(cfg.vision, camera))
     key = load_signing_key(cfg.link.signing_key_file) if cfg.link.signing_key_file else None
     writer = None
     if log_path is not None:
@@ -84,11 +94,13 @@ def run_docking(
     conn = MavlinkConnection(cfg.link.url, source_system=cfg.link.system_id, signing_key=key,
                              link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
     outcome: RunOutcome | None = None
+    runtime = Runtime(cfg, conn, worker, writer, stop_event)
+    runtime_ref.append(runtime)
     worker.start()
     try:
         with _signals_set(stop_event):
-            runtime = Runtime(cfg, conn, worker, writer, stop_event)
             outcome = runtime.run()
+        _report_inputs(runtime, outcome, conn, grabber, worker)
         return outcome
     finally:
         worker.stop()
@@ -97,6 +109,29 @@ def run_docking(
             result = outcome.phase if outcome is not None else "crashed"
             reason = outcome.reason if outcome is not None else "exception"
             writer.close(str(result), str(reason))
+
+
+def _report_inputs(runtime: Runtime, outcome: RunOutcome, conn: MavlinkConnection,
+                   grabber: FrameGrabber, worker: DetectionWorker) -> None:
+    """Bad input seen during the run (link garbage, bad frames, camera losses): one event in the
+    flight log with the counts, and a warning in the outcome for each kind that occurred."""
+    ls = conn.status()
+    gs = grabber.stats()
+    detail = {"link_bad_data": ls.bad_data, "link_rejected_telemetry": ls.rejected_telemetry,
+              "link_losses": ls.transport_losses, "link_reconnects": ls.reconnects,
+              "frames_read": gs.frames_read, "frames_invalid": gs.invalid_frames, "camera_lost": gs.losses,
+              "camera_reconnects": gs.reconnects, "frames_unsegmentable": worker.bad_frames}
+    runtime.report("info", "input_stats", detail)
+    if ls.bad_data:
+        outcome.warnings.append(f"link: {ls.bad_data} undecodable MAVLink packets skipped")
+    if ls.rejected_telemetry:
+        outcome.warnings.append(f"link: {ls.rejected_telemetry} implausible telemetry messages "
+                                "rejected")
+    if gs.invalid_frames or worker.bad_frames:
+        outcome.warnings.append(f"camera: {gs.invalid_frames + worker.bad_frames} bad frames rejected "
+                                "(undecodable or wrong size)")
+    if gs.losses:
+        outcome.warnings.append(f"camera: source lost {gs.losses} time(s)")
 
 
 @dataclass(frozen=True, slots=True)
