@@ -15,16 +15,24 @@ from lqd_hil.runtime.session import Emulator, emulator
 
 @pytest.fixture
 def start_docking(tmp_path: Path) -> Iterator[Callable[..., tuple[Emulator, Docking]]]:
-    """``start_docking(sitl_args, cfg=None, serial=False)``: emulator up, runtime started."""
+    """``start_docking(sitl_args, cfg=None, serial=False, via=None)``: emulator up, runtime started.
+
+    ``via(emu)`` (optional) returns the (link URL, camera URL) the runtime uses instead of the
+    emulator's own, e.g. those of a fault-injecting proxy the test owns.
+    """
     stack: list[Any] = []
 
-    def start(args: list[str], cfg: Config | None = None, serial: bool = False) -> tuple[Emulator, Docking]:
+    def start(args: list[str], cfg: Config | None = None, serial: bool = False,
+              via: Callable[[Emulator], tuple[str, str]] | None = None) -> tuple[Emulator, Docking]:
         workdir = tmp_path / f"sitl{len(stack)}"
         cm = emulator(workdir, [*args, *(["--serial-pty"] if serial else [])])
         emu = cm.__enter__()
         stack.append(cm)
         url = f"serial:{emu.serial_pty}:115200" if serial else emu.url
-        c = (cfg or Config()).replace(link={"url": url}, runtime={"camera": emu.camera_url})
+        camera = emu.camera_url
+        if via is not None:
+            url, camera = via(emu)
+        c = (cfg or Config()).replace(link={"url": url}, runtime={"camera": camera})
         d = Docking(emu, c, workdir / "flight.mcap").start()
         stack.append(d)
         return emu, d
