@@ -77,6 +77,8 @@ class RunOutcome:
     final_estimate: tuple[float, ...] = ()
     dock_axis_ned_rad: float | None = None
     warnings: list[str] = field(default_factory=list)
+    samples: dict[str, list[float]] = field(default_factory=dict, repr=False)
+    """Raw per-tick timing (ms), see :attr:`Runtime.timing_samples`."""
 
     @property
     def exit_code(self) -> int:
@@ -427,6 +429,7 @@ class Runtime:
         if outcome.ticks == 0:
             outcome.ticks = len(self._compute_ms)
         self._fill_timing(outcome)
+        outcome.samples = self.timing_samples
         self._safe_stop()
         if self.cfg.runtime.hold_on_exit:
             try:

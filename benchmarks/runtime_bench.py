@@ -1,0 +1,62 @@
+"""Runtime timing: tick compute, frame capture -> command on the wire, loop jitter at 20 Hz.
+
+    PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001]
+
+1. Offline: the docking core's tick (estimator + supervisor + LQD) timed inside
+   ``DockingCore.tick`` along closed-loop fig8 runs of the offline simulator (``lqd_hil.bench``),
+   LQD and CE in the same process.
+2. Live: ``--runs`` dockings of the runtime against the emulator (``python -m sitl``, real time,
+   6 m true range, filter at 5 m, tuned gains) on loopback. Per tick, pooled over the runs:
+   the whole tick's compute (snapshot, failsafes, core, MAVLink write), the same for the ticks
+   that ran the core, the lateness of each tick against its 20 Hz monotonic schedule (jitter),
+   and the time from a frame's capture stamp (when OpenCV handed the decoded frame over) to the
+   setpoint computed from it being written to the socket.
+
+BLAS on one thread (threadpoolctl). The load average is printed: the machine is shared, and the
+live figures (jitter above all) depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from e2e_rate import one_run, print_timing
+
+from lqd_hil.bench import bench_steps
+from lqd_hil.config import Config
+from lqd_hil.sim.montecarlo import pin_blas_threads
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=3, help="live dockings against the emulator")
+    p.add_argument("--seed", type=int, default=2001)
+    p.add_argument("--offline-runs", type=int, default=5)
+    args = p.parse_args(argv)
+    pin_blas_threads()
+    load0 = os.getloadavg()
+    print(f"runtime_bench: load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
+          f"({os.cpu_count()} cores), BLAS 1 thread", flush=True)
+    report = bench_steps(Config(), runs=args.offline_runs, seed=1)
+    print("\n1. offline " + report["table"], flush=True)
+
+    print(f"\n2. live: {args.runs} dockings against the emulator (6 m, tuned gains, 20 Hz)",
+          flush=True)
+    runs = []
+    for i in range(args.runs):
+        r = one_run(Config(), 6.0, args.seed + i, "tuned")
+        runs.append(r)
+        print(f"  seed {args.seed + i}: runtime {r['phase']}/{r['reason']}, truth range "
+              f"{r['final_range_m']:.2f} m, {r['ticks']} ticks, {r['late_ticks']} late", flush=True)
+    fig = print_timing(runs)
+    load1 = os.getloadavg()
+    print(f"\nload average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    print(f"targets: tick compute p99 <= 5 ms: {fig['compute_ms_p99']:.2f} ms; "
+          f"loop jitter p99 <= 2 ms: {fig['jitter_ms_p99']:.2f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
