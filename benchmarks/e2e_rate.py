@@ -89,6 +89,7 @@ def print_timing(runs: list[dict[str, Any]]) -> dict[str, float]:
     print("timing pooled over all runs (ms): p50 / p99 / max")
     for key, label in (("compute_ms", "tick compute, every tick"),
                        ("control_compute_ms", "tick compute, ticks running the core"),
+                       ("control_cpu_ms", "  the same, CPU time of the thread"),
                        ("capture_to_send_ms", "frame capture -> setpoint written"),
                        ("jitter_ms", "loop jitter |lateness| at 20 Hz")):
         v = pooled.get(key, [])

@@ -126,6 +126,7 @@ class Runtime:
         self.t0: float | None = None
         self._compute_ms: list[float] = []
         self._control_compute_ms: list[float] = []
+        self._control_cpu_ms: list[float] = []
         self._jitter_ms: list[float] = []
         self._latency_ms: list[float] = []
 
@@ -236,6 +237,7 @@ class Runtime:
                 consecutive_late = 0
             t_run = now - t0
             tick_start = time.perf_counter()
+            cpu_start = time.thread_time()
             snap = self.conn.snapshot()
             # --- link and telemetry failsafes ---
             if not self.conn.link_alive(now):
@@ -320,6 +322,7 @@ class Runtime:
                 sp = self.rover.stop()
             compute.append((time.perf_counter() - tick_start) * 1e3)
             self._control_compute_ms.append(compute[-1])
+            self._control_cpu_ms.append((time.thread_time() - cpu_start) * 1e3)
             if self.log is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
@@ -413,9 +416,11 @@ class Runtime:
     @property
     def timing_samples(self) -> dict[str, list[float]]:
         """The raw per-tick figures (ms): whole-tick compute, compute of the ticks that ran the
-        docking core, schedule lateness (jitter), frame capture -> setpoint written."""
+        docking core, the CPU time of those ticks (this thread's; wall minus preemption and
+        waiting), schedule lateness (jitter), frame capture -> setpoint written."""
         return {"compute_ms": list(self._compute_ms),
                 "control_compute_ms": list(self._control_compute_ms),
+                "control_cpu_ms": list(self._control_cpu_ms),
                 "jitter_ms": list(self._jitter_ms),
                 "capture_to_send_ms": list(self._latency_ms)}
 
