@@ -17,13 +17,16 @@ from lqd_hil.runtime.session import Emulator, emulator
 def start_docking(
     tmp_path: Path, request: pytest.FixtureRequest
 ) -> Iterator[Callable[..., tuple[Emulator, Docking]]]:
-    """``start_docking(sitl_args, cfg=None, serial=False, firmware=False)``: emulator up, runtime
-    started. ``firmware=True``: the host firmware (built once per session) is the autopilot
-    (``--firmware PATH``) and the runtime connects to its pty."""
+    """``start_docking(sitl_args, cfg=None, serial=False, firmware=False, via=None)``: emulator up,
+    runtime started. ``firmware=True``: the host firmware (built once per session) is the autopilot
+    (``--firmware PATH``) and the runtime connects to its pty. ``via(emu)`` (optional) returns the
+    (link URL, camera URL) the runtime uses instead of the emulator's own, e.g. those of a
+    fault-injecting proxy the test owns."""
     stack: list[Any] = []
 
     def start(
-        args: list[str], cfg: Config | None = None, serial: bool = False, firmware: bool = False
+        args: list[str], cfg: Config | None = None, serial: bool = False, firmware: bool = False,
+        via: Callable[[Emulator], tuple[str, str]] | None = None,
     ) -> tuple[Emulator, Docking]:
         workdir = tmp_path / f"sitl{len(stack)}"
         extra = ["--firmware", str(request.getfixturevalue("firmware_binary"))] if firmware else []
@@ -32,7 +35,10 @@ def start_docking(
         emu = cm.__enter__()
         stack.append(cm)
         url = f"serial:{emu.serial_pty}:115200" if serial else emu.url
-        c = (cfg or Config()).replace(link={"url": url}, runtime={"camera": emu.camera_url})
+        camera = emu.camera_url
+        if via is not None:
+            url, camera = via(emu)
+        c = (cfg or Config()).replace(link={"url": url}, runtime={"camera": camera})
         d = Docking(emu, c, workdir / "flight.mcap").start()
         stack.append(d)
         return emu, d
