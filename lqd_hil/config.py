@@ -97,7 +97,14 @@ class EstimatorConfig:
 
     ``process_noise`` is the continuous spectral density Q_e (per second);
     ``measurement_noise`` the per-sample variances R_e of z = [beta - psi, psi, V] in rad^2, rad^2,
-    (m/s)^2; ``initial_covariance`` the diagonal of P_0 in m^2, rad^2, rad^2, (m/s)^2.
+    (m/s)^2; ``initial_covariance`` the diagonal of P_0 in m^2, rad^2, rad^2, (m/s)^2. All three
+    are given for [rho, beta, psi, V] whatever the ``parameterisation``: ``"range"`` runs the filter
+    on rho itself (the paper), ``"inverse_range"`` on w = 1/rho (modified polar coordinates; the
+    estimate is still reported as [rho, beta, psi, V] with its square root, see
+    :mod:`lqd_hil.estimation.srekf`), ``"hybrid"`` on 1/rho once the estimated range is below
+    ``hybrid_switch_range_m`` and its standard deviation below ``hybrid_max_relative_sd`` times
+    the estimated range, on rho otherwise (a Gaussian prior in rho with 30 % spread maps to a
+    poor Gaussian in 1/rho, while the bearing likelihood is near-Gaussian in 1/rho).
     """
 
     process_noise: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 1e-5)
@@ -105,6 +112,9 @@ class EstimatorConfig:
     initial_covariance: tuple[float, ...] = (2.25, 0.0076, 0.0003, 0.01)
     initial_range_m: float = 5.0
     range_floor_m: float = 0.3
+    parameterisation: Literal["range", "inverse_range", "hybrid"] = "range"
+    hybrid_switch_range_m: float = 2.0
+    hybrid_max_relative_sd: float = 0.25
 
     def __post_init__(self) -> None:
         _diag_pd("estimator.process_noise", self.process_noise, 4, semi=True)
@@ -112,6 +122,8 @@ class EstimatorConfig:
         _diag_pd("estimator.initial_covariance", self.initial_covariance, 4)
         _positive("estimator.initial_range_m", self.initial_range_m)
         _positive("estimator.range_floor_m", self.range_floor_m)
+        _positive("estimator.hybrid_switch_range_m", self.hybrid_switch_range_m)
+        _positive("estimator.hybrid_max_relative_sd", self.hybrid_max_relative_sd)
 
     @property
     def Q(self) -> np.ndarray:
@@ -173,6 +185,9 @@ class DockingConfig:
     stopping_zone_m: float = 0.5
     stop_range_m: float = 0.2
     camera_in_zone: bool = True
+    terminal_steering: Literal["controller", "heading_hold"] = "controller"
+    terminal_range_m: float = 1.0
+    heading_time_constant_s: float = 0.5
     max_duration_s: float = 60.0
     target_lost_timeout_s: float = 1.0
     telemetry_timeout_s: float = 0.5
@@ -182,6 +197,8 @@ class DockingConfig:
         _nonnegative("docking.stop_range_m", self.stop_range_m)
         if self.stop_range_m >= self.stopping_zone_m:
             raise ConfigError("docking.stop_range_m", "must be smaller than docking.stopping_zone_m")
+        _positive("docking.terminal_range_m", self.terminal_range_m)
+        _positive("docking.heading_time_constant_s", self.heading_time_constant_s)
         _positive("docking.max_duration_s", self.max_duration_s)
         _positive("docking.target_lost_timeout_s", self.target_lost_timeout_s)
         _positive("docking.telemetry_timeout_s", self.telemetry_timeout_s)

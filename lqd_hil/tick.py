@@ -13,7 +13,8 @@ Order within a tick at time t:
    unless ``docking.camera_in_zone``);
 3. supervisor transition on the estimated range;
 4. the controller's command in APPROACH and STOPPING_ZONE (gain frozen and K_lambda dropped in the
-   zone), stop otherwise.
+   zone), stop otherwise; below ``docking.terminal_range_m`` with ``docking.terminal_steering =
+   "heading_hold"`` the steering is the heading hold of :mod:`lqd_hil.terminal` (speed command kept).
 """
 
 from __future__ import annotations
@@ -28,9 +29,15 @@ from lqd_hil.control.controllers import ControlOutput, make_controller
 from lqd_hil.docking import Phase, Reason, SupervisorState, abort, start, supervise
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.srekf import EstimatorError, SquareRootEKF, UpdateInfo
+from lqd_hil.terminal import terminal_steering_rad
 
 STOP = np.zeros(2)
 STOP.setflags(write=False)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,7 +126,8 @@ class DockingCore:
             if control.status == "stop":
                 self.abort(t_s, Reason.SOLVER_FAILURE)
             else:
-                self.u = control.u
+                delta_t = terminal_steering_rad(cfg, est.x)
+                self.u = control.u if delta_t is None else _readonly(np.array([delta_t, control.u[1]]))
         else:
             self.u = STOP
         return TickResult(

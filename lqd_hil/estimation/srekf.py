@@ -9,6 +9,12 @@ a continuous density makes eqs. 23/27 stiff (explicit integration at dt = 0.05 s
 definiteness), while the discrete update at each camera sample is exact for the linear measurement
 z = H x of eq. 36 and stays positive definite by construction.
 
+With ``estimator.parameterisation = "inverse_range"`` (or ``"hybrid"`` below its switch range) the
+same square-root steps run on
+y = [1/rho, beta, psi, V] (:mod:`lqd_hil.estimation.inverse_range`): each call converts the
+incoming :class:`Estimate` to y exactly (a diagonal Jacobian keeps S lower-triangular), predicts or
+updates there, and converts back, so every caller still sees [rho, beta, psi, V] and its S.
+
 Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite is rejected (its
 row is dropped and counted), never propagated. The functions are pure: an :class:`Estimate` in,
 a new one out.
@@ -17,15 +23,20 @@ a new one out.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from lqd_hil.config import Config
+from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.model import DockingModel, H, wrap_angle
 
 _ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
+
+
+_Field = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class EstimatorError(RuntimeError):
@@ -54,12 +65,17 @@ class UpdateInfo:
 @dataclass(frozen=True, slots=True)
 class SquareRootEKF:
     """The filter's fixed parameters: model, process noise density Q_e (4,) per second, per-sample
-    measurement variances R_e (3,), the camera half-view angle (rad)."""
+    measurement variances R_e (3,), the camera half-view angle (rad); ``inverse_range``: run on
+    w = 1/rho instead of rho while the estimated range is below ``inverse_below_m`` (inf: always,
+    0: never) and its standard deviation below ``inverse_max_relative_sd`` times the range (the
+    estimate is reported in rho either way)."""
 
     model: DockingModel
     process_noise: np.ndarray
     measurement_sd: np.ndarray
     half_view_rad: float
+    inverse_below_m: float = 0.0
+    inverse_max_relative_sd: float = math.inf
 
     @classmethod
     def from_config(cls, cfg: Config) -> SquareRootEKF:
@@ -68,6 +84,10 @@ class SquareRootEKF:
             process_noise=np.asarray(cfg.estimator.process_noise, dtype=float),
             measurement_sd=np.sqrt(np.asarray(cfg.estimator.measurement_noise, dtype=float)),
             half_view_rad=cfg.camera.half_view_rad,
+            inverse_below_m={"range": 0.0, "inverse_range": math.inf,
+                             "hybrid": cfg.estimator.hybrid_switch_range_m}[cfg.estimator.parameterisation],
+            inverse_max_relative_sd=(cfg.estimator.hybrid_max_relative_sd
+                                     if cfg.estimator.parameterisation == "hybrid" else math.inf),
         )
 
     def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0) -> Estimate:
@@ -95,32 +115,57 @@ class SquareRootEKF:
         measured input, not by delta). Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with
         ``Phi = I + F dt + (F dt)^2 / 2`` at the prior mean.
         """
-        m = self.model
-        x = est.x
+        use_inv = self._use_inverse(est)
+        if use_inv:
+            x, s_in = inv.to_inverse(est.x, est.S)
+            fx_base, jac, q = self._inverse_model(x)
+        else:
+            x, s_in = est.x, est.S
+            m = self.model
+            fx_base, jac, q = m.f, m.jac_x, self.process_noise
         if yaw_rate_dock_rad_s is None:
-            def fx(y: np.ndarray) -> np.ndarray:
-                return m.f(y, u)
+            fx = fx_base
         else:
             r = float(yaw_rate_dock_rad_s)
 
-            def fx(y: np.ndarray) -> np.ndarray:
-                d = m.f(y, u)
+            def fx(y: np.ndarray, u: np.ndarray) -> np.ndarray:
+                d = fx_base(y, u)
                 d[2] = r
                 return d
-        k1 = fx(x)
-        k2 = fx(x + 0.5 * dt_s * k1)
-        k3 = fx(x + 0.5 * dt_s * k2)
-        k4 = fx(x + dt_s * k3)
+        k1 = fx(x, u)
+        k2 = fx(x + 0.5 * dt_s * k1, u)
+        k3 = fx(x + 0.5 * dt_s * k2, u)
+        k4 = fx(x + dt_s * k3, u)
         x_new = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        f_jac = m.jac_x(x, u)
+        f_jac = jac(x, u)
         if yaw_rate_dock_rad_s is not None:
             f_jac[2, :] = 0.0
         fdt = f_jac * dt_s
         phi = np.eye(4) + fdt + 0.5 * (fdt @ fdt)
-        s_new = _tria(np.hstack((phi @ est.S, np.diag(np.sqrt(self.process_noise * dt_s)))))
+        s_new = _tria(np.hstack((phi @ s_in, np.diag(np.sqrt(q * dt_s)))))
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
             raise EstimatorError("prediction produced a non-finite state")
+        if use_inv:
+            x_new, s_new = inv.from_inverse(x_new, s_new)
         return Estimate(x=x_new, S=s_new, t_s=est.t_s + dt_s, camera_in_view=self.in_view(x_new))
+
+    def _use_inverse(self, est: Estimate) -> bool:
+        """Whether this step runs on 1/rho (S[0, 0] is sigma_rho: row 0 of S has one entry)."""
+        rho = float(est.x[0])
+        return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
+
+    def _inverse_model(self, y: np.ndarray) -> tuple[_Field, _Field, np.ndarray]:
+        """f, F and the process noise density on y = [w, beta, psi, V] at the prior mean y."""
+        m = self.model
+        w_max = 1.0 / m.rho_floor_m
+
+        def f(yy: np.ndarray, u: np.ndarray) -> np.ndarray:
+            return inv.f_inverse(yy, u, m.wheelbase_m, m.speed_time_constant_s)
+
+        def jac(yy: np.ndarray, u: np.ndarray) -> np.ndarray:
+            return inv.jac_inverse(yy, u, m.wheelbase_m, m.speed_time_constant_s, w_max)
+
+        return f, jac, inv.process_noise_inverse(self.process_noise, float(y[0]), w_max)
 
     def update(
         self, est: Estimate, z: tuple[float | None, float | None, float | None]
@@ -135,7 +180,11 @@ class SquareRootEKF:
         used: list[bool] = []
         rejected = 0
         nu_all: list[float | None] = []
-        x = est.x
+        use_inv = self._use_inverse(est)
+        if use_inv:
+            x, s_in = inv.to_inverse(est.x, est.S)
+        else:
+            x, s_in = est.x, est.S
         pred = H @ x
         rows: list[int] = []
         nus: list[float] = []
@@ -160,14 +209,14 @@ class SquareRootEKF:
             used.append(True)
             nu_all.append(nu)
         if not rows:
-            new = Estimate(x=x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view)
+            new = Estimate(x=est.x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view)
             return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]
         m_rows = len(rows)
         hm = H[rows]
         pre = np.zeros((m_rows + 4, m_rows + 4))
         pre[:m_rows, :m_rows] = np.diag(self.measurement_sd[rows])
-        pre[:m_rows, m_rows:] = hm @ est.S
-        pre[m_rows:, m_rows:] = est.S
+        pre[:m_rows, m_rows:] = hm @ s_in
+        pre[m_rows:, m_rows:] = s_in
         post = _tria(pre)
         re_sqrt = post[:m_rows, :m_rows]
         k_bar = post[m_rows:, :m_rows]
@@ -177,5 +226,7 @@ class SquareRootEKF:
         x_new = x + k_bar @ w
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
             raise EstimatorError("measurement update produced a non-finite state")
+        if use_inv:
+            x_new, s_new = inv.from_inverse(x_new, s_new)
         new = Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new))
         return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]

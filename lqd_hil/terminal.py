@@ -1,0 +1,38 @@
+"""Terminal steering: heading hold over the last metre(s) of the approach.
+
+Below ``docking.terminal_range_m`` of estimated range, with ``docking.terminal_steering =
+"heading_hold"``, the controller's steering (its line-of-sight term and the PN feedforward) is
+replaced by a first-order heading hold on the final heading psi_f; its speed command is kept::
+
+    psi_dot = -(psi_hat - psi_f) / tau    =>    delta = atan(l_a (psi_hat - psi_f) / (max(V_hat, V_min) tau))
+
+(eq. 34: psi_dot = -(V / l_a) tan delta), saturated at the steering limit. Why (docs/tuning.md has
+the measurements): chasing the line of sight near the dock turns a 0.1 m lateral offset into a
+5-8 deg final heading error, and nulling the line-of-sight rate (what PN does) removes the last
+range information; driving parallel to the dock axis keeps the heading on psi_f and makes the
+bearing rate V y / rho^2 grow as the dock comes close, which is what pins the range down for the
+stop rule.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lqd_hil.config import Config
+
+#: Speed below which the heading hold does not scale its steering up further (m/s).
+MIN_HOLD_SPEED_M_S = 0.05
+
+
+def terminal_steering_rad(cfg: Config, x_hat: np.ndarray) -> float | None:
+    """The terminal steering angle (rad) at the estimate ``x_hat``, or None when not active."""
+    dc = cfg.docking
+    if dc.terminal_steering != "heading_hold" or x_hat[0] >= dc.terminal_range_m:
+        return None
+    err = (x_hat[2] - cfg.controller.final_heading_rad + math.pi) % (2.0 * math.pi) - math.pi
+    v = max(float(x_hat[3]), MIN_HOLD_SPEED_M_S)
+    delta = math.atan(cfg.vehicle.wheelbase_m * err / (v * dc.heading_time_constant_s))
+    lim = cfg.vehicle.max_steer_rad
+    return min(max(delta, -lim), lim)

@@ -1,0 +1,58 @@
+"""Terminal heading hold: activation, sign (eq. 34), decay rate, saturation, use in the tick."""
+
+import math
+
+import numpy as np
+import pytest
+
+from lqd_hil.config import Config
+from lqd_hil.terminal import MIN_HOLD_SPEED_M_S, terminal_steering_rad
+from lqd_hil.tick import DockingCore
+
+HOLD = Config().replace(docking={"terminal_steering": "heading_hold", "terminal_range_m": 1.0,
+                                 "heading_time_constant_s": 0.5})
+
+
+def test_inactive_above_range_or_when_disabled():
+    x = np.array([1.2, 0.0, 0.05, 0.3])
+    assert terminal_steering_rad(HOLD, x) is None
+    assert terminal_steering_rad(Config().replace(docking={"terminal_steering": "controller"}),
+                                 np.array([0.5, 0.0, 0.05, 0.3])) is None
+
+
+def test_heading_decays_with_the_time_constant():
+    cfg, l_a = HOLD, HOLD.vehicle.wheelbase_m
+    x = np.array([0.8, 0.0, 0.04, 0.3])
+    delta = terminal_steering_rad(cfg, x)
+    assert delta is not None and delta > 0.0  # positive delta turns clockwise (psi decreases)
+    psi_dot = -(x[3] / l_a) * math.tan(delta)  # eq. 34
+    assert psi_dot == pytest.approx(-x[2] / cfg.docking.heading_time_constant_s, rel=1e-12)
+
+
+def test_final_heading_offset_and_wrap():
+    cfg = HOLD.replace(controller={"final_heading_deg": 179.0})
+    x = np.array([0.5, 0.0, -math.radians(179.0), 0.3])  # 2 deg past psi_f across +-pi
+    delta = terminal_steering_rad(cfg, x)
+    assert delta is not None and delta > 0.0
+    psi_dot = -(x[3] / cfg.vehicle.wheelbase_m) * math.tan(delta)
+    assert psi_dot == pytest.approx(-math.radians(2.0) / 0.5, rel=1e-9)
+
+
+def test_saturates_and_survives_zero_speed():
+    x = np.array([0.5, 0.0, 0.5, 0.0])
+    delta = terminal_steering_rad(HOLD, x)
+    assert delta == pytest.approx(HOLD.vehicle.max_steer_rad)
+    small = np.array([0.5, 0.0, 1e-3, 0.0])
+    expect = math.atan(HOLD.vehicle.wheelbase_m * 1e-3 / (MIN_HOLD_SPEED_M_S * 0.5))
+    assert terminal_steering_rad(HOLD, small) == pytest.approx(expect, rel=1e-12)
+
+
+def test_tick_uses_heading_hold_below_terminal_range_and_keeps_speed_command():
+    x0 = np.array([0.9, 0.0, 0.03, 0.3])
+    hold = DockingCore(HOLD, x0).tick(0.0, (-0.03, 0.03, 0.3))
+    plain = DockingCore(HOLD.replace(docking={"terminal_steering": "controller"}), x0).tick(
+        0.0, (-0.03, 0.03, 0.3))
+    expect = terminal_steering_rad(HOLD, hold.estimate.x)
+    assert expect is not None and hold.u[0] == pytest.approx(expect, rel=1e-12)
+    assert hold.u[1] == plain.u[1]
+    assert hold.u[0] != plain.u[0]
