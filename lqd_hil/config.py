@@ -112,7 +112,7 @@ class EstimatorConfig:
     initial_covariance: tuple[float, ...] = (2.25, 0.0076, 0.0003, 0.01)
     initial_range_m: float = 5.0
     range_floor_m: float = 0.3
-    parameterisation: Literal["range", "inverse_range", "hybrid"] = "range"
+    parameterisation: Literal["range", "inverse_range", "hybrid"] = "inverse_range"
     hybrid_switch_range_m: float = 2.0
     hybrid_max_relative_sd: float = 0.25
 
@@ -153,7 +153,7 @@ class ControllerConfig:
     final_heading_deg: float = 0.0
     min_linearisation_range_m: float = 0.5
     care_shift: float = 1e-3
-    lambda_ss: Literal["filter_are", "zero"] = "filter_are"
+    lambda_ss: Literal["filter_are", "zero"] = "zero"
     pn_feedforward: bool = True
     pn_gain: float = 3.0
     pn_range_m: float = 1.5
@@ -180,12 +180,16 @@ class ControllerConfig:
 
 @dataclass(frozen=True, slots=True)
 class DockingConfig:
-    """The docking supervisor: stopping zone, stop rule, limits and failsafes."""
+    """The docking supervisor: stopping zone, stop rule, terminal steering, limits and failsafes.
+
+    Defaults are the best measured in docs/tuning.md (stop at an estimated 0.3 m, heading hold
+    below 1 m), not the paper's (which gives no numbers for them).
+    """
 
     stopping_zone_m: float = 0.5
-    stop_range_m: float = 0.2
+    stop_range_m: float = 0.3
     camera_in_zone: bool = True
-    terminal_steering: Literal["controller", "heading_hold"] = "controller"
+    terminal_steering: Literal["controller", "heading_hold"] = "heading_hold"
     terminal_range_m: float = 1.0
     heading_time_constant_s: float = 0.5
     max_duration_s: float = 60.0

@@ -10,7 +10,7 @@ from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.srekf import SquareRootEKF
 from lqd_hil.model import H, wrap_angle
 
-CFG = Config()
+CFG = Config().replace(estimator={"parameterisation": "range"})
 EKF = SquareRootEKF.from_config(CFG)
 DT = 0.05
 
