@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from lqd_hil.config import Config
+from lqd_hil.model import wrap_angle
 
 #: Speed below which the heading hold does not scale its steering up further (m/s).
 MIN_HOLD_SPEED_M_S = 0.05
@@ -31,7 +32,7 @@ def terminal_steering_rad(cfg: Config, x_hat: np.ndarray) -> float | None:
     dc = cfg.docking
     if dc.terminal_steering != "heading_hold" or x_hat[0] >= dc.terminal_range_m:
         return None
-    err = (x_hat[2] - cfg.controller.final_heading_rad + math.pi) % (2.0 * math.pi) - math.pi
+    err = wrap_angle(float(x_hat[2]) - cfg.controller.final_heading_rad)
     v = max(float(x_hat[3]), MIN_HOLD_SPEED_M_S)
     delta = math.atan(cfg.vehicle.wheelbase_m * err / (v * dc.heading_time_constant_s))
     lim = cfg.vehicle.max_steer_rad

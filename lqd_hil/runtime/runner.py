@@ -12,7 +12,9 @@ Phases (the supervisor of :mod:`lqd_hil.docking`, extended):
                  ``estimator.initial_range_m`` (or the pylon's apparent size, ``runtime.initial_range``).
 ``APPROACH`` / ``STOPPING_ZONE`` / ``DOCKED``: the docking core's tick; the heading is predicted from
                  the autopilot's measured yaw rate; in the stopping zone a pylon out of view is
-                 expected (dead reckoning), elsewhere it is a failsafe.
+                 expected (dead reckoning), elsewhere it is a failsafe. A detection whose left or
+                 right edge is cut by the image border (a close pylon wider than the view) keeps
+                 the target "seen" but gives no bearing: its centre is biased.
 
 Failsafes, each a stop command first, then HOLD, then the reason in the result:
 target lost longer than ``docking.target_lost_timeout_s``; telemetry (ATTITUDE, VFR_HUD) older than
@@ -303,7 +305,10 @@ class Runtime:
             if (core.phase == Phase.APPROACH
                     and now - last_seen > cfg.docking.target_lost_timeout_s):
                 core.abort(t_run, Reason.TARGET_LOST)
-            z1 = fresh.detection.bearing_rad if (seen and fresh is not None) else None
+            # A pylon wider than the view (its edges cut by the image border) still counts as
+            # seen, but its bearing is biased: the filter dead-reckons instead.
+            z1 = (fresh.detection.bearing_rad
+                  if (seen and fresh is not None and not fresh.detection.edges_clipped) else None)
             z = (z1, frames.yaw_ned_to_dock_heading(yaw, self.alpha), speed)
             yaw_rate = (frames.yaw_rate_ned_to_dock(att.yaw_rate_ned_rad_s)
                         if rc.use_measured_yaw_rate else None)

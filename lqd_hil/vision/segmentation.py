@@ -45,6 +45,9 @@ class Detection:
         range_m: rough range from the apparent height (horizontal, to the axis).
         confidence: 0..1 (size, shape match, border).
         touches_border: the blob reaches the image border (bearing and range less reliable).
+        edges_clipped: the pylon's left or right edge is cut by the image border on most rows, so
+            the bearing (the centre between the edges) is biased towards the image centre; the
+            runtime then does not use it (a close pylon wider than the view).
     """
 
     detected: bool
@@ -55,12 +58,13 @@ class Detection:
     range_m: float = math.nan
     confidence: float = 0.0
     touches_border: bool = False
+    edges_clipped: bool = False
 
     def to_dict(self) -> dict[str, bool | float | None]:
         """JSON-ready dict; NaN becomes None."""
         out: dict[str, bool | float | None] = {}
         for key in ("detected", "bearing_rad", "u_px", "v_px", "height_px", "range_m",
-                    "confidence", "touches_border"):
+                    "confidence", "touches_border", "edges_clipped"):
             val = getattr(self, key)
             out[key] = None if isinstance(val, float) and math.isnan(val) else val
         return out
@@ -214,7 +218,8 @@ class PylonDetector:
         ul = (blob.x0 + left[has]).astype(np.float64) - 0.5
         ur = (blob.x0 + right[has]).astype(np.float64) + 0.5
         inside = (ul > 0.0) & (ur < cam.width - 1.0)
-        if np.count_nonzero(inside) >= max(3, len(ul) // 4):
+        clipped = np.count_nonzero(inside) < max(3, len(ul) // 4)
+        if not clipped:
             v_rows, ul, ur = v_rows[inside], ul[inside], ur[inside]
         pts = np.concatenate([np.column_stack([ul, v_rows]), np.column_stack([ur, v_rows])])
         b = cam.bearings(pts)
@@ -233,7 +238,7 @@ class PylonDetector:
         taper_s = 1.0 if blob.touches else min(max((taper - 1.0) / 1.0, 0.0), 1.0)
         conf = (size_s * fill_s * aspect_s * taper_s) ** 0.25 * (0.6 if blob.touches else 1.0)
         return Detection(True, bearing, u_c, v_c, float(height), float(range_m),
-                         float(min(max(conf, 0.0), 1.0)), blob.touches)
+                         float(min(max(conf, 0.0), 1.0)), blob.touches, bool(clipped))
 
 
 def _stacked_group(stats: NDArray[np.int32], candidates: NDArray[np.intp], k: int) -> list[int]:

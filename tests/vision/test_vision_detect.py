@@ -154,7 +154,18 @@ def test_detection_to_dict_is_json_ready() -> None:
     det = PylonDetector().detect(r.render(0.0, 0.0, 0.0, 5.0, 0.0))
     d = json.loads(json.dumps(det.to_dict()))
     assert set(d) == {"detected", "bearing_rad", "u_px", "v_px", "height_px", "range_m",
-                      "confidence", "touches_border"}
+                      "confidence", "touches_border", "edges_clipped"}
     assert d["detected"] is True and abs(d["bearing_rad"]) < 0.005
     with pytest.raises(AttributeError):
         det.bearing_rad = 1.0  # type: ignore[misc]
+
+
+def test_a_pylon_wider_than_the_view_is_flagged_edges_clipped():
+    """Close and off-centre the cone's edge leaves the image: its bearing would be biased."""
+    r = Renderer(scene=SceneConfig(clutter_count=0), seed=0)
+    far = PylonDetector().detect(r.render(0.0, 0.0, 0.0, 3.0, 0.2))
+    assert far.detected and not far.edges_clipped
+    # 0.25 m ahead and 0.1 m to the right: the true bearing is about -22 deg, the cone spans
+    # tens of degrees and its right edge is outside the 30 deg half-view.
+    near = PylonDetector().detect(r.render(0.0, 0.0, 0.0, 0.25, 0.1))
+    assert near.detected and near.edges_clipped
