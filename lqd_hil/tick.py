@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lqd_hil.config import Config
-from lqd_hil.control.controllers import ControlOutput, make_controller
+from lqd_hil.control.controllers import ControlOutput, Controller, make_controller
 from lqd_hil.docking import Phase, Reason, SupervisorState, abort, start, supervise
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.srekf import EstimatorError, SquareRootEKF, UpdateInfo
@@ -58,7 +58,7 @@ class DockingCore:
     def __init__(self, cfg: Config, x0: np.ndarray, t0_s: float = 0.0, phase: Phase = Phase.APPROACH) -> None:
         self.cfg = cfg
         self.ekf = SquareRootEKF.from_config(cfg)
-        self.controller = make_controller(cfg)
+        self.controller: Controller = make_controller(cfg)
         self.estimate = self.ekf.initial(np.asarray(x0, dtype=float),
                                          np.asarray(cfg.estimator.initial_covariance), t0_s)
         self.state: SupervisorState = start(t0_s, phase)

@@ -63,7 +63,7 @@ from lqd_hil.control.care import CareError, CareResult, solve_care
 from lqd_hil.estimation.estimate import TRIL_COLS, TRIL_ROWS, Estimate
 from lqd_hil.model import N_X, H
 
-ControlStatus = Literal["newton", "scipy", "held", "stop", "frozen"]
+ControlStatus = Literal["newton", "scipy", "held", "stop", "frozen", "search"]  # search: lqd_hil.search
 LamSsSource = Literal["filter_are", "held", "zero", "none"]
 
 #: Smallest |dF(beta)/d rho| = V |sin(beta - psi)| / rho^2 (1/(m s)) at which the filter ARE is

@@ -22,6 +22,7 @@ from typing import Literal
 import numpy as np
 
 from lqd_hil.config import Config
+from lqd_hil.control.controllers import Controller
 from lqd_hil.docking import Phase
 from lqd_hil.model import wrap_angle
 from lqd_hil.sim.world import Rover, Sensors, TruePose
@@ -108,8 +109,15 @@ def run_once(
     run_index: int = 0,
     horizon_s: float | None = None,
     keep_trace: bool = False,
+    controller: Controller | None = None,
+    label: str | None = None,
 ) -> tuple[RunResult, Trace | None]:
-    """Simulate one docking with the generator ``default_rng([seed, run_index])``."""
+    """Simulate one docking with the generator ``default_rng([seed, run_index])``.
+
+    ``controller`` replaces the one ``cfg.controller.kind`` selects (any object with the
+    :class:`~lqd_hil.control.controllers.Controller` interface, e.g. the search controllers of
+    :mod:`lqd_hil.search`); it is reset first. ``label`` names it in the result (default the kind).
+    """
     rng = np.random.default_rng([seed, run_index])
     dt = cfg.controller.dt_s
     horizon = cfg.docking.max_duration_s if horizon_s is None else horizon_s
@@ -120,6 +128,9 @@ def run_once(
     pose = scenario.draw_truth(cfg, rng)
     rho0 = pose.range_m
     core = DockingCore(cfg, np.array([scenario.filter_range_m, 0.0, 0.0, 0.0]), 0.0)
+    if controller is not None:
+        controller.reset()
+        core.controller = controller
     qc = np.asarray(cfg.controller.state_weight)
     rc = np.asarray(cfg.controller.control_weight)
     psi_f = cfg.controller.final_heading_rad
@@ -199,7 +210,7 @@ def run_once(
     result = RunResult(
         seed=seed,
         run_index=run_index,
-        controller=cfg.controller.kind,
+        controller=cfg.controller.kind if label is None else label,
         scenario=scenario.name,
         true_initial_range_m=rho0,
         phase=str(res.phase),
