@@ -60,7 +60,36 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_table2(args: argparse.Namespace) -> int:
+    from lqd_hil.sim import table2
+
+    cfg = _load(args)
+    if args.runs < 1:
+        print("lqd-hil: --runs must be >= 1", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = None if args.no_cache else table2.ResultCache(Path(args.cache) if args.cache else out / "cache")
+    specs = table2.default_specs(args.interval)
+    jobs = table2.make_jobs(specs, cfg, args.scenario, args.runs, args.seed, args.horizon)
+    records = table2.execute(jobs, args.workers, args.cluster, cache)
+    table = table2.summarise(specs, records, cfg, args.scenario, args.runs, args.seed, args.horizon)
+    table["cache"] = None if cache is None else {"dir": str(cache.root), "hits": cache.hits,
+                                                  "misses": cache.misses}
+    table["per_run"] = records
+    md = table2.to_markdown(table)
+    (out / "table2.md").write_text(md)
+    (out / "table2.json").write_text(json.dumps(table, indent=2))
+    print(md)
+    if cache is not None:
+        print(f"cache {cache.root}: {cache.hits} hits, {cache.misses} runs computed")
+    print(f"wrote {out / 'table2.md'} and {out / 'table2.json'}")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    if args.figure == "table2":
+        return cmd_table2(args)
     from lqd_hil.sim.closed_loop import Scenario, run_once
     from lqd_hil.sim.figures import plot_comparison
 
@@ -187,10 +216,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the figures as JSON")
     s.add_argument("--per-run", action="store_true", help="include every run's figures in the JSON")
 
-    r = add("reproduce", cmd_reproduce, "Write the paper's figure panels, CE and LQD side by side.")
-    r.add_argument("figure", choices=("fig7", "fig8"))
+    r = add("reproduce", cmd_reproduce, "Write the paper's figure panels (fig7, fig8: CE and LQD side by "
+            "side) or its Table 2 (table2: LQD, CE, look-ahead and exhaustive search, Markdown + JSON).")
+    r.add_argument("figure", choices=("fig7", "fig8", "table2"))
     r.add_argument("--out", default="out", help="output directory")
     r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--runs", type=int, default=6, help="table2: runs per controller (same seeds for all)")
+    r.add_argument("--workers", type=int, default=None, help="table2: worker processes (default: all cores)")
+    r.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="table2: send the runs to this Dask distributed scheduler (e.g. tcp://host:8786)")
+    r.add_argument("--scenario", choices=("fig8", "range-offset"), default="fig8", help="table2 scenario")
+    r.add_argument("--horizon", type=float, default=None,
+                   help="table2: cost horizon in s (default docking.max_duration_s)")
+    r.add_argument("--interval", type=float, default=0.5, help="table2: look-ahead interval length in s")
+    r.add_argument("--cache", metavar="DIR", default=None, help="table2: result cache (default OUT/cache)")
+    r.add_argument("--no-cache", action="store_true", help="table2: compute every run afresh")
 
     b = add("bench", cmd_bench, "Median time per control step of LQD and CE, BLAS on one thread.")
     b.add_argument("--runs", type=int, default=5)

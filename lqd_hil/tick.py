@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lqd_hil.config import Config
-from lqd_hil.control.controllers import ControlOutput, Controller, make_controller
+from lqd_hil.control.controllers import Controller, ControlOutput, make_controller
 from lqd_hil.docking import Phase, Reason, SupervisorState, abort, start, supervise
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.srekf import EstimatorError, SquareRootEKF, UpdateInfo

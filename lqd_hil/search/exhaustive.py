@@ -108,7 +108,8 @@ class ExhaustiveSearchController:
         self._v_max = cfg.vehicle.design_speed_m_s
         self._lower = np.array([-self._delta_max, 0.0])
         self._upper = np.array([self._delta_max, self._v_max])
-        self._grids = (np.asarray(params.delta_grid) * self._delta_max, np.asarray(params.speed_grid) * self._v_max)
+        self._grids = (np.asarray(params.delta_grid) * self._delta_max,
+                       np.asarray(params.speed_grid) * self._v_max)
         self._total_ticks = round(cfg.docking.max_duration_s / dt)
         self._stop = cfg.docking.stop_range_m
         self._dt = dt
@@ -138,7 +139,7 @@ class ExhaustiveSearchController:
             self.result = self.plan(np.asarray(estimate.x, dtype=float), estimate.P)
             self._t0 = estimate.t_s
             iterations = self.result.iterations
-        k = int(math.floor((estimate.t_s - self._t0) / self._dt + 1e-6)) // self._ticks
+        k = math.floor((estimate.t_s - self._t0) / self._dt + 1e-6) // self._ticks
         if k < self.params.sections:
             u = self.result.plan[k]
         else:

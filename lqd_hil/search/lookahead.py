@@ -84,7 +84,8 @@ class LookAheadController:
     def step(self, estimate: Estimate, frozen: bool = False) -> ControlOutput:
         """The command at ``estimate`` (a new plan every ``interval_s``, or on entering the zone)."""
         t = estimate.t_s
-        due = self._plan is None or t - self._t_plan >= self.params.interval_s - 1e-9 or frozen != self._frozen
+        elapsed = t - self._t_plan
+        due = self._plan is None or elapsed >= self.params.interval_s - 1e-9 or frozen != self._frozen
         if not due:
             assert self._plan is not None
             return search_output(self._plan[0], self._delta_max, self._v_max)

@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 
 from lqd_hil.config import Config, from_dict, to_dict
-from lqd_hil.control.controllers import ControlOutput, Controller, make_controller
+from lqd_hil.control.controllers import Controller, ControlOutput, make_controller
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.search.exhaustive import ExhaustiveParams, ExhaustiveSearchController
-from lqd_hil.search.lookahead import LookAheadParams, LookAheadController
+from lqd_hil.search.lookahead import LookAheadController, LookAheadParams
 from lqd_hil.sim.closed_loop import Scenario, run_once
 from lqd_hil.sim.montecarlo import Progress, pin_blas_threads
 
@@ -78,18 +78,18 @@ class ControllerSpec:
             return make_controller(cfg.replace(controller={"kind": self.kind}))
         if self.kind == "lookahead":
             return LookAheadController(cfg, LookAheadParams(**self.params))
-        p = dict(self.params)
-        for key in ("delta_grid", "speed_grid"):
-            if key in p:
-                p[key] = tuple(p[key])
-        return ExhaustiveSearchController(cfg, ExhaustiveParams(**p))
+        return ExhaustiveSearchController(cfg, self._exhaustive())
+
+    def _exhaustive(self) -> ExhaustiveParams:
+        p: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in self.params.items()}
+        return ExhaustiveParams(**p)
 
     def describe(self) -> str:
         if self.kind == "lookahead":
             p = LookAheadParams(**self.params)
             return f"p = {p.steps} intervals of {p.interval_s:g} s (horizon {p.steps * p.interval_s:g} s)"
         if self.kind == "exhaustive":
-            e = ExhaustiveParams(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.params.items()})
+            e = self._exhaustive()
             return (f"t_sec = {e.section_s:g} s, n_sec = {e.sections}; grid delta {list(e.delta_grid)} x "
                     f"delta_max, V_c {list(e.speed_grid)} x V_s; {e.levels} refinement levels; then PN")
         return "eqs. 31-33, CARE each tick" if self.kind == "lqd" else "LQR on x_hat (certainty equivalence)"
@@ -174,7 +174,8 @@ def run_job(job: Job) -> dict[str, Any]:
     rec["controller_cpu_s"] = timed.cpu_s
     rec["controller_steps"] = timed.steps
     rec["wall_s"] = time.perf_counter() - t0
-    return rec
+    out: dict[str, Any] = json.loads(json.dumps(rec))  # JSON-shaped (lists, not tuples): as cached
+    return out
 
 
 class ResultCache:
@@ -331,8 +332,9 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
         })
     return {
         "scenario": scenario, "runs": runs, "seed": seed, "dt_s": cfg.controller.dt_s, "horizon_s": horizon,
-        "cost_true_formula": "sum_k (x_k^T Q_c x_k + u_k^T R_c u_k) dt, true state x = [rho, beta - psi_f, "
-                             "psi - psi_f, V]; after the stop the rest of the horizon at the final state, u = 0",
+        "cost_true_formula": "sum_k (x_k^T Q_c x_k + u_k^T R_c u_k) dt, true state x = [rho, "
+                             "beta - psi_f, psi - psi_f, V]; after the stop the rest of the horizon at the "
+                             "final state, u = 0",
         "cost_eq14_formula": "sum_k (x_hat_k^T Q_c x_hat_k + u_k^T R_c u_k + tr(Q_c P_k)) dt (eq. 14, "
                              "x_hat - x_des), same horizon rule",
         "run_time": "mean CPU time of the controller's step calls per run (thread CPU time), over LQD's "
@@ -359,10 +361,12 @@ def to_markdown(table: dict[str, Any]) -> str:
         pr = "" if r["paper_cost_over_lqd"] is None else f"{r['paper_cost_over_lqd']:.3f}"
         pt = "" if r["paper_run_time"] is None else f"{r['paper_run_time']:.2f}"
         lines.append(
-            f"| {r['controller']} | {r['setting']} | {r['cost_true']['mean']:.1f} ± {r['cost_true']['sem']:.1f} "
+            f"| {r['controller']} | {r['setting']} "
+            f"| {r['cost_true']['mean']:.1f} ± {r['cost_true']['sem']:.1f} "
             f"| {r['cost_true_over_lqd']:.3f} | {r['cost_eq14']['mean']:.1f} ± {r['cost_eq14']['sem']:.1f} "
             f"| {r['cost_eq14_over_lqd']:.3f} | {r['docked_rate'] * 100:.0f} % "
-            f"| {r['run_time_over_lqd']:.2f} ({r['controller_cpu_s_per_run']['mean']:.3g} s) | {pc} | {pr} | {pt} |"
+            f"| {r['run_time_over_lqd']:.2f} ({r['controller_cpu_s_per_run']['mean']:.3g} s) "
+            f"| {pc} | {pr} | {pt} |"
         )
     lines += [
         "",

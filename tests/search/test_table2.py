@@ -1,0 +1,86 @@
+"""Table 2 campaign: result cache hit/miss and code versions, Dask cluster == local processes."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from lqd_hil.config import Config
+from lqd_hil.sim import table2
+from lqd_hil.sim.table2 import (
+    ControllerSpec,
+    ResultCache,
+    execute,
+    job_key,
+    make_jobs,
+    summarise,
+    to_markdown,
+)
+
+TIMING = {"controller_cpu_s", "wall_s", "median_step_ms", "cached"}
+
+# Short runs (3 s) so the tests stay cheap: the costs are still real closed-loop figures.
+CFG = Config().replace(docking={"max_duration_s": 3.0})
+SPECS = [
+    ControllerSpec("LQD", "lqd"),
+    ControllerSpec("Look-ahead p=2", "lookahead", {"steps": 2, "interval_s": 0.25}),
+    ControllerSpec("Exhaustive (0.25, 2)", "exhaustive",
+                   {"section_s": 0.25, "sections": 2, "levels": 1, "speed_grid": [1.0]}),
+]
+
+
+def _strip(records: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in records]
+
+
+def test_cache_miss_then_hit_and_a_changed_controller_recomputes(tmp_path: Path) -> None:
+    cache = ResultCache(tmp_path / "cache")
+    jobs = make_jobs(SPECS, CFG, "fig8", 2, 5)
+    first = execute(jobs, workers=1, cache=cache, progress=False)
+    assert cache.misses == len(jobs) and cache.hits == 0
+    assert not any(r["cached"] for r in first)
+    second = execute(jobs, workers=1, cache=cache, progress=False)
+    assert cache.hits == len(jobs)
+    assert all(r["cached"] for r in second)
+    assert second == [{**r, "cached": True} for r in first]
+    # a changed parameter is a different key: recomputed, the others are hits
+    changed = [ControllerSpec("Look-ahead p=2", "lookahead", {"steps": 2, "interval_s": 0.5})]
+    cache.hits = cache.misses = 0
+    execute(make_jobs([SPECS[0], *changed], CFG, "fig8", 2, 5), workers=1, cache=cache, progress=False)
+    assert (cache.hits, cache.misses) == (2, 2)
+    # a changed code version is a different key
+    assert job_key(jobs[1], "aaaa") != job_key(jobs[1], "bbbb")
+    table = summarise(SPECS, first, CFG, "fig8", 2, 5, None)
+    assert table["rows"][0]["cost_eq14_over_lqd"] == pytest.approx(1.0)
+    assert "horizon = 3 s" in to_markdown(table)
+
+
+def test_code_version_follows_the_controllers_sources(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pkg = tmp_path / "lqd_hil"
+    shutil.copytree(table2._PKG, pkg)
+    monkeypatch.setattr(table2, "_PKG", pkg)
+    before = {k: table2.code_version(k) for k in ("lqd", "lookahead", "exhaustive")}
+    with (pkg / "search" / "lookahead.py").open("a") as f:
+        f.write("\n# changed\n")
+    after = {k: table2.code_version(k) for k in ("lqd", "lookahead", "exhaustive")}
+    assert after["lookahead"] != before["lookahead"]
+    assert after["lqd"] == before["lqd"] and after["exhaustive"] == before["exhaustive"]
+
+
+def test_dask_cluster_gives_the_same_results_as_local_processes() -> None:
+    distributed = pytest.importorskip("distributed")
+    jobs = make_jobs(SPECS, CFG, "fig8", 2, 11)
+    local = execute(jobs, workers=2, progress=False)
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                       dashboard_address=None)
+    try:
+        remote = execute(jobs, cluster=cluster.scheduler_address, progress=False)
+    finally:
+        cluster.close()
+    assert _strip(remote) == _strip(local)
+    assert [r["controller"] for r in remote] == [j.spec.label for j in jobs]
+    assert len({r["cost_true"] for r in remote}) > 1  # different controllers/seeds differ
