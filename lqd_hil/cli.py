@@ -61,7 +61,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_table2(args: argparse.Namespace) -> int:
-    from lqd_hil.sim import table2
+    from lqd_hil.sim import campaign, table2
 
     cfg = _load(args)
     if args.runs < 1:
@@ -69,10 +69,10 @@ def cmd_table2(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cache = None if args.no_cache else table2.ResultCache(Path(args.cache) if args.cache else out / "cache")
+    cache = None if args.no_cache else campaign.ResultCache(Path(args.cache) if args.cache else out / "cache")
     specs = table2.default_specs(args.interval)
-    jobs = table2.make_jobs(specs, cfg, args.scenario, args.runs, args.seed, args.horizon)
-    records = table2.execute(jobs, args.workers, args.cluster, cache)
+    jobs = campaign.make_jobs(specs, cfg, args.scenario, args.runs, args.seed, args.horizon)
+    records = campaign.execute(jobs, args.workers, args.cluster, cache)
     table = table2.summarise(specs, records, cfg, args.scenario, args.runs, args.seed, args.horizon)
     table["cache"] = None if cache is None else {"dir": str(cache.root), "hits": cache.hits,
                                                   "misses": cache.misses}

@@ -8,16 +8,9 @@ from pathlib import Path
 import pytest
 
 from lqd_hil.config import Config
-from lqd_hil.sim import table2
-from lqd_hil.sim.table2 import (
-    ControllerSpec,
-    ResultCache,
-    execute,
-    job_key,
-    make_jobs,
-    summarise,
-    to_markdown,
-)
+from lqd_hil.sim import campaign
+from lqd_hil.sim.campaign import ControllerSpec, ResultCache, execute, job_key, make_jobs
+from lqd_hil.sim.table2 import summarise, to_markdown
 
 TIMING = {"controller_cpu_s", "wall_s", "median_step_ms", "cached"}
 
@@ -61,12 +54,12 @@ def test_code_version_follows_the_controllers_sources(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pkg = tmp_path / "lqd_hil"
-    shutil.copytree(table2._PKG, pkg)
-    monkeypatch.setattr(table2, "_PKG", pkg)
-    before = {k: table2.code_version(k) for k in ("lqd", "lookahead", "exhaustive")}
+    shutil.copytree(campaign._PKG, pkg)
+    monkeypatch.setattr(campaign, "_PKG", pkg)
+    before = {k: campaign.code_version(k) for k in ("lqd", "lookahead", "exhaustive")}
     with (pkg / "search" / "lookahead.py").open("a") as f:
         f.write("\n# changed\n")
-    after = {k: table2.code_version(k) for k in ("lqd", "lookahead", "exhaustive")}
+    after = {k: campaign.code_version(k) for k in ("lqd", "lookahead", "exhaustive")}
     assert after["lookahead"] != before["lookahead"]
     assert after["lqd"] == before["lqd"] and after["exhaustive"] == before["exhaustive"]
 
