@@ -36,6 +36,10 @@ import numpy as np
 from lqd_hil.config import Config
 from lqd_hil.model import H
 
+# step() writes P H^T and H P H^T out by columns for eq. 36's H; fail loudly if the model changes.
+if not np.array_equal(H, [[0, 1, -1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]):  # pragma: no cover
+    raise ImportError("lqd_hil.search.predict assumes H = [[0, 1, -1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]")
+
 #: A feedback law on a batch of predicted means: x_hat (B, 4) -> u (B, 2).
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
@@ -102,36 +106,44 @@ class BatchPredictor:
         k3 = self.f(x + 0.5 * dt * k2, u)
         k4 = self.f(x + dt * k3, u)
         x_new = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        # F at the prior mean, rho floored (as DockingModel.jac_x)
+        # F at the prior mean, rho floored (as DockingModel.jac_x); flat (B, 16) row-major
         rho, e, v = x[:, 0], x[:, 1] - x[:, 2], x[:, 3]
         r = np.where(rho.real < self.rho_floor_m, self.rho_floor_m, rho)
         s, c = np.sin(e), np.cos(e)
         b = x.shape[0]
-        fm = np.zeros((b, 4, 4), dtype=x.dtype)
-        fm[:, 0, 1] = v * s
-        fm[:, 0, 2] = -v * s
-        fm[:, 0, 3] = -c
-        fm[:, 1, 0] = -v * s / (r * r)
-        fm[:, 1, 1] = v * c / r
-        fm[:, 1, 2] = -v * c / r
-        fm[:, 1, 3] = s / r
-        fm[:, 2, 3] = -np.tan(u[:, 0]) / self.wheelbase_m
-        fm[:, 3, 3] = -1.0 / self.speed_time_constant_s
-        fdt = fm * dt
+        vs_dt, vc_r_dt = v * s * dt, v * c / r * dt
+        fm = np.zeros((b, 16), dtype=x.dtype)
+        fm[:, 1] = vs_dt
+        fm[:, 2] = -vs_dt
+        fm[:, 3] = -c * dt
+        fm[:, 4] = -vs_dt / (r * r)
+        fm[:, 5] = vc_r_dt
+        fm[:, 6] = -vc_r_dt
+        fm[:, 7] = s / r * dt
+        fm[:, 11] = -np.tan(u[:, 0]) * (dt / self.wheelbase_m)
+        fm[:, 15] = -dt / self.speed_time_constant_s
+        fdt = fm.reshape(b, 4, 4)
         phi = fdt + 0.5 * (fdt @ fdt)
-        phi[:, range(4), range(4)] += 1.0
-        p_new = phi @ p @ np.swapaxes(phi, 1, 2)
-        p_new[:, range(4), range(4)] += self.process_noise * dt
-        # expected measurement update; the camera row zeroed where the target is out of view
+        phi.reshape(b, 16)[:, ::5] += 1.0
+        p_new = phi @ p @ phi.transpose(0, 2, 1)
+        p_new.reshape(b, 16)[:, ::5] += self.process_noise * dt
+        # expected measurement update (H = [[0,1,-1,0],[0,0,1,0],[0,0,0,1]]): P H^T and H P H^T by
+        # columns; the camera row dropped (zeroed) where the target is out of view
         in_view = np.abs(_wrap(x_new[:, 1] - x_new[:, 2]).real) < self.half_view_rad
-        hb = np.broadcast_to(H, (b, 3, 4)).copy()
-        hb[:, 0, :] *= in_view[:, None]
-        ph = p_new @ np.swapaxes(hb, 1, 2)  # (B, 4, 3)
-        s_mat = hb @ ph
-        s_mat[:, range(3), range(3)] += self.measurement_var
-        gain = np.swapaxes(np.linalg.solve(s_mat, np.swapaxes(ph, 1, 2)), 1, 2)  # P H^T S^-1
-        p_upd = p_new - gain @ np.swapaxes(ph, 1, 2)
-        p_upd = 0.5 * (p_upd + np.swapaxes(p_upd, 1, 2))
+        ph = np.empty((b, 4, 3), dtype=p_new.dtype)
+        ph[:, :, 0] = (p_new[:, :, 1] - p_new[:, :, 2]) * in_view[:, None]
+        ph[:, :, 1] = p_new[:, :, 2]
+        ph[:, :, 2] = p_new[:, :, 3]
+        s_mat = np.empty((b, 3, 3), dtype=p_new.dtype)
+        s_mat[:, 0, :] = ph[:, 1, :] - ph[:, 2, :]
+        s_mat[:, 0, :] *= in_view[:, None]
+        s_mat[:, 1, :] = ph[:, 2, :]
+        s_mat[:, 2, :] = ph[:, 3, :]
+        s_mat.reshape(b, 9)[:, ::4] += self.measurement_var
+        pht = ph.transpose(0, 2, 1)
+        gain_t = np.linalg.solve(s_mat, pht)  # (P H^T S^-1)^T = S^-1 H P (S symmetric)
+        p_upd = p_new - ph @ gain_t
+        p_upd = 0.5 * (p_upd + p_upd.transpose(0, 2, 1))
         return x_new, p_upd
 
     # -- cost ------------------------------------------------------------------------------------
@@ -144,7 +156,7 @@ class BatchPredictor:
         q = self.state_weight
         c = q[0] * d0 * d0 + q[1] * d1 * d1 + q[2] * d2 * d2 + q[3] * d3 * d3
         if cov_weight:
-            c = c + cov_weight * (p[:, range(4), range(4)] @ q)
+            c = c + cov_weight * (p.reshape(p.shape[0], 16)[:, ::5] @ q)
         return c
 
     def control_cost(self, u: np.ndarray) -> np.ndarray:
