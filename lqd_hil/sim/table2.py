@@ -56,11 +56,13 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
     ref_cost = float(np.mean([r["cost_eq14"] for r in ref]))
     ref_true = float(np.mean([r["cost_true"] for r in ref]))
     ref_cpu = float(np.mean([r["controller_cpu_s"] for r in ref]))
+    ref_step = float(np.mean([r["controller_cpu_s"] / max(r["controller_steps"], 1) for r in ref]))
     for s in specs:
         rs = by[s.label]
         true = _stats([r["cost_true"] for r in rs])
         e14 = _stats([r["cost_eq14"] for r in rs])
         cpu = _stats([r["controller_cpu_s"] for r in rs])
+        step = _stats([1e3 * r["controller_cpu_s"] / max(r["controller_steps"], 1) for r in rs])
         paper = PAPER.get(s.label)
         ref_by_run = {r["run_index"]: r for r in ref}
         pairs = [(r, ref_by_run[r["run_index"]]) for r in rs if r["run_index"] in ref_by_run]
@@ -80,6 +82,9 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
             "median_final_heading_error_deg": float(np.median([r["final_heading_error_deg"] for r in rs])),
             "controller_cpu_s_per_run": cpu,
             "run_time_over_lqd": cpu["mean"] / ref_cpu,
+            "controller_cpu_ms_per_step": step,
+            "step_time_over_lqd": step["mean"] / (1e3 * ref_step),
+            "steps_per_run": float(np.mean([r["controller_steps"] for r in rs])),
             "cached_runs": sum(bool(r.get("cached")) for r in rs),
             "paper_cost": paper[0] if paper else None,
             "paper_cost_over_lqd": paper[0] / PAPER["LQD"][0] if paper else None,
@@ -93,7 +98,8 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
         "cost_eq14_formula": "sum_k (x_hat_k^T Q_c x_hat_k + u_k^T R_c u_k + tr(Q_c P_k)) dt (eq. 14, "
                              "x_hat - x_des), same horizon rule",
         "run_time": "mean CPU time of the controller's step calls per run (thread CPU time), over LQD's "
-                    "measured in the same campaign",
+                    "measured in the same campaign; per step: the same divided by the steps the run took "
+                    "(a run that never stops takes all horizon / dt steps)",
         "paper_note": "The paper's absolute costs rest on a horizon/scaling it does not state (NOTES.md: a "
                       "straight 0.3 m/s approach from 5 m already costs ~1250 from the range term), so "
                       "compare the ratios to LQD, not the absolute numbers.",
@@ -108,8 +114,9 @@ def to_markdown(table: dict[str, Any]) -> str:
         f"seed {table['seed']}, dt = {table['dt_s']:g} s, horizon = {table['horizon_s']:g} s.",
         "",
         "| controller | setting | true-state J (± sem) | J/J_LQD | eq. 14 J (± sem) | J14/J14_LQD | docked "
-        "| run time / LQD (CPU s per run) | paper J | paper J/J_LQD | paper run time |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| run time / LQD (CPU s per run) | per step / LQD (CPU ms) | paper J | paper J/J_LQD "
+        "| paper run time |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in table["rows"]:
         pc = "" if r["paper_cost"] is None else f"{r['paper_cost']:.1f}"
@@ -121,6 +128,7 @@ def to_markdown(table: dict[str, Any]) -> str:
             f"| {r['cost_true_over_lqd']:.3f} | {r['cost_eq14']['mean']:.1f} ± {r['cost_eq14']['sem']:.1f} "
             f"| {r['cost_eq14_over_lqd']:.3f} | {r['docked_rate'] * 100:.0f} % "
             f"| {r['run_time_over_lqd']:.2f} ({r['controller_cpu_s_per_run']['mean']:.3g} s) "
+            f"| {r['step_time_over_lqd']:.2f} ({r['controller_cpu_ms_per_step']['mean']:.3g} ms) "
             f"| {pc} | {pr} | {pt} |"
         )
     lines += [
