@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -77,3 +78,28 @@ def test_dask_cluster_gives_the_same_results_as_local_processes() -> None:
     assert _strip(remote) == _strip(local)
     assert [r["controller"] for r in remote] == [j.spec.label for j in jobs]
     assert len({r["cost_true"] for r in remote}) > 1  # different controllers/seeds differ
+
+
+def test_reproduce_table2_command_writes_the_table_and_reuses_its_cache(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from lqd_hil.cli import main
+
+    cfg = tmp_path / "short.toml"
+    cfg.write_text("[docking]\nmax_duration_s = 1.0\n")
+    args = ["reproduce", "table2", "--config", str(cfg), "--runs", "1", "--workers", "1",
+            "--out", str(tmp_path / "out")]
+    assert main(args) == 0
+    first = capsys.readouterr().out
+    assert "0 hits, 7 runs computed" in first
+    table = json.loads((tmp_path / "out" / "table2.json").read_text())
+    assert [r["controller"] for r in table["rows"]] == [
+        "LQD", "CE (LQG)", "Look-ahead p=1", "Look-ahead p=5", "Look-ahead p=20",
+        "Exhaustive (0.5, 4)", "Exhaustive (0.7, 5)"]
+    assert table["horizon_s"] == 1.0 and table["dt_s"] == 0.05
+    assert table["rows"][0]["run_time_over_lqd"] == pytest.approx(1.0)
+    md = (tmp_path / "out" / "table2.md").read_text()
+    assert "horizon = 1 s" in md and "3837.9" in md
+    assert main(args) == 0
+    assert "7 hits, 0 runs computed" in capsys.readouterr().out
+    assert main([*args[:5], "0", *args[6:]]) == 2
