@@ -8,7 +8,8 @@ zero innovation, the supervisor's stop rule, the rest of the horizon at the froz
 2. the best of N random plans in the same box (+ PN tail): must not beat the search;
 3. a finer coarse grid (5 steering x 3 speed values per section) for (0.5, 4);
 4. LQD and CE flown in the same predicted closed loop (each tick the controller sees the predicted
-   estimate): the cost the search has to beat in its own model;
+   estimate): the cost the search has to beat in its own model; LQD also from tiny heading offsets
+   (on the centreline its probing starts when rounding breaks the symmetry);
 5. look-ahead: the plan cost after the default 8 gradient iterations vs 100, at a few estimates.
 
 Run: PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/table2_checks.py
@@ -67,6 +68,12 @@ def main() -> None:
     for kind in ("lqd", "ce"):
         j = predicted_closed_loop(cfg, kind, x0, p0)
         print(f"  {kind.upper():4s} predicted closed loop: J = {j:.1f}")
+    # On the centreline LQD's probing starts when rounding breaks the symmetry (NOTES item 4), so its
+    # noiseless predicted cost depends on tiny heading offsets: show the spread.
+    offsets = (1e-9, -1e-9, 1e-6, -1e-6, 1e-3, -1e-3)
+    js = [predicted_closed_loop(cfg, "lqd", x0 + np.array([0.0, 0.0, d, 0.0]), p0) for d in offsets]
+    print("  LQD with psi_hat offsets " + ", ".join(f"{d:g}" for d in offsets) + " rad: J = "
+          + ", ".join(f"{j:.1f}" for j in js) + f" (min {min(js):.1f})")
     for t_sec, n_sec in ((0.5, 4), (0.7, 5)):
         ex = ExhaustiveSearchController(cfg, ExhaustiveParams(t_sec, n_sec))
         t = time.thread_time()

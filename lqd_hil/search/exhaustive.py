@@ -133,7 +133,10 @@ class ExhaustiveSearchController:
                            max_rounds=self.params.max_rounds)
 
     def step(self, estimate: Estimate, frozen: bool = False) -> ControlOutput:
-        """The planned section input, or the guidance once the sections are over."""
+        """The planned section input, or the guidance once the sections are over.
+
+        ``frozen`` (the stopping zone) changes nothing: the plan is open loop and PN has no gain to
+        hold; the supervisor's stop rule was part of the predicted cost."""
         iterations = 0
         if self.result is None:
             self.result = self.plan(np.asarray(estimate.x, dtype=float), estimate.P)

@@ -59,7 +59,6 @@ class LookAheadController:
         if abs(self._ticks * dt - params.interval_s) > 1e-9:
             raise ValueError(f"look-ahead interval_s {params.interval_s} is not a multiple of the "
                              f"control period {dt} s")
-        self._dt = dt
         self._delta_max = cfg.vehicle.max_steer_rad
         self._v_max = cfg.vehicle.design_speed_m_s
         self._lower = np.array([-self._delta_max, 0.0])

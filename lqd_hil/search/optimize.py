@@ -38,7 +38,8 @@ STEP_LADDER = 2.0 ** np.arange(2, -9, -1)
 @dataclass(frozen=True, slots=True)
 class SearchResult:
     """Best plan (n_sections, n_u), its cost, iterations (or refinement rounds), cost evaluations,
-    and (gradient descent) the final step size in scaled coordinates and the projected-gradient norm."""
+    and (gradient descent) the final step size in scaled coordinates and the projected-gradient norm
+    (scaled coordinates, from the last gradient evaluated)."""
 
     plan: np.ndarray
     cost: float
