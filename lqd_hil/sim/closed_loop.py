@@ -23,6 +23,7 @@ from typing import Literal
 import numpy as np
 
 from lqd_hil.config import Config
+from lqd_hil.control.controllers import Controller
 from lqd_hil.docking import Phase
 from lqd_hil.model import wrap_angle
 from lqd_hil.sim.world import Rover, Sensors, TruePose
@@ -110,12 +111,17 @@ def run_once(
     horizon_s: float | None = None,
     keep_trace: bool = False,
     log_path: Path | None = None,
+    controller: Controller | None = None,
+    label: str | None = None,
 ) -> tuple[RunResult, Trace | None]:
     """Simulate one docking with the generator ``default_rng([seed, run_index])``.
 
     With ``log_path`` the run is also written as a flight log (the runtime's schema, with truth;
     the dock axis points north, the pylon at the origin), which ``lqd-hil replay`` and
-    ``lqd-hil plot`` read.
+    ``lqd-hil plot`` read. ``controller`` replaces the one ``cfg.controller.kind`` selects (any
+    object with the :class:`~lqd_hil.control.controllers.Controller` interface, e.g. the search
+    controllers of :mod:`lqd_hil.search`); it is reset first. ``label`` names it in the result
+    (default the kind).
     """
     rng = np.random.default_rng([seed, run_index])
     dt = cfg.controller.dt_s
@@ -140,6 +146,9 @@ def run_once(
             t0_s=0.0, options=WriterOptions(tlog=False, block_when_full=True))
         writer.event(0.0, "info", "APPROACH", "acquired",
                      {"dock_axis_ned_rad": 0.0, "x0": [float(v) for v in x0]})
+    if controller is not None:
+        controller.reset()
+        core.controller = controller
     qc = np.asarray(cfg.controller.state_weight)
     rc = np.asarray(cfg.controller.control_weight)
     psi_f = cfg.controller.final_heading_rad
@@ -229,7 +238,7 @@ def run_once(
     result = RunResult(
         seed=seed,
         run_index=run_index,
-        controller=cfg.controller.kind,
+        controller=cfg.controller.kind if label is None else label,
         scenario=scenario.name,
         true_initial_range_m=rho0,
         phase=str(res.phase),
