@@ -1,6 +1,6 @@
 """Time per controller step (LQD and CE) along a realistic swerving docking trajectory.
 
-    PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/control_bench.py [--steps 300] [--repeat 5]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/control_bench.py [--steps 300] [--repeat 5]
 
 The trajectory: the Fig. 8 scenario (rho_0 = 5 m on the centreline, true range 5.5 m) closed
 around the LQD controller at 20 Hz with measurement and process noise from a fixed seed; the truth

@@ -1,7 +1,7 @@
 """End-to-end docking rate: the runtime against the emulator on loopback, next to the offline
 simulator's rate on the same starts.
 
-    PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/e2e_rate.py [--seeds 5] [--first-seed 1001]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/e2e_rate.py [--seeds 5] [--first-seed 1001]
 
 Cases: LQD, the filter at 5 m (estimator.initial_range_m), the emulated rover 5 or 6 m from the
 pylon on the centreline, the emulator's ``tuned`` and ``default`` (ArduPilot's) steering gains;

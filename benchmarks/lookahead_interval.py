@@ -4,7 +4,7 @@ Runs look-ahead p = 1 and p = 5 with several interval lengths on the Table 2 sce
 (fig8, seed 1, runs 0..N-1), beside LQD, and prints mean costs (eq. 14 and true-state, horizon
 docking.max_duration_s, dt 0.05 s), docking rate, median final range and controller CPU per run.
 
-Run: PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/lookahead_interval.py [N]
+Run: PYTHONPATH=$PWD .venv/bin/python benchmarks/lookahead_interval.py [N]
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Runtime timing: tick compute, frame capture -> command on the wire, loop jitter at 20 Hz.
 
-    PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001]
 
 1. Offline: the docking core's tick (estimator + supervisor + LQD) timed inside
    ``DockingCore.tick`` along closed-loop fig8 runs of the offline simulator (``lqd_hil.bench``),

@@ -12,7 +12,7 @@ zero innovation, the supervisor's stop rule, the rest of the horizon at the froz
    (on the centreline its probing starts when rounding breaks the symmetry);
 5. look-ahead: the plan cost after the default 8 gradient iterations vs 100, at a few estimates.
 
-Run: PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/table2_checks.py
+Run: PYTHONPATH=$PWD .venv/bin/python benchmarks/table2_checks.py
 BLAS pinned to one thread.
 """
 

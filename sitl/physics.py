@@ -35,7 +35,7 @@ def wrap_pi(angle_rad: float) -> float:
 
 @dataclass(frozen=True, slots=True)
 class VehicleConfig:
-    """Vehicle, drive and sensor model. Defaults: the project's rover (CONVENTIONS.md)."""
+    """Vehicle, drive and sensor model. Defaults: the project's rover (docs/frames.md)."""
 
     wheelbase_m: float = 0.335
     max_steer_rad: float = math.radians(16.0)

@@ -1,6 +1,6 @@
 """Every frame and unit conversion between MAVLink (NED) and the controller (dock frame).
 
-Conventions (CONVENTIONS.md, paper/NOTES.md):
+Conventions (docs/frames.md):
 
 * **NED** (MAVLink, emulator world): ``north_m``, ``east_m``; ``yaw_ned`` clockwise from north
   (rad); ``yaw_rate_ned`` clockwise positive (rad/s). The vehicle reference point is the front
@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 from lqd_hil.model import wrap_angle as _wrap
 
-#: Wheelbase l_a of the reference rover (m), CONVENTIONS.md.
+#: Wheelbase l_a of the reference rover (m), docs/frames.md.
 DEFAULT_WHEELBASE_M = 0.335
 #: Steering limit |delta| of the reference rover (rad): 16 degrees.
 DEFAULT_MAX_STEER_RAD = math.radians(16.0)

@@ -100,7 +100,7 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
         "run_time": "mean CPU time of the controller's step calls per run (thread CPU time), over LQD's "
                     "measured in the same campaign; per step: the same divided by the steps the run took "
                     "(a run that never stops takes all horizon / dt steps)",
-        "paper_note": "The paper's absolute costs rest on a horizon/scaling it does not state (NOTES.md: a "
+        "paper_note": "The paper's absolute costs rest on a horizon/scaling it does not state (a "
                       "straight 0.3 m/s approach from 5 m already costs ~1250 from the range term), so "
                       "compare the ratios to LQD, not the absolute numbers.",
         "rows": rows,

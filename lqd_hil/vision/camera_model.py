@@ -1,6 +1,6 @@
 """Camera model: pinhole intrinsics and lens distortion; pixel -> bearing.
 
-Conventions (CONVENTIONS.md): image u to the right, v down, pixel centres at integer coordinates.
+Conventions (docs/frames.md): image u to the right, v down, pixel centres at integer coordinates.
 Camera coordinates X right, Y down, Z forward. The bearing of a target is positive when it is LEFT
 of the optical axis: ``bearing = atan2(-X, Z) = atan((cx - u_undistorted) / fx)``.
 

@@ -1,4 +1,4 @@
-"""Property tests for lqd_hil.link.frames: round trips and the signs of CONVENTIONS.md."""
+"""Property tests for lqd_hil.link.frames: round trips and the signs of docs/frames.md."""
 
 from __future__ import annotations
 

@@ -32,7 +32,7 @@ def test_default_is_640x480_60deg() -> None:
 @given(x=st.floats(-0.55, 0.55), y=st.floats(-0.4, 0.4), z=st.floats(0.5, 20.0))
 def test_bearing_inverts_distorted_projection(x: float, y: float, z: float) -> None:
     """A camera-frame point projected with distortion by OpenCV comes back with bearing
-    atan2(-X, Z) (CONVENTIONS.md) after undistortion."""
+    atan2(-X, Z) (docs/frames.md) after undistortion."""
     cam = CameraModel(640, 480, 530.0, 528.0, 322.0, 241.0, DIST)
     X, Y = x * z, y * z
     uv = cam.project([[X, Y, z]])[0]
