@@ -3,7 +3,7 @@
 The host build of firmware/ is the autopilot: the runtime talks MAVLink to it over its
 pseudo-terminal with pyserial, exactly as to an ArduPilot Rover; the emulator only steps the
 physics with the firmware's steering and throttle outputs, feeds it compass, gyro and encoder, and
-renders the camera. Judged from the emulator's truth as tests/e2e/test_docking.py: final range
+renders the camera. Judged from the emulator's truth as tests/e2e/test_e2e_docking.py: final range
 <= 0.5 m, |heading| <= 10 deg, never past the dock plane (the pylon's north line).
 """
 
