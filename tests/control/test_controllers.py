@@ -25,7 +25,9 @@ from lqd_hil.control.controllers import (
 from lqd_hil.estimation.estimate import Estimate, lam_from_sqrt
 from lqd_hil.model import H
 
-CFG = Config()
+# lambda_ss from the filter ARE (the paper's eq. 33; the default is "zero") so that its tests
+# exercise it; the tests that do not look at lambda_ss are indifferent to it.
+CFG = Config().replace(controller={"lambda_ss": "filter_are"})
 S0 = np.linalg.cholesky(CFG.estimator.P0)
 S_CORR = np.linalg.cholesky(CFG.estimator.P0 + 1e-3 * np.ones((4, 4)))  # with correlations
 MIRROR = np.diag([1.0, -1.0, -1.0, 1.0])  # beta -> -beta, psi -> -psi

@@ -57,8 +57,13 @@ def test_lqd_docks(start_docking, true_range, seed, tuning, serial):
 
 
 def test_ce_stops_short_when_the_range_is_wrong(start_docking):
-    # Paper Fig. 11: a straight approach never learns that the rover is 6 m, not 5 m, away.
-    emu, run = start_docking(sitl_args(6.0, 14, "tuned"), Config().replace(controller={"kind": "ce"}))
+    # Paper Fig. 11: a straight approach never learns that the rover is 6 m, not 5 m, away. The
+    # paper's CE: the range filter and the controller's own steering to the end (with the default
+    # heading hold of the last metre the bearing rate near the dock lets CE learn the range late,
+    # and it docks in about 19 % of the offline range-offset runs).
+    paper_ce = Config().replace(controller={"kind": "ce"}, estimator={"parameterisation": "range"},
+                                docking={"terminal_steering": "controller", "stop_range_m": 0.2})
+    emu, run = start_docking(sitl_args(6.0, 14, "tuned"), paper_ce)
     out = run.join(120)
     t, _, max_north = _judge(emu)
     assert out.phase == Phase.DOCKED, out.summary()  # it believes it docked
