@@ -112,7 +112,6 @@ class Runtime:
         log_writer: FlightLogWriter | None = None,
         stop_event: threading.Event | None = None,
         clock: Callable[[], float] = time.monotonic,
-        truth: Callable[[], dict[str, Any] | None] | None = None,
         t0_s: float | None = None,
     ) -> None:
         self.cfg = cfg
@@ -123,7 +122,6 @@ class Runtime:
         self.log = log_writer
         self.stop_event = stop_event or threading.Event()
         self.clock = clock
-        self.truth = truth
         self.t0_s = t0_s  # origin of the run clock (monotonic s); default: when run() starts
         self.phase = Phase.WAIT_LINK
         self.core: DockingCore | None = None
@@ -341,7 +339,7 @@ class Runtime:
                     detection=det, telemetry=telemetry,
                     sent=None if sp is None else {"yaw_rate_ned_rad_s": sp.yaw_rate_ned_rad_s,
                                                   "thrust": sp.thrust},
-                    late=late, truth=self._truth(),
+                    late=late,
                 )
                 self.log.write_tick(rec)
             self.seq += 1
@@ -398,11 +396,6 @@ class Runtime:
             msg = (f"{what}; link not back within {self.cfg.link.connect_timeout_s:.0f} s: "
                    "the autopilot's GUIDED timeout stops the rover")
         return self._finish(outcome, Phase.ABORTED, Reason.LINK_LOST, msg, t0)
-
-    def _truth(self) -> dict[str, Any] | None:
-        if self.truth is None:
-            return None
-        return self.truth()
 
     def _safe_stop(self) -> None:
         try:
