@@ -223,11 +223,14 @@ def test_sigterm_sends_a_stop_before_the_process_exits(tmp_path):
         assert proc.returncode == 9, stderr.decode()[-2000:]
         assert b"RESULT ABORTED reason=interrupted" in stdout
         rec = record(emu)
-    between = [s for s in rec["setpoints"] if t_sig_sim <= s["t_s"] <= t_exit_sim]
-    stops = [s for s in between if s["thrust"] == 0.0 and s["accepted"]]
-    assert stops, f"no stop setpoint between SIGTERM and exit: {between[-3:]}"
-    after_stop = [s for s in rec["setpoints"] if s["t_s"] >= stops[0]["t_s"]]
-    assert all(s["thrust"] == 0.0 for s in after_stop), "drove again after the stop"
+    # The last setpoint that drove came before the exit, and a stop followed it before the exit.
+    # (A thrust of 0 can also occur mid-approach, when the speed command saturates at 0, so the
+    # stop is the one after the last driving setpoint.)
+    driving = [s for s in rec["setpoints"] if s["thrust"] != 0.0]
+    assert driving and driving[-1]["t_s"] <= t_exit_sim, "drove after the process exited"
+    stops = [s for s in rec["setpoints"] if s["thrust"] == 0.0 and s["accepted"]
+             and driving[-1]["t_s"] < s["t_s"] <= t_exit_sim and s["t_s"] >= t_sig_sim]
+    assert stops, f"no stop setpoint between SIGTERM and exit: {rec['setpoints'][-3:]}"
     assert rec["track"][-1]["mode"] == HOLD
 
 
