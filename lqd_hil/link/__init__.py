@@ -4,7 +4,7 @@ Typical start-up (blocking), then the fixed-rate tick (non-blocking)::
 
     from lqd_hil.link import ArduPilotRover, MavlinkConnection
 
-    with MavlinkConnection("serial:/dev/ttyUSB0:921600", tlog_path="flight.tlog") as conn:
+    with MavlinkConnection("serial:/dev/ttyUSB0:921600") as conn:
         rover = ArduPilotRover(conn)
         rover.wait_heartbeat(timeout_s=30)
         rover.request_message_intervals()
