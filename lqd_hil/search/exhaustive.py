@@ -29,7 +29,7 @@ from lqd_hil.config import Config
 from lqd_hil.control.controllers import ControlOutput
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.search.optimize import SearchResult, grid_refine
-from lqd_hil.search.output import search_output
+from lqd_hil.search.output import control_box, search_output, ticks_per_section
 from lqd_hil.search.predict import BatchPredictor
 
 
@@ -100,14 +100,10 @@ class ExhaustiveSearchController:
         self._pred = BatchPredictor.from_config(cfg)
         self.guidance = PnGuidance.from_config(cfg)
         dt = cfg.controller.dt_s
-        self._ticks = max(1, round(params.section_s / dt))
-        if abs(self._ticks * dt - params.section_s) > 1e-9:
-            raise ValueError(f"exhaustive section_s {params.section_s} is not a multiple of the "
-                             f"control period {dt} s")
+        self._ticks = ticks_per_section(params.section_s, dt, "exhaustive section_s")
         self._delta_max = cfg.vehicle.max_steer_rad
         self._v_max = cfg.vehicle.design_speed_m_s
-        self._lower = np.array([-self._delta_max, 0.0])
-        self._upper = np.array([self._delta_max, self._v_max])
+        self._lower, self._upper = control_box(self._delta_max, self._v_max)
         self._grids = (np.asarray(params.delta_grid) * self._delta_max,
                        np.asarray(params.speed_grid) * self._v_max)
         self._total_ticks = round(cfg.docking.max_duration_s / dt)

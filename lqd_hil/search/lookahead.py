@@ -25,7 +25,7 @@ from lqd_hil.config import Config
 from lqd_hil.control.controllers import ControlOutput
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.search.optimize import gradient_descent
-from lqd_hil.search.output import search_output
+from lqd_hil.search.output import control_box, search_output, ticks_per_section
 from lqd_hil.search.predict import BatchPredictor
 
 
@@ -55,14 +55,10 @@ class LookAheadController:
         self.params = params
         self._pred = BatchPredictor.from_config(cfg)
         dt = cfg.controller.dt_s
-        self._ticks = max(1, round(params.interval_s / dt))
-        if abs(self._ticks * dt - params.interval_s) > 1e-9:
-            raise ValueError(f"look-ahead interval_s {params.interval_s} is not a multiple of the "
-                             f"control period {dt} s")
+        self._ticks = ticks_per_section(params.interval_s, dt, "look-ahead interval_s")
         self._delta_max = cfg.vehicle.max_steer_rad
         self._v_max = cfg.vehicle.design_speed_m_s
-        self._lower = np.array([-self._delta_max, 0.0])
-        self._upper = np.array([self._delta_max, self._v_max])
+        self._lower, self._upper = control_box(self._delta_max, self._v_max)
         self._stop = cfg.docking.stop_range_m
         self.reset()
 

@@ -18,6 +18,19 @@ _NO_GAIN = np.zeros((2, 0))
 _NO_GAIN.setflags(write=False)
 
 
+def ticks_per_section(section_s: float, dt_s: float, name: str) -> int:
+    """Control ticks in one piecewise-constant section; ``section_s`` must be a multiple of dt."""
+    ticks = max(1, round(section_s / dt_s))
+    if abs(ticks * dt_s - section_s) > 1e-9:
+        raise ValueError(f"{name} {section_s} is not a multiple of the control period {dt_s} s")
+    return ticks
+
+
+def control_box(delta_max_rad: float, v_max_m_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of u = [delta, V_c] (the limits of :func:`saturate`)."""
+    return np.array([-delta_max_rad, 0.0]), np.array([delta_max_rad, v_max_m_s])
+
+
 def saturate(u: np.ndarray, delta_max_rad: float, v_max_m_s: float) -> np.ndarray:
     """|delta| <= delta_max, 0 <= V_c <= v_max (the same limits as LQD and CE)."""
     return np.array([min(max(float(u[0]), -delta_max_rad), delta_max_rad),

@@ -15,20 +15,19 @@ EKF = SquareRootEKF.from_config(CFG)
 DT = 0.05
 
 
-def _plain_ekf_step(x, p, u, z_rows, z_vals):
-    """Textbook EKF with the same discretisation (Phi to 2nd order, Q dt), Joseph-form update."""
-    m = EKF.model
-    f_jac = m.jac_x(x, u)
+def _textbook_ekf_step(x, p, f, f_jac, q_diag, sd, z_rows, z_vals):
+    """Textbook EKF with the filter's discretisation (RK4 mean, Phi to 2nd order, Q dt) and a
+    Joseph-form update; ``f``/``f_jac`` are the dynamics and Jacobian of the parameterisation."""
     fdt = f_jac * DT
     phi = np.eye(4) + fdt + 0.5 * fdt @ fdt
-    k1 = m.f(x, u)
-    k2 = m.f(x + 0.5 * DT * k1, u)
-    k3 = m.f(x + 0.5 * DT * k2, u)
-    k4 = m.f(x + DT * k3, u)
+    k1 = f(x)
+    k2 = f(x + 0.5 * DT * k1)
+    k3 = f(x + 0.5 * DT * k2)
+    k4 = f(x + DT * k3)
     x = x + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    p = phi @ p @ phi.T + np.diag(EKF.process_noise) * DT
+    p = phi @ p @ phi.T + np.diag(q_diag) * DT
     hm = H[z_rows]
-    r = np.diag(EKF.measurement_sd[z_rows] ** 2)
+    r = np.diag(sd[z_rows] ** 2)
     k = p @ hm.T @ np.linalg.inv(hm @ p @ hm.T + r)
     nu = np.asarray(z_vals) - hm @ x
     for j, i in enumerate(z_rows):
@@ -38,6 +37,13 @@ def _plain_ekf_step(x, p, u, z_rows, z_vals):
     a = np.eye(4) - k @ hm
     p = a @ p @ a.T + k @ r @ k.T
     return x, p
+
+
+def _plain_ekf_step(x, p, u, z_rows, z_vals):
+    """The range parameterisation of eq. 34."""
+    m = EKF.model
+    return _textbook_ekf_step(x, p, lambda y: m.f(y, u), m.jac_x(x, u), EKF.process_noise,
+                              EKF.measurement_sd, z_rows, z_vals)
 
 
 def _swerving_inputs(n):
@@ -117,33 +123,16 @@ INV = SquareRootEKF.from_config(INV_CFG)
 
 
 def _plain_inverse_ekf_step(y, p, u, z_rows, z_vals):
-    """Textbook EKF on y = [1/rho, beta, psi, V]: same discretisation, Joseph-form update."""
+    """The same textbook EKF on y = [1/rho, beta, psi, V]."""
     m = INV.model
     w_max = 1.0 / m.rho_floor_m
 
     def f(yy):
         return inv.f_inverse(yy, u, m.wheelbase_m, m.speed_time_constant_s)
 
-    fdt = inv.jac_inverse(y, u, m.wheelbase_m, m.speed_time_constant_s, w_max) * DT
-    phi = np.eye(4) + fdt + 0.5 * fdt @ fdt
+    f_jac = inv.jac_inverse(y, u, m.wheelbase_m, m.speed_time_constant_s, w_max)
     q = inv.process_noise_inverse(INV.process_noise, float(y[0]), w_max)
-    k1 = f(y)
-    k2 = f(y + 0.5 * DT * k1)
-    k3 = f(y + 0.5 * DT * k2)
-    k4 = f(y + DT * k3)
-    y = y + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    p = phi @ p @ phi.T + np.diag(q) * DT
-    hm = H[z_rows]
-    r = np.diag(INV.measurement_sd[z_rows] ** 2)
-    k = p @ hm.T @ np.linalg.inv(hm @ p @ hm.T + r)
-    nu = np.asarray(z_vals) - hm @ y
-    for j, i in enumerate(z_rows):
-        if i < 2:
-            nu[j] = wrap_angle(nu[j])
-    y = y + k @ nu
-    a = np.eye(4) - k @ hm
-    p = a @ p @ a.T + k @ r @ k.T
-    return y, p
+    return _textbook_ekf_step(y, p, f, f_jac, q, INV.measurement_sd, z_rows, z_vals)
 
 
 def test_inverse_range_conversion_is_exact_and_keeps_s_triangular():

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 import urllib.request
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from waiting import wait_for  # noqa: F401 (the tests here import it from this module)
 
 from lqd_hil.config import Config
 from lqd_hil.runtime.runner import RunOutcome
@@ -37,16 +37,6 @@ def occlude(emu: Emulator, on: bool) -> None:
     url = f"http://127.0.0.1:{emu.camera_port}/occlude?on={int(on)}"
     with urllib.request.urlopen(url, timeout=2) as r:
         assert json.loads(r.read())["occluded"] is on
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def record(emu: Emulator) -> dict[str, Any]:

@@ -26,6 +26,7 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from waiting import wait_for
 
 from sitl.firmware import LineReader, format_sen, parse_act, parse_hello
 
@@ -34,16 +35,6 @@ COMPANION_COMPID = 191
 MODE_GUIDED = 15
 TYPE_MASK_RATE_THRUST = 131
 M = mavutil.mavlink
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def pid_alive(pid: int) -> bool:

@@ -19,22 +19,9 @@ import pytest
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
+from waiting import WaitTimeout, wait_for
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-class WaitTimeout(AssertionError):
-    """A condition was not reached in time."""
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(poll_s)
-    raise WaitTimeout(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class Sitl:
