@@ -137,6 +137,7 @@ def run_once(
     writer = None
     if log_path is not None:
         from lqd_hil.config import to_dict
+        from lqd_hil.flightlog.convert import tick_record
         from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions
 
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -192,8 +193,6 @@ def run_once(
                 trace_p_at[tt] = est.trace_p
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
-            from lqd_hil.flightlog.convert import tick_record
-
             writer.write_tick(tick_record(k, res, float(t), z=z, truth={
                 "rho_m": pose.range_m, "beta_rad": pose.bearing_rad, "psi_rad": pose.theta_rad,
                 "speed_m_s": pose.speed_m_s, "north_m": pose.x_m, "east_m": -pose.y_m,
