@@ -71,6 +71,7 @@ def one_run(cfg: Config, true_range_m: float, seed: int, tuning: str) -> dict[st
             "final_range_m": t["range_m"], "final_heading_deg": heading_deg,
             "max_north_m": max_north, "phase": str(out.phase), "reason": str(out.reason),
             "wall_s": wall_s, "late_ticks": out.late_ticks, "ticks": out.ticks,
+            "scheduling": out.scheduling,
             "samples": out.samples}
 
 

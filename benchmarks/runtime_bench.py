@@ -34,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=3, help="live dockings against the emulator")
     p.add_argument("--seed", type=int, default=2001)
     p.add_argument("--offline-runs", type=int, default=5)
+    p.add_argument("--realtime-priority", type=int, default=Config().runtime.realtime_priority,
+                   help="runtime.realtime_priority for the live runs (0: normal scheduling)")
     args = p.parse_args(argv)
     pin_blas_threads()
     load0 = os.getloadavg()
@@ -46,10 +48,12 @@ def main(argv: list[str] | None = None) -> int:
           flush=True)
     runs = []
     for i in range(args.runs):
-        r = one_run(Config(), 6.0, args.seed + i, "tuned")
+        cfg = Config().replace(runtime={"realtime_priority": args.realtime_priority})
+        r = one_run(cfg, 6.0, args.seed + i, "tuned")
         runs.append(r)
         print(f"  seed {args.seed + i}: runtime {r['phase']}/{r['reason']}, truth range "
-              f"{r['final_range_m']:.2f} m, {r['ticks']} ticks, {r['late_ticks']} late", flush=True)
+              f"{r['final_range_m']:.2f} m, {r['ticks']} ticks, {r['late_ticks']} late, tick thread "
+              f"{r['scheduling']}", flush=True)
     fig = print_timing(runs)
     load1 = os.getloadavg()
     print(f"\nload average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")

@@ -252,6 +252,7 @@ class RuntimeConfig:
     max_consecutive_late: int = 10
     late_factor: float = 1.5
     hold_on_exit: bool = True
+    realtime_priority: int = 10
 
     def __post_init__(self) -> None:
         if not self.camera:
@@ -269,6 +270,8 @@ class RuntimeConfig:
             raise ConfigError("runtime.max_consecutive_late", "must be >= 1")
         if not (self.late_factor >= 1.0 and math.isfinite(self.late_factor)):
             raise ConfigError("runtime.late_factor", "must be a finite number >= 1")
+        if not (0 <= self.realtime_priority <= 99):
+            raise ConfigError("runtime.realtime_priority", "must be 0 (off) or a SCHED_FIFO priority 1..99")
 
 
 @dataclass(frozen=True, slots=True)

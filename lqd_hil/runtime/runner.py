@@ -54,6 +54,7 @@ from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
 from lqd_hil.link.connection import MavlinkConnection
 from lqd_hil.link.errors import CommandRejected, InvalidSetpoint, LinkDown, LinkError, LinkTimeout
+from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
 
@@ -78,6 +79,8 @@ class RunOutcome:
     capture_to_send_ms_p99: float = math.nan
     final_estimate: tuple[float, ...] = ()
     dock_axis_ned_rad: float | None = None
+    scheduling: str = ""
+    """The loop thread's scheduling policy (``runtime.realtime_priority``)."""
     warnings: list[str] = field(default_factory=list)
     samples: dict[str, list[float]] = field(default_factory=dict, repr=False)
     """Raw per-tick timing (ms), see :attr:`Runtime.timing_samples`."""
@@ -192,7 +195,13 @@ class Runtime:
             return self._finish(outcome, Phase.ABORTED, Reason.INTERRUPTED, "interrupted", t0)
         self._set_phase(self.clock() - t0, Phase.WAIT_TARGET)
         try:
-            return self._loop(outcome, t0)
+            with tick_thread_priority(self.cfg.runtime.realtime_priority) as scheduling:
+                outcome.scheduling = scheduling
+                if "refused" in scheduling or "not available" in scheduling:
+                    warnings.append(f"tick thread: {scheduling}; grant CAP_SYS_NICE (docs/runtime.md) "
+                                    "or set runtime.realtime_priority = 0")
+                self._event(self.clock() - t0, "info", "scheduling", {"tick_thread": scheduling})
+                return self._loop(outcome, t0)
         except LinkDown as exc:  # a write failed: the transport is gone
             return self._link_lost(outcome, t0, f"link write failed: {exc}")
         except BaseException as exc:

@@ -8,7 +8,6 @@ flight log and a trajectory plot.
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import logging
 import signal
@@ -25,6 +24,7 @@ from typing import Any
 from lqd_hil.config import Config, to_dict
 from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions, software_versions
 from lqd_hil.link.connection import MavlinkConnection, load_signing_key
+from lqd_hil.runtime.realtime import realtime_python
 from lqd_hil.runtime.runner import RunOutcome, Runtime
 from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.sim.montecarlo import pin_blas_threads
@@ -53,31 +53,6 @@ def _signals_set(event: threading.Event) -> Iterator[None]:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-
-
-@contextlib.contextmanager
-def _realtime_python() -> Iterator[None]:
-    """Python settings for the fixed-rate loop, restored afterwards.
-
-    The cyclic garbage collector is frozen and off during the run: its full collections paused the
-    tick for up to 10-15 ms of CPU (p99 of the tick's CPU time 14.6 ms with it, 5.1 ms without, in
-    ``benchmarks/runtime_bench.py``); a run is bounded by ``docking.max_duration_s`` and the loop's
-    objects are freed by reference counting. The GIL switch interval is 1 ms instead of 5 ms so that
-    the tick thread gets the interpreter back quickly from the vision, link and recorder threads.
-    """
-    gc.collect()
-    gc.freeze()
-    was_enabled = gc.isenabled()
-    gc.disable()
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(0.001)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(interval)
-        gc.unfreeze()
-        if was_enabled:
-            gc.enable()
 
 
 def run_docking(
@@ -131,7 +106,7 @@ def run_docking(
     runtime_ref.append(runtime)
     worker.start()
     try:
-        with _signals_set(stop_event), _realtime_python():
+        with _signals_set(stop_event), realtime_python():
             outcome = runtime.run()
         _report_inputs(runtime, outcome, conn, grabber, worker)
         return outcome
