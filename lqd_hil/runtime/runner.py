@@ -94,7 +94,8 @@ class RunOutcome:
         if self.final_estimate:
             est = f" rho_hat={self.final_estimate[0]:.2f}m"
         return (f"RESULT {self.phase} reason={self.reason} ticks={self.ticks} late={self.late_ticks} "
-                f"compute p50/p99={self.compute_ms_p50:.2f}/{self.compute_ms_p99:.2f}ms{est}"
+                f"compute p50/p99={self.compute_ms_p50:.2f}/{self.compute_ms_p99:.2f}ms "
+                f"jitter p99={self.jitter_ms_p99:.2f}ms{est}"
                 + (f": {self.message}" if self.message else ""))
 
 
@@ -200,6 +201,7 @@ class Runtime:
                 if "refused" in scheduling or "not available" in scheduling:
                     warnings.append(f"tick thread: {scheduling}; grant CAP_SYS_NICE (docs/runtime.md) "
                                     "or set runtime.realtime_priority = 0")
+                    log.warning("%s", warnings[-1])
                 self._event(self.clock() - t0, "info", "scheduling", {"tick_thread": scheduling})
                 return self._loop(outcome, t0)
         except LinkDown as exc:  # a write failed: the transport is gone
