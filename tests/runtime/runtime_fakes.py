@@ -178,7 +178,8 @@ class World:
     open_failures: int = 0  # the first open() calls that fail
     refuse_modes: dict[int, str] = field(default_factory=dict)  # mode -> STATUSTEXT reason
     refuse_arm: str | None = None  # STATUSTEXT reason of an arming refusal
-    # --- autopilot state ---
+    # --- link and autopilot state ---
+    link_opened: bool = False  # the companion has opened its end (nothing is received before)
     mode: int = MODE_MANUAL
     armed: bool = False
     setpoint: tuple[float, float] = (0.0, 0.0)  # (body_yaw_rate, thrust) in force
@@ -247,7 +248,7 @@ class World:
 
     def passes(self, t_s: float) -> bool:
         """Whether a message sent at ``t_s`` gets through (either way)."""
-        return self.transport_open(t_s) and not _in(self.blackout, t_s)
+        return self.link_opened and self.transport_open(t_s) and not _in(self.blackout, t_s)
 
     # ---- streams -------------------------------------------------------------------------------
     def _emit(self, name: str, t: float) -> None:
@@ -447,7 +448,7 @@ class FakeConnection:
         self.open_calls += 1
         if self.open_calls <= self.world.open_failures:
             raise LinkDown(f"fake: cannot open (attempt {self.open_calls})")
-        self.opened = True
+        self.opened = self.world.link_opened = True
         return self
 
     @property
