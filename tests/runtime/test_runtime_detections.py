@@ -71,8 +71,8 @@ def test_edges_clipped_detection_counts_as_seen_but_gives_no_bearing():
     assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
     latency = rig.world.vision_latency_s
     during = _ticks_between(rig, window[0] + latency + DT, window[1])
-    with_frame = [r for r in during if r.detection is not None]
-    assert len(with_frame) > 20 and all(r.detection["detected"] for r in with_frame)
+    with_frame = [r.detection for r in during if r.detection is not None]
+    assert len(with_frame) > 20 and all(d["detected"] for d in with_frame)
     assert all(r.z[0] is None for r in during)
     # before and after the window a fresh detection gives a bearing
     for a, b in ((T_FAULT_S - 1.0, window[0]), (window[1] + latency + DT, T_FAULT_S + 3.0)):
