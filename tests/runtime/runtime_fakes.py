@@ -87,6 +87,10 @@ CAM_HALF_VIEW_RAD = math.radians(30.0)
 STREAM_PERIODS_S = {"attitude": 1 / 50, "vfr_hud": 1 / 20, "heartbeat": 1.0, "frame": 1 / 30}
 
 
+class SimulationOverrun(AssertionError):
+    """The code under test kept waiting past the world's time limit (it would hang for real)."""
+
+
 def _in(windows: list[Window], t: float) -> bool:
     return any(a <= t < b for a, b in windows)
 
@@ -165,6 +169,7 @@ class World:
     speed_tau_s: float = 0.2
     heartbeat_offset_s: float = 0.3
     vision_latency_s: float = 0.05
+    max_duration_s: float = 300.0  # a run still going after this much simulated time is a hang
     # --- faults (windows on the simulated clock) ---
     blackout: list[Window] = field(default_factory=list)  # nothing passes; transport stays open
     cable_out: list[Window] = field(default_factory=list)  # transport closed: sends raise LinkDown
@@ -210,6 +215,9 @@ class World:
 
     def advance_to(self, t_end_s: float) -> None:
         """Run the world up to ``t_end_s`` (emitting every stream message due on the way)."""
+        if t_end_s > self.t0_s + self.max_duration_s:
+            raise SimulationOverrun(
+                f"still running after {self.max_duration_s:.0f} s of simulated time (a hang?)")
         while (t_next := self.next_event_s()) <= t_end_s:
             self._integrate(t_next)
             for name, n in self._next_n.items():
@@ -360,6 +368,7 @@ class SimStopEvent(threading.Event):
         self.world = world
         self.set_at_s = set_at_s
         self.waits = 0
+        self._waits_while_set = 0
 
     def is_set(self) -> bool:
         if self.set_at_s is not None and self.world.clock.t >= self.set_at_s and not super().is_set():
@@ -369,6 +378,11 @@ class SimStopEvent(threading.Event):
     def wait(self, timeout: float | None = None) -> bool:
         self.waits += 1
         if self.is_set():
+            # A set event returns at once, as threading.Event does; a caller that keeps waiting
+            # on it would spin forever at one instant of simulated time.
+            self._waits_while_set += 1
+            if self._waits_while_set > 10_000:
+                raise SimulationOverrun("still waiting on the set stop event (the stop is ignored)")
             return True
         if timeout is None:
             raise AssertionError("an unbounded wait never ends in simulated time")
