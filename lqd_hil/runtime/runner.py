@@ -28,7 +28,9 @@ write): the loop stops sending; the autopilot's own GUIDED timeout (3 s after th
 stops the rover. The runtime then waits up to ``link.connect_timeout_s`` for the link to come back
 (transport open and a new heartbeat) and only then aborts: stop command, HOLD, ``link_lost``. If
 the link stays down it gives up after that time with the same reason (the rover is stopped by the
-autopilot, in GUIDED).
+autopilot, in GUIDED); a stop request (``stop_event``) ends that wait early, with the same reason.
+A stop request during start-up ends it before GUIDED and arming (checked between the blocking
+steps, which do not watch it) with ``interrupted``.
 
 Each tick reads the newest frame's detection and the newest telemetry and never blocks on I/O; the
 loop sleeps on a monotonic schedule and counts late ticks.
@@ -160,18 +162,26 @@ class Runtime:
                 self.conn.open()
                 break
             except LinkError as exc:
-                if self.clock() > deadline or self.stop_event.is_set():
+                if self.stop_event.is_set():
+                    return  # run() reports the interruption
+                if self.clock() > deadline:
                     raise LinkTimeout("link did not open", lc.connect_timeout_s, str(exc)) from exc
                 self.stop_event.wait(0.5)
+        # The blocking steps below do not watch the stop_event; between them it is checked so that
+        # a stop requested meanwhile never leads to GUIDED and arming.
         self.rover.wait_heartbeat(timeout_s=lc.connect_timeout_s)
         self.rover.request_message_intervals()
         params = self.rover.read_vehicle_params()
         for w in params.warnings(lc.system_id):
             warnings.append(w)
             log.warning("%s", w)
+        if self.stop_event.is_set():
+            return
         outcome = self.rover.set_guided(timeout_s=lc.mode_timeout_s)
         if outcome.reasons:
             log.info("GUIDED after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
+        if self.stop_event.is_set():
+            return
         outcome = self.rover.arm(timeout_s=lc.arm_timeout_s)
         if outcome.reasons:
             log.info("armed after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
@@ -392,6 +402,9 @@ class Runtime:
             self.stop_event.wait(0.05)
         if back:
             msg = f"{what}; link back after {self.clock() - t_lost:.1f} s: stop and HOLD sent"
+        elif self.stop_event.is_set():
+            msg = (f"{what}; stopped by signal after {self.clock() - t_lost:.1f} s waiting for the "
+                   "link: the autopilot's GUIDED timeout stops the rover")
         else:
             msg = (f"{what}; link not back within {self.cfg.link.connect_timeout_s:.0f} s: "
                    "the autopilot's GUIDED timeout stops the rover")

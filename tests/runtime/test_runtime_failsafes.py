@@ -144,6 +144,17 @@ def test_link_never_back_gives_up_after_connect_timeout(fault):
     assert rig.world.speed_at(T_FAULT_S + 4.0) < 0.02
 
 
+def test_stop_event_while_waiting_for_the_link_ends_the_wait_with_link_lost():
+    t_sig = T_FAULT_S + 5.0  # the link is lost at ~T_FAULT_S + 3 s, the wait would last 30 s
+    rig = make_rig(blackout=[(T_FAULT_S, INF)], stop_at_s=t_sig)
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.LINK_LOST), out.summary()
+    assert rig.event_time("link_lost") < t_sig
+    assert rig.runtime.clock() == pytest.approx(t_sig)
+    assert "stopped by signal" in out.message and "not back within" not in out.message
+    assert_ends_with_stop_and_hold(rig.conn, "lost")
+
+
 def test_failed_write_mid_approach_takes_the_link_lost_path():
     rig = make_rig(write_failure_at_s=T_FAULT_S, reconnect_after_s=1.0)
     out = rig.run()

@@ -106,11 +106,24 @@ def test_acquisition_needs_acquire_frames_consecutive_sightings():
     assert len(seen) == n and seen[-1] == pytest.approx(t_acq)
 
 
-def test_stop_event_during_start_up_ends_interrupted_without_driving():
+def test_stop_event_during_start_up_ends_interrupted_before_arming():
     rig = make_rig(stop_at_s=T0_S + 1.0)  # while waiting for GUIDED to show in the heartbeat
     out = rig.run()
     assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
     assert out.exit_code == 9
-    assert rig.runtime.clock() < T0_S + 3.0
+    # GUIDED was already asked for; the start-up goes no further: no arming after the stop.
+    assert [s.mode_requested for s in rig.conn.mode_requests()] == [MODE_GUIDED, MODE_HOLD]
+    assert not any(s.command == MAV_CMD_COMPONENT_ARM_DISARM for s in rig.conn.sent)
+    assert not rig.world.armed
+    assert rig.runtime.clock() < T0_S + 2.0  # the GUIDED confirmation (next heartbeat) ended
     assert all(s.is_stop for s in rig.conn.setpoints())
     assert_ends_with_stop_and_hold(rig.conn)
+    assert rig.world.mode == MODE_HOLD
+
+
+def test_stop_event_while_the_link_does_not_open_ends_interrupted_at_once():
+    rig = make_rig(open_failures=1000, stop_at_s=T0_S + 2.0)
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
+    assert rig.runtime.clock() == pytest.approx(T0_S + 2.0)
+    assert rig.conn.open_calls == 5  # at 0, 0.5, ..., 2.0 s
