@@ -226,10 +226,13 @@ def test_sigterm_sends_a_stop_before_the_process_exits(tmp_path):
     # The last setpoint that drove came before the exit, and a stop followed it before the exit.
     # (A thrust of 0 can also occur mid-approach, when the speed command saturates at 0, so the
     # stop is the one after the last driving setpoint.)
-    driving = [s for s in rec["setpoints"] if s["thrust"] != 0.0]
-    assert driving and driving[-1]["t_s"] <= t_exit_sim, "drove after the process exited"
-    stops = [s for s in rec["setpoints"] if s["thrust"] == 0.0 and s["accepted"]
-             and driving[-1]["t_s"] < s["t_s"] <= t_exit_sim and s["t_s"] >= t_sig_sim]
+    # Order by the record, not by t_s: the emulator stamps setpoints at its physics step, so the
+    # last driving setpoint and the stop can carry the same time.
+    sps = rec["setpoints"]
+    last_drive = max((i for i, s in enumerate(sps) if s["thrust"] != 0.0), default=None)
+    assert last_drive is not None and sps[last_drive]["t_s"] <= t_exit_sim, "drove after the exit"
+    stops = [s for s in sps[last_drive + 1:] if s["thrust"] == 0.0 and s["accepted"]
+             and t_sig_sim <= s["t_s"] <= t_exit_sim]
     assert stops, f"no stop setpoint between SIGTERM and exit: {rec['setpoints'][-3:]}"
     assert rec["track"][-1]["mode"] == HOLD
 

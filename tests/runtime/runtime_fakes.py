@@ -665,6 +665,8 @@ def make_rig(cfg: Config | None = None, *, stop_at_s: float | None = None,
              vision_raise_at_s: float | None = None, **world: Any) -> Rig:
     """A world (keyword arguments: :class:`World` fields), the fakes around it and a Runtime."""
     cfg = Config() if cfg is None else cfg
+    # Simulated time never sleeps: a real-time (SCHED_FIFO) loop thread would spin on a core.
+    cfg = cfg.replace(runtime={"realtime_priority": 0})
     w = World(**world)
     conn = FakeConnection(w, cfg.link.link_timeout_s)
     vision = FakeVision(w, vision_raise_at_s)
