@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from lqd_hil.link.connection import MavlinkConnection
 from lqd_hil.link.errors import (
     CommandRejected,
     InvalidSetpoint,
+    LinkCancelled,
     LinkConfigError,
     LinkDown,
     LinkTimeout,
@@ -155,7 +157,10 @@ class ArduPilotRover:
 
     Blocking calls (``wait_*``, ``set_mode``, ``arm``, ``read_*``, ``request_message_intervals``)
     are for start-up and shutdown; the fixed-rate tick uses only the non-blocking ``send_steering``,
-    ``stop`` and ``request_hold``.
+    ``stop`` and ``request_hold``. When ``cancel`` (an event) is set, the heartbeat waits and the
+    command retries end within their next wake-up (0.1 s, or the retry interval) with
+    :class:`LinkCancelled`: the runtime's stop request ends a start-up that is waiting for the
+    autopilot.
     """
 
     def __init__(
@@ -166,6 +171,7 @@ class ArduPilotRover:
         max_steer_rad: float = frames.DEFAULT_MAX_STEER_RAD,
         ack_timeout_s: float = 1.0,
         reason_grace_s: float = 0.3,
+        cancel: threading.Event | None = None,
     ) -> None:
         for name, v in (
             ("wheelbase_m", wheelbase_m),
@@ -183,6 +189,7 @@ class ArduPilotRover:
         self.max_steer_rad = float(max_steer_rad)
         self.ack_timeout_s = float(ack_timeout_s)
         self.reason_grace_s = float(reason_grace_s)
+        self.cancel = cancel
         self._wp_speed_m_s: float | None = None
         self.vehicle_params: VehicleParams | None = None
 
@@ -194,13 +201,21 @@ class ArduPilotRover:
             raise LinkDown(f"no vehicle heartbeat yet ({self.conn.describe_state()})")
         return ts, tc
 
+    def _cancelled(self) -> bool:
+        return self.cancel is not None and self.cancel.is_set()
+
+    def _check_cancel(self, what: str) -> None:
+        if self._cancelled():
+            raise LinkCancelled(f"stop requested while {what}")
+
     def wait_heartbeat(self, timeout_s: float = 10.0) -> VehicleHeartbeat:
         """Wait for a live vehicle heartbeat and check it is an ArduPilot ground rover."""
         snap = self.conn.wait_until(
-            lambda s: s.heartbeat is not None and self.conn.link_alive(),
+            lambda s: (s.heartbeat is not None and self.conn.link_alive()) or self._cancelled(),
             timeout_s,
             "a vehicle HEARTBEAT",
         )
+        self._check_cancel("waiting for a vehicle HEARTBEAT")
         assert snap.heartbeat is not None
         hb = snap.heartbeat.value
         if not hb.is_ardupilot_rover:
@@ -215,7 +230,8 @@ class ArduPilotRover:
         def ok(s: TelemetrySnapshot) -> bool:
             return s.heartbeat is not None and bool(cond(s.heartbeat.value))
 
-        snap = self.conn.wait_until(ok, timeout_s, reason)
+        snap = self.conn.wait_until(lambda s: ok(s) or self._cancelled(), timeout_s, reason)
+        self._check_cancel(f"waiting for {reason}")
         assert snap.heartbeat is not None
         return snap.heartbeat.value
 
@@ -280,6 +296,7 @@ class ArduPilotRover:
             self.conn.expect("STATUSTEXT", texts_ok) as texts,
         ):
             while True:
+                self._check_cancel(f"sending {name}")
                 attempts += 1
                 self.conn.send(self._command_message(command, params, attempts - 1))
                 result = self._await_final_ack(acks, name)
@@ -292,7 +309,10 @@ class ArduPilotRover:
                 final = result is not None and result not in _RETRYABLE
                 if final or deadline is None or time.monotonic() + retry_interval_s > deadline:
                     break
-                time.sleep(retry_interval_s)
+                if self.cancel is not None:
+                    self.cancel.wait(retry_interval_s)  # checked at the top of the loop
+                else:
+                    time.sleep(retry_interval_s)
                 _collect(texts, reasons)
         if last_result is None:
             raise LinkTimeout(

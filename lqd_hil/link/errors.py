@@ -41,6 +41,11 @@ class LinkTimeout(LinkError, TimeoutError):
         super().__init__(text)
 
 
+class LinkCancelled(LinkError):
+    """A blocking start-up or shutdown step was cancelled by the caller's stop request
+    (``ArduPilotRover(cancel=...)``): the run's SIGINT/SIGTERM."""
+
+
 class WrongVehicle(LinkError):
     """The peer's heartbeat is not an ArduPilot ground rover (type 10, autopilot 3)."""
 

@@ -29,8 +29,9 @@ stops the rover. The runtime then waits up to ``link.connect_timeout_s`` for the
 (transport open and a new heartbeat) and only then aborts: stop command, HOLD, ``link_lost``. If
 the link stays down it gives up after that time with the same reason (the rover is stopped by the
 autopilot, in GUIDED); a stop request (``stop_event``) ends that wait early, with the same reason.
-A stop request during start-up ends it before GUIDED and arming (checked between the blocking
-steps, which do not watch it) with ``interrupted``.
+A stop request during start-up ends it with ``interrupted``: the blocking steps (heartbeat wait,
+GUIDED and arming retries) end within 0.1 s or one retry interval (the rover's ``cancel``), and it
+is checked between them, so the rover is never switched to GUIDED or armed after it.
 
 Each tick reads the newest frame's detection and the newest telemetry and never blocks on I/O; the
 loop sleeps on a monotonic schedule and counts late ticks.
@@ -55,7 +56,14 @@ from lqd_hil.flightlog.writer import FlightLogWriter
 from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
 from lqd_hil.link.connection import MavlinkConnection
-from lqd_hil.link.errors import CommandRejected, InvalidSetpoint, LinkDown, LinkError, LinkTimeout
+from lqd_hil.link.errors import (
+    CommandRejected,
+    InvalidSetpoint,
+    LinkCancelled,
+    LinkDown,
+    LinkError,
+    LinkTimeout,
+)
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
@@ -122,11 +130,11 @@ class Runtime:
     ) -> None:
         self.cfg = cfg
         self.conn = conn
+        self.stop_event = stop_event or threading.Event()
         self.rover = ArduPilotRover(conn, wheelbase_m=cfg.vehicle.wheelbase_m,
-                                    max_steer_rad=cfg.vehicle.max_steer_rad)
+                                    max_steer_rad=cfg.vehicle.max_steer_rad, cancel=self.stop_event)
         self.vision = vision
         self.log = log_writer
-        self.stop_event = stop_event or threading.Event()
         self.clock = clock
         self.t0_s = t0_s  # origin of the run clock (monotonic s); default: when run() starts
         self.phase = Phase.WAIT_LINK
@@ -171,8 +179,9 @@ class Runtime:
                 if self.clock() > deadline:
                     raise LinkTimeout("link did not open", lc.connect_timeout_s, str(exc)) from exc
                 self.stop_event.wait(0.5)
-        # The blocking steps below do not watch the stop_event; between them it is checked so that
-        # a stop requested meanwhile never leads to GUIDED and arming.
+        # The blocking steps below end with LinkCancelled when the stop_event is set (the rover's
+        # ``cancel``); between them it is checked as well, so a stop requested meanwhile never
+        # leads to GUIDED and arming.
         self.rover.wait_heartbeat(timeout_s=lc.connect_timeout_s)
         self.rover.request_message_intervals()
         params = self.rover.read_vehicle_params()
@@ -198,6 +207,9 @@ class Runtime:
         self._event(0.0, "info", "start", {"config": to_dict(self.cfg)})
         try:
             self._start_link(t0, warnings)
+        except LinkCancelled:
+            return self._finish(outcome, Phase.ABORTED, Reason.INTERRUPTED, "interrupted during start-up",
+                                t0)
         except CommandRejected as exc:
             return self._finish(outcome, Phase.ABORTED, Reason.AUTOPILOT_REFUSED, str(exc), t0)
         except LinkError as exc:

@@ -127,3 +127,16 @@ def test_stop_event_while_the_link_does_not_open_ends_interrupted_at_once():
     assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
     assert rig.runtime.clock() == pytest.approx(T0_S + 2.0)
     assert rig.conn.open_calls == 5  # at 0, 0.5, ..., 2.0 s
+
+
+def test_stop_event_during_arming_retries_ends_them():
+    """ArduPilot refuses arming until its EKF is ready and the runtime retries for up to
+    link.arm_timeout_s (90 s); a stop request during the retries ends them at the next one."""
+    rig = make_rig(refuse_arm=ARM_REFUSAL, stop_at_s=T0_S + 3.0)
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
+    arms = [s for s in rig.conn.sent if s.command == MAV_CMD_COMPONENT_ARM_DISARM and s.params[0] == 1.0]
+    assert 1 <= len(arms) <= 3 and all(s.t_s <= T0_S + 3.0 + EPS for s in arms)
+    assert rig.runtime.clock() < T0_S + 4.5
+    assert not rig.world.armed
+    assert_ends_with_stop_and_hold(rig.conn)
