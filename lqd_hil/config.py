@@ -107,6 +107,12 @@ class EstimatorConfig:
     ``hybrid_switch_range_m`` and its standard deviation below ``hybrid_max_relative_sd`` times
     the estimated range, on rho otherwise (a Gaussian prior in rho with 30 % spread maps to a
     poor Gaussian in 1/rho, while the bearing likelihood is near-Gaussian in 1/rho).
+
+    ``size_range`` (off by default: the paper's filter is bearing-only) adds the range from the
+    pylon's apparent height (``vision.pylon_height_m``) as a weak measurement every frame whose
+    pylon does not touch the image border: standard deviation ``size_range_relative_sd`` times
+    the range, gated out beyond ``size_range_gate_sd`` standard deviations of its innovation
+    (0: no gate). See docs/size_range.md.
     """
 
     process_noise: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 1e-5)
@@ -117,6 +123,9 @@ class EstimatorConfig:
     parameterisation: Literal["range", "inverse_range", "hybrid"] = "inverse_range"
     hybrid_switch_range_m: float = 2.0
     hybrid_max_relative_sd: float = 0.25
+    size_range: bool = False
+    size_range_relative_sd: float = 0.15
+    size_range_gate_sd: float = 4.0
 
     def __post_init__(self) -> None:
         _diag_pd("estimator.process_noise", self.process_noise, 4, semi=True)
@@ -126,6 +135,14 @@ class EstimatorConfig:
         _positive("estimator.range_floor_m", self.range_floor_m)
         _positive("estimator.hybrid_switch_range_m", self.hybrid_switch_range_m)
         _positive("estimator.hybrid_max_relative_sd", self.hybrid_max_relative_sd)
+        if not (math.isfinite(self.size_range_relative_sd) and 0.0 < self.size_range_relative_sd <= 1.0):
+            raise ConfigError("estimator.size_range_relative_sd",
+                              f"must be in (0, 1], got {self.size_range_relative_sd!r}")
+        gate = self.size_range_gate_sd
+        if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):
+            raise ConfigError("estimator.size_range_gate_sd",
+                              f"must be 0 (no gate) or a finite number >= 1 (standard deviations), "
+                              f"got {gate!r}")
 
     @property
     def Q(self) -> np.ndarray:

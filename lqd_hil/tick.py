@@ -10,7 +10,9 @@ Order within a tick at time t:
 1. predict the estimate from the previous tick to t with the command that was in force
    (and the measured turn rate, when the caller has one);
 2. measurement update with z = [beta - psi, psi, V] (the camera row dropped in the stopping zone
-   unless ``docking.camera_in_zone``);
+   unless ``docking.camera_in_zone``) and, with ``estimator.size_range``, the size-based range
+   the caller passes (dropped with the camera row; ignored when the option is off, so a replay
+   with the option off is the bearing-only counterfactual);
 3. supervisor transition on the estimated range;
 4. the controller's command in APPROACH and STOPPING_ZONE (gain frozen and K_lambda dropped in the
    zone), stop otherwise; below ``docking.terminal_range_m`` with ``docking.terminal_steering =
@@ -71,6 +73,8 @@ class DockingCore:
         self.state: SupervisorState = start(t0_s, phase)
         self.u: np.ndarray = STOP
         self.rejected_measurements = 0
+        self.range_used = 0
+        self.range_gated = 0
 
     @property
     def phase(self) -> Phase:
@@ -95,8 +99,12 @@ class DockingCore:
         t_s: float,
         z: tuple[float | None, float | None, float | None],
         yaw_rate_dock_rad_s: float | None = None,
+        *,
+        range_m: float | None = None,
     ) -> TickResult:
-        """Run one tick at time ``t_s`` with measurement ``z`` (None where not measured)."""
+        """Run one tick at time ``t_s`` with measurement ``z`` (None where not measured) and,
+        optionally, a range measured from the pylon's apparent size (used only with
+        ``estimator.size_range``)."""
         t_start = time.perf_counter()
         cfg = self.cfg
         est = self.estimate
@@ -112,13 +120,18 @@ class DockingCore:
             dt = t_s - est.t_s
             if dt > 0.0:
                 est = self.ekf.predict(est, self.u, dt, yaw_rate_dock_rad_s)
+            if not cfg.estimator.size_range:
+                range_m = None
             if self.state.phase == Phase.STOPPING_ZONE and not cfg.docking.camera_in_zone:
                 z = (None, z[1], z[2])
-            est, info = self.ekf.update(est, z)
+                range_m = None
+            est, info = self.ekf.update(est, z, range_m)
         except EstimatorError:
             self.abort(t_s, Reason.ESTIMATOR_FAILURE)
             info = UpdateInfo((False, False, False), 0, (None, None, None))
         self.rejected_measurements += info.rejected
+        self.range_used += info.range_used
+        self.range_gated += info.range_gated
         self.estimate = est
         self.state = supervise(cfg.docking, self.state, t_s, float(est.x[0]))
         if self.state.phase.moving:

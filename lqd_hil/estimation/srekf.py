@@ -15,9 +15,16 @@ y = [1/rho, beta, psi, V] (:mod:`lqd_hil.estimation.inverse_range`): each call c
 incoming :class:`Estimate` to y exactly (a diagonal Jacobian keeps S lower-triangular), predicts or
 updates there, and converts back, so every caller still sees [rho, beta, psi, V] and its S.
 
-Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite is rejected (its
-row is dropped and counted), never propagated. The functions are pure: an :class:`Estimate` in,
-a new one out.
+Optionally (``estimator.size_range``, docs/size_range.md) a fourth row measures the range itself
+from the pylon's apparent size: ``rho_meas = rho (1 + e)`` with ``sd(e) = size_range_relative_sd``.
+It is applied in the coordinate the step runs on, and is linear there: ``h = rho`` (sd
+``rel * rho_hat``) on rho, ``h = w`` with ``w_meas = 1 / rho_meas`` (sd ``rel * w_hat``, the same
+relative error to first order) on w = 1/rho; see :meth:`SquareRootEKF.update` for why. An
+innovation beyond ``size_range_gate_sd`` standard deviations (a wrong blob) is gated out.
+
+Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite (or a range
+that is not > 0) is rejected (its row is dropped and counted), never propagated. The functions
+are pure: an :class:`Estimate` in, a new one out.
 """
 
 from __future__ import annotations
@@ -34,6 +41,8 @@ from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.model import DockingModel, H, wrap_angle
 
 _ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
+_RANGE_ROW = np.array([1.0, 0.0, 0.0, 0.0])  # the size-based range row: rho (or w = 1/rho)
+_RANGE_ROW.setflags(write=False)
 
 
 _Field = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -55,11 +64,18 @@ def _tria(a: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class UpdateInfo:
-    """What one measurement update used: the rows applied, those rejected, the innovation."""
+    """What one measurement update used: the rows applied, those rejected, the innovation.
+
+    The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
+    was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
+    valid range was given)."""
 
     used: tuple[bool, bool, bool]
     rejected: int
     innovation: tuple[float | None, float | None, float | None]
+    range_used: bool = False
+    range_gated: bool = False
+    range_innovation_m: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,7 +84,9 @@ class SquareRootEKF:
     measurement variances R_e (3,), the camera half-view angle (rad); ``inverse_range``: run on
     w = 1/rho instead of rho while the estimated range is below ``inverse_below_m`` (inf: always,
     0: never) and its standard deviation below ``inverse_max_relative_sd`` times the range (the
-    estimate is reported in rho either way)."""
+    estimate is reported in rho either way). ``range_relative_sd``: relative standard deviation
+    of a size-based range measurement; ``range_gate_sd``: its innovation gate in standard
+    deviations (inf: no gate)."""
 
     model: DockingModel
     process_noise: np.ndarray
@@ -76,6 +94,8 @@ class SquareRootEKF:
     half_view_rad: float
     inverse_below_m: float = 0.0
     inverse_max_relative_sd: float = math.inf
+    range_relative_sd: float = 0.15
+    range_gate_sd: float = math.inf
 
     @classmethod
     def from_config(cls, cfg: Config) -> SquareRootEKF:
@@ -88,6 +108,8 @@ class SquareRootEKF:
                              "hybrid": cfg.estimator.hybrid_switch_range_m}[cfg.estimator.parameterisation],
             inverse_max_relative_sd=(cfg.estimator.hybrid_max_relative_sd
                                      if cfg.estimator.parameterisation == "hybrid" else math.inf),
+            range_relative_sd=cfg.estimator.size_range_relative_sd,
+            range_gate_sd=cfg.estimator.size_range_gate_sd or math.inf,
         )
 
     def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0) -> Estimate:
@@ -154,6 +176,19 @@ class SquareRootEKF:
         rho = float(est.x[0])
         return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
 
+    def _gated(self, range_m: float, x: np.ndarray, s: np.ndarray, use_inv: bool) -> bool:
+        """Whether a size-based range lies beyond the gate. The test runs in inverse range
+        whatever the step's coordinate, so both parameterisations gate the same readings: the
+        apparent height's error is additive in 1/rho (a blob of a third of the height, three
+        times the range, is as implausible as one of three times the height)."""
+        if use_inv:
+            w_hat, p_ww = float(x[0]), float(s[0, 0]) ** 2
+        else:
+            w_hat = 1.0 / max(float(x[0]), self.model.rho_floor_m)
+            p_ww = float(s[0, 0]) ** 2 * w_hat**4
+        nu_w = 1.0 / range_m - w_hat
+        return nu_w * nu_w > self.range_gate_sd**2 * (p_ww + (self.range_relative_sd * w_hat) ** 2)
+
     def _inverse_model(self, y: np.ndarray) -> tuple[_Field, _Field, np.ndarray]:
         """f, F and the process noise density on y = [w, beta, psi, V] at the prior mean y."""
         m = self.model
@@ -168,11 +203,26 @@ class SquareRootEKF:
         return f, jac, inv.process_noise_inverse(self.process_noise, float(y[0]), w_max)
 
     def update(
-        self, est: Estimate, z: tuple[float | None, float | None, float | None]
+        self,
+        est: Estimate,
+        z: tuple[float | None, float | None, float | None],
+        range_m: float | None = None,
     ) -> tuple[Estimate, UpdateInfo]:
         """Square-root measurement update with z = [beta - psi, psi, V] (eq. 36); None = not measured.
 
         The camera row is used only while the measured bearing is inside the half-view angle.
+        ``range_m`` (optional) is a range measured from the pylon's apparent size; its row is
+        ``rho`` with standard deviation ``range_relative_sd * rho_hat`` when the step runs on rho,
+        and ``w`` with ``w_meas = 1 / range_m`` and standard deviation ``range_relative_sd * w_hat``
+        when it runs on w = 1/rho. Both rows are linear in their coordinate, so the one QR update
+        below serves all rows with no linearisation error; the inverse form is also the natural
+        one for a size measurement, whose pixel-height error is additive in 1/rho
+        (``w_meas = height_px cos(bearing) / (fy * pylon_height)``). The standard deviation is
+        taken at the prior mean, not at the measurement (which would weight short readings more
+        and bias the estimate short). The row is gated out when its innovation in w exceeds
+        ``range_gate_sd`` times its prior standard deviation ``sqrt(P_ww + (rel * w_hat)^2)``
+        (:meth:`_gated`).
+
         Pre-array ``[[R^1/2, H S], [0, S]]`` is triangularised; its lower-right block is the new S,
         the lower-left ``K_bar`` gives the mean correction ``K_bar R_e^-1/2 nu`` with the wrapped
         innovation nu (eq. 22's gain in square-root form).
@@ -186,7 +236,8 @@ class SquareRootEKF:
         else:
             x, s_in = est.x, est.S
         pred = H @ x
-        rows: list[int] = []
+        h_rows: list[np.ndarray] = []
+        sds: list[float] = []
         nus: list[float] = []
         for i in range(3):
             zi = z[i]
@@ -204,17 +255,40 @@ class SquareRootEKF:
             nu = zf - pred[i]
             if _ANGLE_ROWS[i]:
                 nu = wrap_angle(nu)
-            rows.append(i)
+            h_rows.append(H[i])
+            sds.append(float(self.measurement_sd[i]))
             nus.append(nu)
             used.append(True)
             nu_all.append(nu)
-        if not rows:
-            new = Estimate(x=est.x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view)
-            return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]
-        m_rows = len(rows)
-        hm = H[rows]
+        range_used = range_gated = False
+        range_nu: float | None = None
+        if range_m is not None:
+            r = float(range_m)
+            if not (math.isfinite(r) and r > 0.0):
+                rejected += 1
+            else:
+                range_nu = r - float(est.x[0])
+                if use_inv:
+                    meas, mean = 1.0 / r, float(x[0])
+                else:
+                    meas, mean = r, max(float(x[0]), self.model.rho_floor_m)
+                sd = self.range_relative_sd * mean
+                nu = meas - float(x[0])
+                if self._gated(r, x, s_in, use_inv):
+                    range_gated = True
+                else:
+                    h_rows.append(_RANGE_ROW)
+                    sds.append(sd)
+                    nus.append(nu)
+                    range_used = True
+        info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
+                          range_used, range_gated, range_nu)
+        if not h_rows:
+            return Estimate(x=est.x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view), info
+        m_rows = len(h_rows)
+        hm = np.vstack(h_rows)
         pre = np.zeros((m_rows + 4, m_rows + 4))
-        pre[:m_rows, :m_rows] = np.diag(self.measurement_sd[rows])
+        pre[:m_rows, :m_rows] = np.diag(sds)
         pre[:m_rows, m_rows:] = hm @ s_in
         pre[m_rows:, m_rows:] = s_in
         post = _tria(pre)
@@ -228,5 +302,4 @@ class SquareRootEKF:
             raise EstimatorError("measurement update produced a non-finite state")
         if use_inv:
             x_new, s_new = inv.from_inverse(x_new, s_new)
-        new = Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new))
-        return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]
+        return Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new)), info

@@ -17,6 +17,8 @@ def test_defaults_are_table_1():
     assert c.estimator.process_noise == (1e-5,) * 4
     assert c.estimator.measurement_noise == (0.0012, 3.0462e-4, 1e-4)
     assert c.estimator.initial_covariance == (2.25, 0.0076, 0.0003, 0.01)
+    # beyond the paper, off by default: the filter is bearing-only as in the paper
+    assert c.estimator.size_range is False
 
 
 def test_round_trip_through_dict_and_toml(tmp_path):
@@ -53,6 +55,13 @@ def test_frozen():
         ("[docking]\nstop_range_m = 0.6\n", "docking.stop_range_m", "smaller than"),
         ("[estimator]\nparameterisation = 'polar'\n", "estimator.parameterisation", "must be one of"),
         ("[estimator]\nhybrid_max_relative_sd = 0\n", "estimator.hybrid_max_relative_sd", "> 0"),
+        ("[estimator]\nsize_range = 1\n", "estimator.size_range", "true or false"),
+        ("[estimator]\nsize_range_relative_sd = 0\n", "estimator.size_range_relative_sd", "(0, 1]"),
+        ("[estimator]\nsize_range_relative_sd = 1.5\n", "estimator.size_range_relative_sd", "(0, 1]"),
+        ("[estimator]\nsize_range_relative_sd = nan\n", "estimator.size_range_relative_sd", "(0, 1]"),
+        ("[estimator]\nsize_range_gate_sd = 0.5\n", "estimator.size_range_gate_sd", "0 (no gate)"),
+        ("[estimator]\nsize_range_gate_sd = inf\n", "estimator.size_range_gate_sd", "finite"),
+        ("[estimator]\nsize_range = true\nsize_range_gate_sd = 0\n", "", ""),  # accepted: no gate
         ("[docking]\nterminal_steering = 'pn'\n", "docking.terminal_steering", "must be one of"),
         ("[docking]\nterminal_range_m = -1\n", "docking.terminal_range_m", "> 0"),
         ("[docking]\nheading_time_constant_s = 0\n", "docking.heading_time_constant_s", "> 0"),

@@ -203,3 +203,124 @@ def test_hybrid_switches_to_inverse_range_only_when_close_and_certain():
         assert np.allclose(got.x, ref.x, rtol=1e-13) and np.allclose(got.S, ref.S, rtol=1e-13)
     # and the two parameterisations really differ at that point (the test can tell them apart)
     assert not np.allclose(EKF.predict(near_sure, u, DT).S, INV.predict(near_sure, u, DT).S, rtol=1e-6)
+
+
+# --- the size-based range row (estimator.size_range, docs/size_range.md) --------------------
+
+REL_SD = 0.15
+
+
+def _correlated_estimate(ekf, seed, p0=CFG.estimator.initial_covariance):
+    """An estimate with a full (correlated) square root, as after some swerving."""
+    rng = np.random.default_rng(seed)
+    est = ekf.initial(np.array([4.0, 0.1, 0.05, 0.3]), np.array(p0))
+    for u in _swerving_inputs(40):
+        est = ekf.predict(est, u, DT)
+        z = H @ est.x + rng.normal(0, 0.01, 3)
+        est, _ = ekf.update(est, (float(z[0]), float(z[1]), float(z[2])))
+    assert abs(est.P[0, 1]) > 1e-6  # really correlated, so the cross terms are exercised
+    return est
+
+
+def _dense_update(y, p, rows, z_vals, sd, range_meas, range_sd):
+    """Textbook (Joseph-form) EKF update with the camera/compass/speed rows plus the range row
+    e0 on the first coordinate (rho, or w = 1/rho)."""
+    hm = np.vstack([H[rows], [1.0, 0.0, 0.0, 0.0]])
+    r = np.diag(np.concatenate([sd[rows] ** 2, [range_sd**2]]))
+    k = p @ hm.T @ np.linalg.inv(hm @ p @ hm.T + r)
+    nu = np.concatenate([np.asarray(z_vals) - H[rows] @ y, [range_meas - y[0]]])
+    a = np.eye(4) - k @ hm
+    return y + k @ nu, a @ p @ a.T + k @ r @ k.T
+
+
+@pytest.mark.parametrize("inverse", [False, True], ids=["range", "inverse_range"])
+def test_range_row_equals_dense_ekf_update(inverse):
+    ekf = INV if inverse else EKF
+    assert ekf.range_relative_sd == REL_SD
+    est = _correlated_estimate(ekf, 5)
+    z = (0.02, 0.01, 0.31)
+    rho_meas = est.x[0] * 1.2
+    new, info = ekf.update(est, z, range_m=rho_meas)
+    assert info.range_used and not info.range_gated and info.used == (True, True, True)
+    assert info.range_innovation_m == pytest.approx(rho_meas - est.x[0], rel=1e-14)
+    if inverse:
+        y, s_y = inv.to_inverse(est.x, est.S)
+        y_ref, p_ref = _dense_update(y, s_y @ s_y.T, [0, 1, 2], z, ekf.measurement_sd,
+                                     1.0 / rho_meas, REL_SD * y[0])
+        jac = np.diag([-1.0 / y_ref[0] ** 2, 1.0, 1.0, 1.0])
+        x_ref, p_ref = np.concatenate([[1.0 / y_ref[0]], y_ref[1:]]), jac @ p_ref @ jac.T
+    else:
+        x_ref, p_ref = _dense_update(est.x, est.P, [0, 1, 2], z, ekf.measurement_sd,
+                                     rho_meas, REL_SD * est.x[0])
+    assert np.allclose(new.x, x_ref, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(new.P - p_ref)) < 1e-10 * np.max(np.abs(p_ref))
+    s = new.S
+    assert np.all(np.triu(s, 1) == 0.0) and np.all(np.diag(s) > 0.0)
+    # The range row adds information: sigma_rho falls below the camera-only update's.
+    cam_only, _ = ekf.update(est, z)
+    assert new.P[0, 0] < 0.9 * cam_only.P[0, 0]
+    # ... and pulls the estimate from the camera-only one towards the measured range.
+    assert abs(new.x[0] - rho_meas) < abs(cam_only.x[0] - rho_meas) - 0.05
+
+
+@pytest.mark.parametrize("inverse", [False, True], ids=["range", "inverse_range"])
+def test_range_row_with_huge_sd_changes_nothing(inverse):
+    import dataclasses
+
+    ekf = dataclasses.replace(INV if inverse else EKF, range_relative_sd=1e7)
+    est = _correlated_estimate(ekf, 6)
+    z = (0.02, 0.01, 0.31)
+    with_r, info = ekf.update(est, z, range_m=2.0 * est.x[0])
+    without, _ = ekf.update(est, z)
+    assert info.range_used
+    assert np.allclose(with_r.x, without.x, rtol=1e-9, atol=1e-12)
+    assert np.allclose(with_r.S, without.S, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("inverse", [False, True], ids=["range", "inverse_range"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 0.0, -2.0])
+def test_bad_range_measurement_is_rejected_and_counted(inverse, bad):
+    ekf = INV if inverse else EKF
+    est = _correlated_estimate(ekf, 7)
+    new, info = ekf.update(est, (None, None, None), range_m=bad)
+    assert info.rejected == 1 and not info.range_used and info.range_innovation_m is None
+    assert np.array_equal(new.x, est.x) and np.array_equal(new.S, est.S)
+
+
+@pytest.mark.parametrize("inverse", [False, True], ids=["range", "inverse_range"])
+def test_range_innovation_gate(inverse):
+    import dataclasses
+
+    ekf = INV if inverse else EKF
+    assert ekf.range_gate_sd == 4.0  # the config default
+    est = _correlated_estimate(ekf, 8, (0.09, 0.0076, 0.0003, 0.01))
+    rho = float(est.x[0])
+    w_sd = math.sqrt(est.P[0, 0] / rho**4 + (REL_SD / rho) ** 2)  # innovation sd in 1/rho
+    for k_sd, gated in ((3.5, False), (-3.5, False), (4.5, True), (-4.5, True)):
+        reading = 1.0 / (1.0 / rho + k_sd * w_sd)
+        new, info = ekf.update(est, (None, None, None), range_m=reading)
+        assert info.range_gated is gated and info.range_used is not gated and info.rejected == 0
+        if gated:
+            assert np.array_equal(new.x, est.x) and np.array_equal(new.S, est.S)
+    # the same far-off reading is used with the gate off
+    ungated = dataclasses.replace(ekf, range_gate_sd=math.inf)
+    _, info_off = ungated.update(est, (None, None, None), range_m=1.0 / (1.0 / rho + 4.5 * w_sd))
+    assert info_off.range_used and not info_off.range_gated
+
+
+def test_range_row_from_config_and_ignored_by_the_core_when_off():
+    from lqd_hil.tick import DockingCore
+
+    on = Config().replace(estimator={"size_range": True, "size_range_relative_sd": 0.1,
+                                     "size_range_gate_sd": 0.0})
+    ekf = SquareRootEKF.from_config(on)
+    assert ekf.range_relative_sd == 0.1 and ekf.range_gate_sd == math.inf
+    x0 = np.array([5.0, 0.0, 0.0, 0.0])
+    z = (0.0, 0.0, 0.0)
+    off_a, off_b, core_on = DockingCore(Config(), x0), DockingCore(Config(), x0), DockingCore(on, x0)
+    ra = off_a.tick(0.0, z)
+    rb = off_b.tick(0.0, z, range_m=3.0)
+    assert np.array_equal(ra.estimate.x, rb.estimate.x) and not rb.update.range_used
+    rc = core_on.tick(0.0, z, range_m=3.0)
+    assert rc.update.range_used and core_on.range_used == 1
+    assert rc.estimate.x[0] < 4.5  # pulled from the 5 m prior towards the measured 3 m
