@@ -7,6 +7,7 @@ Exit codes: 0 success (docked, for a docking run), 2 usage or configuration erro
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -34,6 +35,11 @@ def _print_campaign(agg: dict[str, Any]) -> None:
     print(f"  final heading error    median {agg['final_heading_error_deg']['median']:.2f} deg")
     print(f"  final position error   median {agg['final_position_error_m']['median']:.3f} m")
     print("  Tr P at 0/5/10/15 s    " + " / ".join(f"{tp[k]:.3g}" for k in ("0", "5", "10", "15")))
+    re = agg["range_estimate_error_m_at_s"]
+    print("  range-est. error rms   " + " / ".join(f"{re[k]:.3g}" for k in ("0", "5", "10", "15"))
+          + " m at 0/5/10/15 s")
+    if agg["size_range_used"] or agg["size_range_gated"]:
+        print(f"  size-based ranges      {agg['size_range_used']} used, {agg['size_range_gated']} gated")
     print(f"  max lateral offset     median {agg['max_lateral_offset_m']['median']:.3f} m")
     print(f"  final range-est. error rms {agg['final_range_estimate_error_m']['rms']:.3f} m")
     print(f"  solver fallbacks       {agg['solver_fallbacks']}   aborted runs {agg['runs_aborted']}")
@@ -48,6 +54,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.pn is not None:
         cfg = cfg.replace(controller={"pn_feedforward": args.pn == "on"})
     scenario = Scenario.named(args.scenario)
+    if args.pylon_height_error:
+        if not cfg.estimator.size_range:
+            print("lqd-hil simulate: --pylon-height-error needs estimator.size_range = true "
+                  "(only the size-based range sees the pylon height)", file=sys.stderr)
+            return 2
+        if not -0.9 < args.pylon_height_error < 9.0:
+            print("lqd-hil simulate: --pylon-height-error must be in (-0.9, 9)", file=sys.stderr)
+            return 2
+        scenario = dataclasses.replace(scenario, pylon_height_error=args.pylon_height_error)
     results = run_many(cfg, scenario, args.runs, args.seed, args.workers, args.horizon)
     agg = aggregate(results, cfg, args.horizon)
     if not args.per_run:
@@ -221,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--horizon", type=float, default=None,
                    help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")
+    s.add_argument("--pylon-height-error", type=float, default=0.0, metavar="E",
+                   help="with estimator.size_range: the configured pylon height is the true one "
+                   "times (1 + E), e.g. 0.2 = 20 %% too high (simulation only)")
     s.add_argument("--json", action="store_true", help="print the figures as JSON")
     s.add_argument("--per-run", action="store_true", help="include every run's figures in the JSON")
 

@@ -20,7 +20,7 @@ def tick_record(
     result: TickResult,
     t_wall_s: float,
     *,
-    z: tuple[float | None, float | None, float | None],
+    z: tuple[float | None, ...],
     frame_id: int | None = None,
     frame_t_s: float | None = None,
     detection: Mapping[str, Any] | None = None,
@@ -29,7 +29,9 @@ def tick_record(
     late: bool = False,
     truth: Mapping[str, Any] | None = None,
 ) -> TickRecord:
-    """The record of one tick. ``z`` is the measurement handed to the core (None where absent)."""
+    """The record of one tick. ``z`` is the measurement handed to the core (None where absent):
+    [beta - psi, psi, V], plus the size-based range as a 4th entry when ``estimator.size_range``
+    is on (see :func:`core_inputs` for the inverse)."""
     est = result.estimate
     ctl = result.control
     solver = None
@@ -44,6 +46,8 @@ def tick_record(
                                          "range_m", "confidence")}
         for k in ("bearing_rad", "u_px", "v_px", "height_px", "range_m"):
             det[k] = _opt(det[k])
+    if len(z) not in (3, 4):
+        raise ValueError(f"z must have 3 or 4 entries, got {len(z)}")
     return TickRecord(
         seq=seq,
         t_s=result.t_s,
@@ -52,7 +56,7 @@ def tick_record(
         frame_id=frame_id,
         frame_t_s=frame_t_s,
         detection=det,
-        z=tuple(None if v is None else float(v) for v in z),  # type: ignore[arg-type]
+        z=tuple(None if v is None else float(v) for v in z),
         telemetry=telemetry,
         x_hat=tuple(float(v) for v in est.x),  # type: ignore[arg-type]
         lam=tuple(float(v) for v in est.lam),
@@ -65,3 +69,11 @@ def tick_record(
         solver=solver,
         truth=truth,
     )
+
+
+def core_inputs(
+    z: tuple[float | None, ...],
+) -> tuple[tuple[float | None, float | None, float | None], float | None]:
+    """A recorded ``z`` split into what :meth:`DockingCore.tick` takes: the 3-row measurement and
+    the size-based range (None when the record has none)."""
+    return (z[0], z[1], z[2]), (z[3] if len(z) == 4 else None)

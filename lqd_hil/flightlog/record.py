@@ -514,10 +514,12 @@ class TickRecord(_Record):
     detection: Mapping[str, Any] | None = _spec(
         OptionalSpec(DETECTION_SPEC), "vision output (None: no new frame)"
     )
-    z: tuple[float | None, float | None, float | None] = _spec(
-        TupleSpec(_OF, [3]),
+    z: tuple[float | None, ...] = _spec(
+        TupleSpec(_OF, [3, 4]),
         "measurement used: [camera bearing-minus-heading rad, heading rad, speed m/s]; "
-        "null where not used this tick",
+        "null where not used this tick; a 4th entry, only with estimator.size_range: the "
+        "size-based range handed to the filter, m (null when dropped: pylon at the image border, "
+        "not seen or no new frame)",
     )
     telemetry: Mapping[str, Any] | None = _spec(
         OptionalSpec(TELEMETRY_SPEC), "autopilot telemetry (None: none received yet)"

@@ -1,7 +1,8 @@
 """Log replay: the recorded measurements and telemetry fed through the estimator and controller.
 
 With the recorded config the commands reproduce bit for bit (the docking core is pure and the log
-keeps every input it consumed: tick time, z, the measured yaw rate, the filter's start). With
+keeps every input it consumed: tick time, z (with the size-based range when that option was on),
+the measured yaw rate, the filter's start). With
 another config, replay shows what the controller would have commanded on the same measurements:
 an open-loop counterfactual (the vehicle would have moved differently, so later measurements would
 differ too); the side-by-side figures say how far the commands, the eq. 14 cost and the
@@ -25,6 +26,7 @@ import numpy as np
 
 from lqd_hil.config import Config, ConfigError, from_dict, load_config
 from lqd_hil.docking import Phase, Reason
+from lqd_hil.flightlog.convert import core_inputs
 from lqd_hil.flightlog.reader import FlightLog, FlightLogReadError
 from lqd_hil.flightlog.record import TickRecord
 from lqd_hil.link import frames
@@ -131,7 +133,8 @@ def replay(log: FlightLog, cfg: Config | None = None) -> ReplayResult:
         if (rec.phase == Phase.ABORTED and core.phase.moving and abort_reason is not None
                 and abort_reason == Reason.TARGET_LOST):
             core.abort(rec.t_s, abort_reason)  # the runtime applied it before this tick
-        res = core.tick(rec.t_s, rec.z, yaw_rate)
+        z, range_m = core_inputs(rec.z)
+        res = core.tick(rec.t_s, z, yaw_rate, range_m=range_m)
         u_rep.append(res.u.copy())
         ph_rep.append(str(res.phase))
         tp_rep.append(res.estimate.trace_p)

@@ -11,7 +11,9 @@ Phases (the supervisor of :mod:`lqd_hil.docking`, extended):
                  ``runtime.dock_axis_deg`` gives it) and the filter starts at
                  ``estimator.initial_range_m`` (or the pylon's apparent size, ``runtime.initial_range``).
 ``APPROACH`` / ``STOPPING_ZONE`` / ``DOCKED``: the docking core's tick; the heading is predicted from
-                 the autopilot's measured yaw rate; in the stopping zone a pylon out of view is
+                 the autopilot's measured yaw rate; with ``estimator.size_range`` the fresh
+                 detection's size-based range goes to the filter too (not when the pylon touches
+                 the image border, :func:`size_range_m`); in the stopping zone a pylon out of view is
                  expected (dead reckoning), elsewhere it is a failsafe. A detection whose left or
                  right edge is cut by the image border (a close pylon wider than the view) keeps
                  the target "seen" but gives no bearing: its centre is biased.
@@ -56,8 +58,21 @@ from lqd_hil.link.connection import MavlinkConnection
 from lqd_hil.link.errors import CommandRejected, InvalidSetpoint, LinkDown, LinkError, LinkTimeout
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
+from lqd_hil.vision.segmentation import Detection
 
 log = logging.getLogger(__name__)
+
+
+def size_range_m(det: Detection) -> float | None:
+    """The detection's range from the pylon's apparent height when the filter may use it
+    (``estimator.size_range``): a finite positive range of a blob that touches no image border
+    (a cut-off pylon looks short, so its range reads long) and whose edges are not clipped."""
+    r = det.range_m
+    if not det.detected or det.touches_border or det.edges_clipped:
+        return None
+    if not (math.isfinite(r) and r > 0.0):
+        return None
+    return float(r)
 
 
 @dataclass(slots=True)
@@ -310,8 +325,10 @@ class Runtime:
             z = (z1, frames.yaw_ned_to_dock_heading(yaw, self.alpha), speed)
             yaw_rate = (frames.yaw_rate_ned_to_dock(att.yaw_rate_ned_rad_s)
                         if rc.use_measured_yaw_rate else None)
+            range_m = (size_range_m(fresh.detection)
+                       if (cfg.estimator.size_range and seen and fresh is not None) else None)
             before = core.phase
-            res = core.tick(t_run, z, yaw_rate)
+            res = core.tick(t_run, z, yaw_rate, range_m=range_m)
             if res.phase != before:
                 self._set_phase(t_run, res.phase, str(res.reason))
             else:
@@ -333,7 +350,8 @@ class Runtime:
             if self.log is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
-                    self.seq, res, time.time(), z=z,
+                    self.seq, res, time.time(),
+                    z=(*z, range_m) if cfg.estimator.size_range else z,
                     frame_id=fresh.frame_id if fresh is not None else None,
                     frame_t_s=(fresh.t_capture_s - t0) if fresh is not None else None,
                     detection=det, telemetry=telemetry,

@@ -9,6 +9,11 @@ with u = 0, so stopping short keeps costing:
 * eq. 14 cost      ``J_14 = sum_k (x_hat_k^T Q_c x_hat_k + u_k^T R_c u_k + tr(Q_c P_k)) dt``
   (what the controller believed).
 
+With ``estimator.size_range`` the filter also gets the range from the pylon's apparent height,
+simulated by :class:`~lqd_hil.sim.world.SizeRangeSensor` (own generator
+``default_rng([seed, run_index, 1])``, so the other noise is the same with and without it) with the
+scenario's ``pylon_height_error``.
+
 "Docked": the supervisor reached DOCKED, the vehicle stopped with true range <= 0.5 m, it never
 passed the dock plane (X >= 0), and its final heading error is within 10 deg.
 """
@@ -26,7 +31,7 @@ from lqd_hil.config import Config
 from lqd_hil.control.controllers import Controller
 from lqd_hil.docking import Phase
 from lqd_hil.model import wrap_angle
-from lqd_hil.sim.world import Rover, Sensors, TruePose
+from lqd_hil.sim.world import Rover, Sensors, SizeRangeSensor, TruePose
 from lqd_hil.tick import DockingCore
 
 ScenarioName = Literal["fig8", "range-offset"]
@@ -40,12 +45,15 @@ TRACE_TIMES_S = (0.0, 5.0, 10.0, 15.0)
 class Scenario:
     """Start of a run. The filter always starts at ``filter_range_m`` on the centreline; the true
     range is fixed or drawn from N(mean, sd^2) (clipped to ``[1.5, 10]`` m); the true heading is
-    drawn from the prior N(0, P0_psi)."""
+    drawn from the prior N(0, P0_psi). ``pylon_height_error``: relative error of the configured
+    pylon height (``vision.pylon_height_m`` = true height * (1 + error)), seen only by the
+    size-based range (``estimator.size_range``)."""
 
     name: ScenarioName
     filter_range_m: float = 5.0
     true_range_mean_m: float = 5.0
     true_range_sd_m: float = 0.0
+    pylon_height_error: float = 0.0
 
     @classmethod
     def named(cls, name: str) -> Scenario:
@@ -96,6 +104,9 @@ class RunResult:
     max_lateral_offset_m: float
     final_range_estimate_error_m: float
     trace_p_at: tuple[float, ...]
+    range_error_at: tuple[float, ...]
+    size_range_used: int
+    size_range_gated: int
     solver_fallbacks: int
     rejected_measurements: int
     duration_s: float
@@ -134,6 +145,13 @@ def run_once(
     rho0 = pose.range_m
     x0 = np.array([scenario.filter_range_m, 0.0, 0.0, 0.0])
     core = DockingCore(cfg, x0, 0.0)
+    size_sensor: SizeRangeSensor | None = None
+    size_rng = None
+    if cfg.estimator.size_range:
+        size_sensor = SizeRangeSensor.default_camera(
+            cfg.vision.pylon_height_m, cfg.vision.pylon_base_diameter_m / 2.0,
+            scenario.pylon_height_error)
+        size_rng = np.random.default_rng([seed, run_index, 1])
     writer = None
     if log_path is not None:
         from lqd_hil.config import to_dict
@@ -161,6 +179,7 @@ def run_once(
     fallbacks = 0
     steps_ms: list[float] = []
     trace_p_at: dict[float, float] = {}
+    range_err_at: dict[float, float] = {}
     t = 0.0
     k = 0
     stopped_at: float | None = None
@@ -171,7 +190,11 @@ def run_once(
     while k < n_max:
         t = k * dt
         z = sensors.measure(pose, rng)
-        res = core.tick(t, z)
+        range_m = None
+        if size_sensor is not None and size_rng is not None:
+            reading = size_sensor.measure(pose, size_rng)
+            range_m = reading if z[0] is not None else None  # detected in this frame
+        res = core.tick(t, z, range_m=range_m)
         u = res.u
         est = res.estimate
         if res.control is not None:
@@ -191,9 +214,11 @@ def run_once(
         for tt in TRACE_TIMES_S:
             if tt not in trace_p_at and t >= tt - 1e-9:
                 trace_p_at[tt] = est.trace_p
+                range_err_at[tt] = abs(float(est.x[0]) - pose.range_m)
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
-            writer.write_tick(tick_record(k, res, float(t), z=z, truth={
+            zr = (*z, range_m) if cfg.estimator.size_range else z
+            writer.write_tick(tick_record(k, res, float(t), z=zr, truth={
                 "rho_m": pose.range_m, "beta_rad": pose.bearing_rad, "psi_rad": pose.theta_rad,
                 "speed_m_s": pose.speed_m_s, "north_m": pose.x_m, "east_m": -pose.y_m,
                 "yaw_ned_rad": -pose.theta_rad}))
@@ -223,6 +248,7 @@ def run_once(
     cost_14 += (float(qc @ (x_hat_end * x_hat_end)) + last_tp) * remaining
     for tt in TRACE_TIMES_S:
         trace_p_at.setdefault(tt, res.estimate.trace_p)
+        range_err_at.setdefault(tt, abs(float(res.estimate.x[0]) - pose.range_m))
     heading_err = math.degrees(abs(wrap_angle(pose.theta_rad - psi_f)))
     final_range = pose.range_m
     docked = (
@@ -251,6 +277,9 @@ def run_once(
         max_lateral_offset_m=max_lat,
         final_range_estimate_error_m=abs(float(res.estimate.x[0]) - final_range),
         trace_p_at=tuple(trace_p_at[tt] for tt in TRACE_TIMES_S),
+        range_error_at=tuple(range_err_at[tt] for tt in TRACE_TIMES_S),
+        size_range_used=core.range_used,
+        size_range_gated=core.range_gated,
         solver_fallbacks=fallbacks,
         rejected_measurements=core.rejected_measurements,
         duration_s=t,

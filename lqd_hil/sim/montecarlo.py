@@ -120,6 +120,13 @@ def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = N
         "trace_p_mean_at_s": {
             f"{t:g}": float(v) for t, v in zip(TRACE_TIMES_S, tp.mean(axis=0), strict=True)
         },
+        "range_estimate_error_m_at_s": {
+            f"{t:g}": math.sqrt(float(v)) for t, v in zip(
+                TRACE_TIMES_S, (np.array([r.range_error_at for r in results]) ** 2).mean(axis=0),
+                strict=True)
+        },
+        "size_range_used": sum(r.size_range_used for r in results),
+        "size_range_gated": sum(r.size_range_gated for r in results),
         "max_lateral_offset_m": {"median": float(np.median([r.max_lateral_offset_m for r in results]))},
         "final_range_estimate_error_m": {
             "rms": math.sqrt(float(np.mean([r.final_range_estimate_error_m**2 for r in results])))

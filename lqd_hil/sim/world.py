@@ -101,3 +101,84 @@ class Sensors:
         compass = pose.theta_rad + self.compass_sd_rad * noise[1]
         compass = (compass + math.pi) % (2.0 * math.pi) - math.pi
         return cam, compass, pose.speed_m_s + self.speed_sd_m_s * noise[2]
+
+
+@dataclass(frozen=True, slots=True)
+class SizeRangeSensor:
+    """The pylon detector's range from apparent height (``estimator.size_range``), simulated.
+
+    A pinhole camera (``fx``, ``fy``, ``cx``, ``cy``, ``width_px`` x ``height_px``, horizontal,
+    ``camera_height_m`` above the ground) sees an upright cone of ``true_height_m`` with a base
+    of ``base_radius_m``. For the axis at range rho and bearing b (depth ``Z = rho cos b``), the tip
+    is imaged at ``v_top = cy - fy (H - h_cam) / Z`` and the base's nearest point (depth
+    ``Z - R``) at ``v_bot = cy + fy h_cam / (Z - R)``; the apparent height ``v_bot - v_top``
+    gets a relative error (segmentation: shading, the tip's few pixels) of sd ``relative_sd``
+    and a pixel error (edge threshold, row quantisation) of sd ``pixel_sd_px``, so the range
+    error grows with range. The detector then computes ``fy * assumed_height_m / height / cos b``
+    like :mod:`lqd_hil.vision.segmentation` (a wrong ``assumed_height_m`` is the pylon-height
+    error; the base's nearer circle makes even a correct one read 1 % short at 5 m, 7 % at 1 m).
+
+    No reading (None) when the silhouette touches the image border: with the default camera
+    (640x480, 60 deg) at 0.20 m and the 0.46 m cone the tip leaves the top row and the base the
+    bottom row below about 0.60 m, and the base touches a side when the bearing plus its angular
+    half-width reaches the half-view angle.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width_px: int
+    height_px: int
+    camera_height_m: float
+    true_height_m: float
+    base_radius_m: float
+    assumed_height_m: float
+    relative_sd: float = 0.03
+    pixel_sd_px: float = 1.0
+
+    @classmethod
+    def default_camera(
+        cls, assumed_height_m: float, base_radius_m: float, height_error: float = 0.0,
+        camera_height_m: float = 0.20,
+    ) -> SizeRangeSensor:
+        """The default 640x480, 60 deg camera; ``height_error`` is the relative error of the
+        assumed (configured) pylon height: assumed = true * (1 + height_error)."""
+        if not (math.isfinite(height_error) and -0.9 < height_error < 9.0):
+            raise ValueError(f"pylon height error must be in (-0.9, 9), got {height_error!r}")
+        f = 320.0 / math.tan(math.radians(30.0))
+        return cls(f, f, 319.5, 239.5, 640, 480, camera_height_m,
+                   assumed_height_m / (1.0 + height_error), base_radius_m, assumed_height_m)
+
+    def silhouette_rows(self, range_m: float, bearing_rad: float) -> tuple[float, float] | None:
+        """(v_top, v_bot) of the cone, or None when it touches the image border."""
+        if abs(bearing_rad) >= math.pi / 2 or range_m <= self.base_radius_m:
+            return None
+        half = math.asin(self.base_radius_m / range_m)
+        if abs(bearing_rad) + half >= math.pi / 2:
+            return None
+        u_left = self.cx - self.fx * math.tan(bearing_rad + half)
+        u_right = self.cx - self.fx * math.tan(bearing_rad - half)
+        if u_left <= 0.5 or u_right >= self.width_px - 1.5:
+            return None
+        depth = range_m * math.cos(bearing_rad)
+        if depth - self.base_radius_m <= 0.0:
+            return None
+        v_top = self.cy - self.fy * (self.true_height_m - self.camera_height_m) / depth
+        v_bot = self.cy + self.fy * self.camera_height_m / (depth - self.base_radius_m)
+        if v_top <= 0.5 or v_bot >= self.height_px - 1.5:
+            return None
+        return v_top, v_bot
+
+    def measure(self, pose: TruePose, rng: np.random.Generator) -> float | None:
+        """The size-based range of ``pose``'s view of the pylon (m), None at the border."""
+        rel = pose.bearing_rad - pose.theta_rad
+        rel = (rel + math.pi) % (2.0 * math.pi) - math.pi
+        noise = rng.standard_normal(2)
+        rows = self.silhouette_rows(pose.range_m, rel)
+        if rows is None:
+            return None
+        height = (rows[1] - rows[0]) * (1.0 + self.relative_sd * noise[0]) + self.pixel_sd_px * noise[1]
+        if height < 1.0:
+            return None
+        return self.fy * self.assumed_height_m / height / math.cos(rel)
