@@ -19,8 +19,9 @@ Optionally (``estimator.size_range``, docs/size_range.md) a fourth row measures 
 from the pylon's apparent size: ``rho_meas = rho (1 + e)`` with ``sd(e) = size_range_relative_sd``.
 It is applied in the coordinate the step runs on, and is linear there: ``h = rho`` (sd
 ``rel * rho_hat``) on rho, ``h = w`` with ``w_meas = 1 / rho_meas`` (sd ``rel * w_hat``, the same
-relative error to first order) on w = 1/rho; see :meth:`SquareRootEKF.update` for why. An
-innovation beyond ``size_range_gate_sd`` standard deviations (a wrong blob) is gated out.
+relative error to first order) on w = 1/rho; see :meth:`SquareRootEKF.update` for why. A reading
+whose log-range innovation is beyond ``size_range_gate_sd`` standard deviations (a wrong blob) is
+gated out.
 
 Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite (or a range
 that is not > 0) is rejected (its row is dropped and counted), never propagated. The functions
@@ -177,17 +178,20 @@ class SquareRootEKF:
         return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
 
     def _gated(self, range_m: float, x: np.ndarray, s: np.ndarray, use_inv: bool) -> bool:
-        """Whether a size-based range lies beyond the gate. The test runs in inverse range
-        whatever the step's coordinate, so both parameterisations gate the same readings: the
-        apparent height's error is additive in 1/rho (a blob of a third of the height, three
-        times the range, is as implausible as one of three times the height)."""
+        """Whether a size-based range lies beyond the gate. The test runs on log range,
+        ``|ln(range_m / rho_hat)| > gate * sqrt((sigma_rho / rho_hat)^2 + rel^2)``, whatever the
+        step's coordinate: ln rho = -ln w, so both parameterisations gate the same readings, and a
+        blob three times too tall is as implausible as one three times too short. (A test on rho
+        or on w alone would not be: the 30 % prior at 5 m, linearised in w, calls a true 2.4 m
+        nearly impossible and would lock the size range out for the whole run.)"""
         if use_inv:
-            w_hat, p_ww = float(x[0]), float(s[0, 0]) ** 2
+            rho_hat = 1.0 / float(x[0])
+            rel_prior = float(s[0, 0]) / float(x[0])
         else:
-            w_hat = 1.0 / max(float(x[0]), self.model.rho_floor_m)
-            p_ww = float(s[0, 0]) ** 2 * w_hat**4
-        nu_w = 1.0 / range_m - w_hat
-        return nu_w * nu_w > self.range_gate_sd**2 * (p_ww + (self.range_relative_sd * w_hat) ** 2)
+            rho_hat = max(float(x[0]), self.model.rho_floor_m)
+            rel_prior = float(s[0, 0]) / rho_hat
+        nu_log = math.log(range_m / rho_hat)
+        return nu_log * nu_log > self.range_gate_sd**2 * (rel_prior**2 + self.range_relative_sd**2)
 
     def _inverse_model(self, y: np.ndarray) -> tuple[_Field, _Field, np.ndarray]:
         """f, F and the process noise density on y = [w, beta, psi, V] at the prior mean y."""
@@ -219,9 +223,8 @@ class SquareRootEKF:
         one for a size measurement, whose pixel-height error is additive in 1/rho
         (``w_meas = height_px cos(bearing) / (fy * pylon_height)``). The standard deviation is
         taken at the prior mean, not at the measurement (which would weight short readings more
-        and bias the estimate short). The row is gated out when its innovation in w exceeds
-        ``range_gate_sd`` times its prior standard deviation ``sqrt(P_ww + (rel * w_hat)^2)``
-        (:meth:`_gated`).
+        and bias the estimate short). The row is gated out when its innovation in log range exceeds
+        ``range_gate_sd`` times its prior standard deviation (:meth:`_gated`).
 
         Pre-array ``[[R^1/2, H S], [0, S]]`` is triangularised; its lower-right block is the new S,
         the lower-left ``K_bar`` gives the mean correction ``K_bar R_e^-1/2 nu`` with the wrapped

@@ -293,18 +293,22 @@ def test_range_innovation_gate(inverse):
 
     ekf = INV if inverse else EKF
     assert ekf.range_gate_sd == 4.0  # the config default
-    est = _correlated_estimate(ekf, 8, (0.09, 0.0076, 0.0003, 0.01))
+    # With the wide prior (2.25 m^2 at 5 m, before any range information) a reading 40 % short
+    # passes: the gate must not lock a true short range out for the run.
+    prior = ekf.initial(np.array([5.0, 0.0, 0.0, 0.3]), np.array(CFG.estimator.initial_covariance))
+    assert ekf.update(prior, (None, None, None), range_m=3.0)[1].range_used
+    est = _correlated_estimate(ekf, 8)
     rho = float(est.x[0])
-    w_sd = math.sqrt(est.P[0, 0] / rho**4 + (REL_SD / rho) ** 2)  # innovation sd in 1/rho
+    log_sd = math.sqrt(est.P[0, 0] / rho**2 + REL_SD**2)  # innovation sd in ln(rho)
     for k_sd, gated in ((3.5, False), (-3.5, False), (4.5, True), (-4.5, True)):
-        reading = 1.0 / (1.0 / rho + k_sd * w_sd)
+        reading = rho * math.exp(k_sd * log_sd)
         new, info = ekf.update(est, (None, None, None), range_m=reading)
         assert info.range_gated is gated and info.range_used is not gated and info.rejected == 0
         if gated:
             assert np.array_equal(new.x, est.x) and np.array_equal(new.S, est.S)
     # the same far-off reading is used with the gate off
     ungated = dataclasses.replace(ekf, range_gate_sd=math.inf)
-    _, info_off = ungated.update(est, (None, None, None), range_m=1.0 / (1.0 / rho + 4.5 * w_sd))
+    _, info_off = ungated.update(est, (None, None, None), range_m=rho * math.exp(4.5 * log_sd))
     assert info_off.range_used and not info_off.range_gated
 
 
