@@ -328,3 +328,16 @@ def test_range_row_from_config_and_ignored_by_the_core_when_off():
     rc = core_on.tick(0.0, z, range_m=3.0)
     assert rc.update.range_used and core_on.range_used == 1
     assert rc.estimate.x[0] < 4.5  # pulled from the 5 m prior towards the measured 3 m
+
+
+@pytest.mark.parametrize("camera_in_zone", [True, False])
+def test_range_row_follows_the_camera_row_in_the_stopping_zone(camera_in_zone):
+    from lqd_hil.docking import Phase
+    from lqd_hil.tick import DockingCore
+
+    cfg = Config().replace(estimator={"size_range": True}, docking={"camera_in_zone": camera_in_zone})
+    core = DockingCore(cfg, np.array([0.45, 0.0, 0.0, 0.1]))
+    core.tick(0.0, (0.0, 0.0, 0.1))
+    assert core.phase == Phase.STOPPING_ZONE
+    res = core.tick(0.05, (0.0, 0.0, 0.1), range_m=0.44)
+    assert res.update.range_used is camera_in_zone and res.update.used[0] is camera_in_zone

@@ -69,3 +69,21 @@ def test_ce_stops_short_when_the_range_is_wrong(start_docking):
     assert out.phase == Phase.DOCKED, out.summary()  # it believes it docked
     assert t["range_m"] > 0.6, f"CE unexpectedly reached {t['range_m']:.2f} m"
     assert max_north < PYLON_NORTH
+
+
+def test_size_range_lets_ce_dock_from_the_wrong_range(start_docking):
+    # The same set-up as the Fig. 11 test above, with estimator.size_range: the detector's range
+    # from the rendered cone's apparent height reaches the filter every frame until the cone
+    # touches the image border, so even the straight CE approach learns the 6 m.
+    cfg = Config().replace(controller={"kind": "ce"}, estimator={"size_range": True})
+    emu, run = start_docking(sitl_args(6.0, 14, "tuned"), cfg)
+    out = run.join(120)
+    t, _, max_north = _judge(emu)
+    assert out.phase == Phase.DOCKED, out.summary()
+    assert t["range_m"] <= 0.5, f"stopped {t['range_m']:.2f} m from the pylon"
+    assert max_north < PYLON_NORTH
+    log = FlightLog.open(run.log_path)
+    ranges = [tk.z[3] for tk in log.ticks if len(tk.z) == 4 and tk.z[3] is not None]
+    assert len(ranges) > 50  # the option really fed the filter
+    result = replay(log)
+    assert result.bit_exact and result.max_abs_diff == 0.0 and result.phases_identical
