@@ -106,3 +106,18 @@ def test_size_range_sharpens_the_simulated_range_estimate():
         biased = _rel_range_error_at_5s(on_cfg, err)
         assert np.all(np.sign(biased) == np.sign(err))
         assert np.all(np.abs(biased) > 0.12) and np.all(np.abs(biased) < 0.35)
+
+
+def test_simulate_cli_height_error_needs_the_option(tmp_path, capsys):
+    from lqd_hil.cli import main
+
+    assert main(["simulate", "--runs", "1", "--workers", "1", "--pylon-height-error", "0.2"]) == 2
+    assert "estimator.size_range" in capsys.readouterr().err
+    cfg = tmp_path / "on.toml"
+    cfg.write_text("[estimator]\nsize_range = true\n")
+    assert main(["simulate", "--runs", "1", "--workers", "1", "--horizon", "3", "--config", str(cfg),
+                 "--pylon-height-error", "-0.95"]) == 2
+    assert main(["simulate", "--runs", "1", "--workers", "1", "--horizon", "3", "--config", str(cfg),
+                 "--pylon-height-error", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "size-based ranges" in out and "range-est. error rms" in out
