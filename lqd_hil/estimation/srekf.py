@@ -15,9 +15,17 @@ y = [1/rho, beta, psi, V] (:mod:`lqd_hil.estimation.inverse_range`): each call c
 incoming :class:`Estimate` to y exactly (a diagonal Jacobian keeps S lower-triangular), predicts or
 updates there, and converts back, so every caller still sees [rho, beta, psi, V] and its S.
 
-Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite is rejected (its
-row is dropped and counted), never propagated. The functions are pure: an :class:`Estimate` in,
-a new one out.
+Optionally (``estimator.size_range``, docs/size_range.md) a fourth row measures the range itself
+from the pylon's apparent size: ``rho_meas = rho (1 + e)`` with ``sd(e) = size_range_relative_sd``.
+It is applied in the coordinate the step runs on, and is linear there: ``h = rho`` (sd
+``rel * rho_hat``) on rho, ``h = w`` with ``w_meas = 1 / rho_meas`` (sd ``rel * w_hat``, the same
+relative error to first order) on w = 1/rho; see :meth:`SquareRootEKF.update` for why. A reading
+whose log-range innovation is beyond ``size_range_gate_sd`` standard deviations (a wrong blob) is
+gated out.
+
+Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite (or a range
+that is not > 0) is rejected (its row is dropped and counted), never propagated. The functions
+are pure: an :class:`Estimate` in, a new one out.
 """
 
 from __future__ import annotations
@@ -34,6 +42,8 @@ from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.model import DockingModel, H, wrap_angle
 
 _ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
+_RANGE_ROW = np.array([1.0, 0.0, 0.0, 0.0])  # the size-based range row: rho (or w = 1/rho)
+_RANGE_ROW.setflags(write=False)
 
 
 _Field = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -55,11 +65,18 @@ def _tria(a: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class UpdateInfo:
-    """What one measurement update used: the rows applied, those rejected, the innovation."""
+    """What one measurement update used: the rows applied, those rejected, the innovation.
+
+    The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
+    was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
+    valid range was given)."""
 
     used: tuple[bool, bool, bool]
     rejected: int
     innovation: tuple[float | None, float | None, float | None]
+    range_used: bool = False
+    range_gated: bool = False
+    range_innovation_m: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,7 +85,9 @@ class SquareRootEKF:
     measurement variances R_e (3,), the camera half-view angle (rad); ``inverse_range``: run on
     w = 1/rho instead of rho while the estimated range is below ``inverse_below_m`` (inf: always,
     0: never) and its standard deviation below ``inverse_max_relative_sd`` times the range (the
-    estimate is reported in rho either way)."""
+    estimate is reported in rho either way). ``range_relative_sd``: relative standard deviation
+    of a size-based range measurement; ``range_gate_sd``: its innovation gate in standard
+    deviations (inf: no gate)."""
 
     model: DockingModel
     process_noise: np.ndarray
@@ -76,6 +95,8 @@ class SquareRootEKF:
     half_view_rad: float
     inverse_below_m: float = 0.0
     inverse_max_relative_sd: float = math.inf
+    range_relative_sd: float = 0.15
+    range_gate_sd: float = math.inf
 
     @classmethod
     def from_config(cls, cfg: Config) -> SquareRootEKF:
@@ -88,6 +109,8 @@ class SquareRootEKF:
                              "hybrid": cfg.estimator.hybrid_switch_range_m}[cfg.estimator.parameterisation],
             inverse_max_relative_sd=(cfg.estimator.hybrid_max_relative_sd
                                      if cfg.estimator.parameterisation == "hybrid" else math.inf),
+            range_relative_sd=cfg.estimator.size_range_relative_sd,
+            range_gate_sd=cfg.estimator.size_range_gate_sd or math.inf,
         )
 
     def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0) -> Estimate:
@@ -154,6 +177,22 @@ class SquareRootEKF:
         rho = float(est.x[0])
         return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
 
+    def _gated(self, range_m: float, x: np.ndarray, s: np.ndarray, use_inv: bool) -> bool:
+        """Whether a size-based range lies beyond the gate. The test runs on log range,
+        ``|ln(range_m / rho_hat)| > gate * sqrt((sigma_rho / rho_hat)^2 + rel^2)``, whatever the
+        step's coordinate: ln rho = -ln w, so both parameterisations gate the same readings, and a
+        blob three times too tall is as implausible as one three times too short. (A test on rho
+        or on w alone would not be: the 30 % prior at 5 m, linearised in w, calls a true 2.4 m
+        nearly impossible and would lock the size range out for the whole run.)"""
+        if use_inv:
+            rho_hat = 1.0 / float(x[0])
+            rel_prior = float(s[0, 0]) / float(x[0])
+        else:
+            rho_hat = max(float(x[0]), self.model.rho_floor_m)
+            rel_prior = float(s[0, 0]) / rho_hat
+        nu_log = math.log(range_m / rho_hat)
+        return nu_log * nu_log > self.range_gate_sd**2 * (rel_prior**2 + self.range_relative_sd**2)
+
     def _inverse_model(self, y: np.ndarray) -> tuple[_Field, _Field, np.ndarray]:
         """f, F and the process noise density on y = [w, beta, psi, V] at the prior mean y."""
         m = self.model
@@ -168,11 +207,25 @@ class SquareRootEKF:
         return f, jac, inv.process_noise_inverse(self.process_noise, float(y[0]), w_max)
 
     def update(
-        self, est: Estimate, z: tuple[float | None, float | None, float | None]
+        self,
+        est: Estimate,
+        z: tuple[float | None, float | None, float | None],
+        range_m: float | None = None,
     ) -> tuple[Estimate, UpdateInfo]:
         """Square-root measurement update with z = [beta - psi, psi, V] (eq. 36); None = not measured.
 
         The camera row is used only while the measured bearing is inside the half-view angle.
+        ``range_m`` (optional) is a range measured from the pylon's apparent size; its row is
+        ``rho`` with standard deviation ``range_relative_sd * rho_hat`` when the step runs on rho,
+        and ``w`` with ``w_meas = 1 / range_m`` and standard deviation ``range_relative_sd * w_hat``
+        when it runs on w = 1/rho. Both rows are linear in their coordinate, so the one QR update
+        below serves all rows with no linearisation error; the inverse form is also the natural
+        one for a size measurement, whose pixel-height error is additive in 1/rho
+        (``w_meas = height_px cos(bearing) / (fy * pylon_height)``). The standard deviation is
+        taken at the prior mean, not at the measurement (which would weight short readings more
+        and bias the estimate short). The row is gated out when its innovation in log range exceeds
+        ``range_gate_sd`` times its prior standard deviation (:meth:`_gated`).
+
         Pre-array ``[[R^1/2, H S], [0, S]]`` is triangularised; its lower-right block is the new S,
         the lower-left ``K_bar`` gives the mean correction ``K_bar R_e^-1/2 nu`` with the wrapped
         innovation nu (eq. 22's gain in square-root form).
@@ -186,7 +239,8 @@ class SquareRootEKF:
         else:
             x, s_in = est.x, est.S
         pred = H @ x
-        rows: list[int] = []
+        h_rows: list[np.ndarray] = []
+        sds: list[float] = []
         nus: list[float] = []
         for i in range(3):
             zi = z[i]
@@ -204,17 +258,40 @@ class SquareRootEKF:
             nu = zf - pred[i]
             if _ANGLE_ROWS[i]:
                 nu = wrap_angle(nu)
-            rows.append(i)
+            h_rows.append(H[i])
+            sds.append(float(self.measurement_sd[i]))
             nus.append(nu)
             used.append(True)
             nu_all.append(nu)
-        if not rows:
-            new = Estimate(x=est.x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view)
-            return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]
-        m_rows = len(rows)
-        hm = H[rows]
+        range_used = range_gated = False
+        range_nu: float | None = None
+        if range_m is not None:
+            r = float(range_m)
+            if not (math.isfinite(r) and r > 0.0):
+                rejected += 1
+            else:
+                range_nu = r - float(est.x[0])
+                if use_inv:
+                    meas, mean = 1.0 / r, float(x[0])
+                else:
+                    meas, mean = r, max(float(x[0]), self.model.rho_floor_m)
+                sd = self.range_relative_sd * mean
+                nu = meas - float(x[0])
+                if self._gated(r, x, s_in, use_inv):
+                    range_gated = True
+                else:
+                    h_rows.append(_RANGE_ROW)
+                    sds.append(sd)
+                    nus.append(nu)
+                    range_used = True
+        info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
+                          range_used, range_gated, range_nu)
+        if not h_rows:
+            return Estimate(x=est.x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view), info
+        m_rows = len(h_rows)
+        hm = np.vstack(h_rows)
         pre = np.zeros((m_rows + 4, m_rows + 4))
-        pre[:m_rows, :m_rows] = np.diag(self.measurement_sd[rows])
+        pre[:m_rows, :m_rows] = np.diag(sds)
         pre[:m_rows, m_rows:] = hm @ s_in
         pre[m_rows:, m_rows:] = s_in
         post = _tria(pre)
@@ -228,5 +305,4 @@ class SquareRootEKF:
             raise EstimatorError("measurement update produced a non-finite state")
         if use_inv:
             x_new, s_new = inv.from_inverse(x_new, s_new)
-        new = Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new))
-        return new, UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all))  # type: ignore[arg-type]
+        return Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new)), info
