@@ -150,7 +150,7 @@ def run_once(
     if cfg.estimator.size_range:
         size_sensor = SizeRangeSensor.default_camera(
             cfg.vision.pylon_height_m, cfg.vision.pylon_base_diameter_m / 2.0,
-            scenario.pylon_height_error)
+            scenario.pylon_height_error, camera_height_m=cfg.vision.camera_height_m)
         size_rng = np.random.default_rng([seed, run_index, 1])
     writer = None
     if log_path is not None:

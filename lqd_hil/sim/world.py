@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lqd_hil.vision.pylon_geometry import apparent_height_px, range_from_height_px
+
 
 @dataclass(frozen=True, slots=True)
 class TruePose:
@@ -114,9 +116,9 @@ class SizeRangeSensor:
     ``Z - R``) at ``v_bot = cy + fy h_cam / (Z - R)``; the apparent height ``v_bot - v_top``
     gets a relative error (segmentation: shading, the tip's few pixels) of sd ``relative_sd``
     and a pixel error (edge threshold, row quantisation) of sd ``pixel_sd_px``, so the range
-    error grows with range. The detector then computes ``fy * assumed_height_m / height / cos b``
-    like :mod:`lqd_hil.vision.segmentation` (a wrong ``assumed_height_m`` is the pylon-height
-    error; the base's nearer circle makes even a correct one read 1 % short at 5 m, 7 % at 1 m).
+    error grows with range. The range is then inverted from that height with the detector's own
+    :func:`~lqd_hil.vision.pylon_geometry.range_from_height_px` (base seen from above included;
+    a wrong ``assumed_height_m`` is the pylon-height error).
 
     No reading (None) when the silhouette touches the image border: with the default camera
     (640x480, 60 deg) at 0.20 m and the 0.46 m cone the tip leaves the top row and the base the
@@ -165,7 +167,8 @@ class SizeRangeSensor:
         if depth - self.base_radius_m <= 0.0:
             return None
         v_top = self.cy - self.fy * (self.true_height_m - self.camera_height_m) / depth
-        v_bot = self.cy + self.fy * self.camera_height_m / (depth - self.base_radius_m)
+        v_bot = v_top + apparent_height_px(range_m, bearing_rad, self.fy, self.true_height_m,
+                                           self.base_radius_m, self.camera_height_m)
         if v_top <= 0.5 or v_bot >= self.height_px - 1.5:
             return None
         return v_top, v_bot
@@ -181,4 +184,5 @@ class SizeRangeSensor:
         height = (rows[1] - rows[0]) * (1.0 + self.relative_sd * noise[0]) + self.pixel_sd_px * noise[1]
         if height < 1.0:
             return None
-        return self.fy * self.assumed_height_m / height / math.cos(rel)
+        return range_from_height_px(height, rel, self.fy, self.assumed_height_m, self.base_radius_m,
+                                    self.camera_height_m)

@@ -39,6 +39,9 @@ class VisionConfig:
     not checked when the blob touches the image border; 0 disables the check."""
     pylon_height_m: float = 0.46
     pylon_base_diameter_m: float = 0.28
+    camera_height_m: float = 0.20
+    """Camera above the ground (m): the size-based range counts the base seen from above
+    (:mod:`lqd_hil.vision.pylon_geometry`); 0 gives the plain fy H / height."""
     camera_file: str | None = None
     """OpenCV calibration YAML; None = the default 640x480 60 deg camera without distortion."""
     downscale: int = 2
@@ -76,6 +79,8 @@ class VisionConfig:
         need(0.01 <= self.pylon_height_m <= 20.0, "pylon_height_m", "must be 0.01..20 m")
         need(0.005 <= self.pylon_base_diameter_m <= 20.0, "pylon_base_diameter_m",
              "must be 0.005..20 m")
+        need(_is_real(self.camera_height_m) and 0.0 <= self.camera_height_m <= 10.0,
+             "camera_height_m", "must be 0..10 m")
         need(self.camera_file is None or isinstance(self.camera_file, str), "camera_file",
              "must be a path string or absent")
         need(self.downscale in (1, 2, 4), "downscale", "must be 1, 2 or 4")

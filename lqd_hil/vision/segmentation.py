@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.frames import validate_frame
+from lqd_hil.vision.pylon_geometry import range_from_height_px
 
 __all__ = ["Detection", "PylonDetector"]
 
@@ -229,7 +230,8 @@ class PylonDetector:
         ys, xs = np.nonzero(m)
         u_c = float(xs.mean()) + blob.x0
         v_c = float(ys.mean()) + blob.y0
-        range_m = cam.fy * cfg.pylon_height_m / height / max(math.cos(bearing), 1e-6)
+        range_m = range_from_height_px(height, bearing, cam.fy, cfg.pylon_height_m,
+                                       0.5 * cfg.pylon_base_diameter_m, cfg.camera_height_m)
 
         # Confidence: geometric mean of size, shape and taper scores, lowered at the border.
         size_s = min(max((height - 6.0) / 24.0, 0.0), 1.0)

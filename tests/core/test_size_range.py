@@ -42,7 +42,8 @@ def test_simulated_reading_matches_the_detector_on_rendered_frames(rho, bearing_
     if sim is None:
         return
     assert sim == pytest.approx(det.range_m, rel=0.03)
-    assert sim < rho  # the nearer base circle makes the apparent height read short
+    assert sim == pytest.approx(rho, rel=1e-9)  # noise-free: the base seen from above is modelled
+    assert det.range_m == pytest.approx(rho, rel=0.03)
 
 
 def test_border_cut_off_follows_the_camera_geometry():

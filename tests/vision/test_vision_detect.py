@@ -63,12 +63,18 @@ def test_no_detection_without_pylon(no_pylon) -> None:
 
 def test_rough_range_and_confidence(rendered) -> None:
     detector = PylonDetector()
+    rel_errors = []
     for s in rendered:
         det = detector.detect(s.image)
         assert 0.0 <= det.confidence <= 1.0
         if not s.occluded_part and not det.touches_border:
             assert det.range_m == pytest.approx(s.range_m, rel=0.12), s.label
             assert det.confidence > 0.3, s.label
+            rel_errors.append(det.range_m / s.range_m - 1.0)
+    # With the base seen from above modelled (vision.camera_height_m) the median error is 1.8 %;
+    # the plain fy H / height reads 3.8 % short.
+    assert len(rel_errors) >= 50
+    assert np.median(np.abs(rel_errors)) <= 0.025, np.median(np.abs(rel_errors))
 
 
 def test_close_pylon_touches_border() -> None:
