@@ -43,7 +43,8 @@ def default_specs(interval_s: float = 0.5) -> list[ControllerSpec]:
 def _stats(a: Sequence[float]) -> dict[str, float]:
     v = np.asarray(a, dtype=float)
     sd = float(v.std(ddof=1)) if v.size > 1 else 0.0
-    return {"mean": float(v.mean()), "sd": sd, "sem": sd / math.sqrt(v.size)}
+    return {"mean": float(v.mean()), "sd": sd, "sem": sd / math.sqrt(v.size),
+            "median": float(np.median(v))}
 
 
 def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]], cfg: Config,
@@ -54,6 +55,7 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
     rows = []
     ref = by.get("LQD") or by[specs[0].label]
     ref_cost = float(np.mean([r["cost_eq14"] for r in ref]))
+    ref_cost_median = float(np.median([r["cost_eq14"] for r in ref]))
     ref_true = float(np.mean([r["cost_true"] for r in ref]))
     ref_cpu = float(np.mean([r["controller_cpu_s"] for r in ref]))
     ref_step = float(np.mean([r["controller_cpu_s"] / max(r["controller_steps"], 1) for r in ref]))
@@ -76,6 +78,7 @@ def summarise(specs: Sequence[ControllerSpec], records: Sequence[dict[str, Any]]
             "runs": len(rs),
             "cost_true": true, "cost_eq14": e14,
             "cost_true_over_lqd": true["mean"] / ref_true, "cost_eq14_over_lqd": e14["mean"] / ref_cost,
+            "cost_eq14_median_over_lqd": e14["median"] / ref_cost_median,
             "paired_minus_lqd": paired,
             "docked_rate": sum(r["docked"] for r in rs) / len(rs),
             "collision_rate": sum(r["collision"] for r in rs) / len(rs),
@@ -113,10 +116,11 @@ def to_markdown(table: dict[str, Any]) -> str:
         f"Table 2 reproduction: scenario `{table['scenario']}`, {table['runs']} runs per controller, "
         f"seed {table['seed']}, dt = {table['dt_s']:g} s, horizon = {table['horizon_s']:g} s.",
         "",
-        "| controller | setting | true-state J (± sem) | J/J_LQD | eq. 14 J (± sem) | J14/J14_LQD | docked "
+        "| controller | setting | true-state J (± sem) | J/J_LQD | eq. 14 J (± sem) | J14/J14_LQD "
+        "| median J14 / LQD's | docked "
         "| run time / LQD (CPU s per run) | per step / LQD (CPU ms) | paper J | paper J/J_LQD "
         "| paper run time |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in table["rows"]:
         pc = "" if r["paper_cost"] is None else f"{r['paper_cost']:.1f}"
@@ -126,7 +130,8 @@ def to_markdown(table: dict[str, Any]) -> str:
             f"| {r['controller']} | {r['setting']} "
             f"| {r['cost_true']['mean']:.1f} ± {r['cost_true']['sem']:.1f} "
             f"| {r['cost_true_over_lqd']:.3f} | {r['cost_eq14']['mean']:.1f} ± {r['cost_eq14']['sem']:.1f} "
-            f"| {r['cost_eq14_over_lqd']:.3f} | {r['docked_rate'] * 100:.0f} % "
+            f"| {r['cost_eq14_over_lqd']:.3f} | {r['cost_eq14_median_over_lqd']:.3f} "
+            f"| {r['docked_rate'] * 100:.0f} % "
             f"| {r['run_time_over_lqd']:.2f} ({r['controller_cpu_s_per_run']['mean']:.3g} s) "
             f"| {r['step_time_over_lqd']:.2f} ({r['controller_cpu_ms_per_step']['mean']:.3g} ms) "
             f"| {pc} | {pr} | {pt} |"
@@ -149,7 +154,9 @@ def to_markdown(table: dict[str, Any]) -> str:
     lines += [
         "",
         f"- True-state J: {table['cost_true_formula']}.",
-        f"- Eq. 14 J: {table['cost_eq14_formula']}.",
+        f"- Eq. 14 J: {table['cost_eq14_formula']}. The median ratio is beside the mean's: a run whose "
+        "inverse-range estimate runs off towards its floor (w -> 0, so sigma_rho = sigma_w / w^2 explodes) "
+        "adds a tr(Q_c P) of up to 1e9 and decides the mean alone.",
         f"- Run time: {table['run_time']}.",
         f"- Paper: {table['paper_note']}",
     ]

@@ -103,3 +103,20 @@ def test_reproduce_table2_command_writes_the_table_and_reuses_its_cache(
     assert main(args) == 0
     assert "7 hits, 0 runs computed" in capsys.readouterr().out
     assert main([*args[:5], "0", *args[6:]]) == 2
+
+
+def test_median_eq14_ratio_is_not_decided_by_one_runaway_run() -> None:
+    specs = [ControllerSpec("LQD", "lqd", {}), ControllerSpec("CE (LQG)", "ce", {})]
+
+    def rec(label: str, i: int, eq14: float) -> dict[str, object]:
+        return {"controller": label, "run_index": i, "cost_true": 100.0 + i, "cost_eq14": eq14,
+                "controller_cpu_s": 0.1, "controller_steps": 100, "docked": True, "collision": False,
+                "final_heading_error_deg": 1.0}
+
+    lqd = [rec("LQD", i, 100.0 + i) for i in range(5)]
+    ce = [rec("CE (LQG)", i, 110.0 + i) for i in range(4)] + [rec("CE (LQG)", 4, 1e9)]
+    table = summarise(specs, lqd + ce, CFG, "fig8", 5, 1, None)
+    row = table["rows"][1]
+    assert row["cost_eq14_over_lqd"] > 1e6
+    assert row["cost_eq14_median_over_lqd"] == pytest.approx(112.0 / 102.0)
+    assert "| 1.098 |" in to_markdown(table)
