@@ -205,7 +205,10 @@ def demo(
 
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="lqd-demo-") as tmp, emulator(
-        Path(tmp), ["--prearm-delay", "1", "--ekf-delay", "0.5", *(sitl_args or [])]
+        # The emulated autopilot set up as firmware/ardupilot/ recommends for a real rover: its
+        # GCS failsafe (HOLD when the companion's heartbeat stops) enabled.
+        Path(tmp), ["--prearm-delay", "1", "--ekf-delay", "0.5", "--param", "FS_GCS_ENABLE=1",
+                    *(sitl_args or [])]
     ) as emu:
         run_cfg = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         log_path = out / "flight.mcap"
