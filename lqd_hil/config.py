@@ -265,6 +265,7 @@ class RuntimeConfig:
     initial_range: Literal["config", "size"] = "config"
     dock_axis_deg: float | None = None
     use_measured_yaw_rate: bool = True
+    use_measured_speed: bool = True
     frame_max_age_s: float = 0.25
     max_consecutive_late: int = 10
     late_factor: float = 1.5

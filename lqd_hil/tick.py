@@ -101,10 +101,12 @@ class DockingCore:
         yaw_rate_dock_rad_s: float | None = None,
         *,
         range_m: float | None = None,
+        speed_m_s: float | None = None,
     ) -> TickResult:
         """Run one tick at time ``t_s`` with measurement ``z`` (None where not measured) and,
         optionally, a range measured from the pylon's apparent size (used only with
-        ``estimator.size_range``)."""
+        ``estimator.size_range``) and the measured ground speed that moves the prediction
+        (``runtime.use_measured_speed``; see :meth:`SquareRootEKF.predict`)."""
         t_start = time.perf_counter()
         cfg = self.cfg
         est = self.estimate
@@ -119,7 +121,7 @@ class DockingCore:
         try:
             dt = t_s - est.t_s
             if dt > 0.0:
-                est = self.ekf.predict(est, self.u, dt, yaw_rate_dock_rad_s)
+                est = self.ekf.predict(est, self.u, dt, yaw_rate_dock_rad_s, speed_m_s)
             if not cfg.estimator.size_range:
                 range_m = None
             if self.state.phase == Phase.STOPPING_ZONE and not cfg.docking.camera_in_zone:

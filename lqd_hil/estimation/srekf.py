@@ -129,13 +129,19 @@ class SquareRootEKF:
         u: np.ndarray,
         dt_s: float,
         yaw_rate_dock_rad_s: float | None = None,
+        speed_m_s: float | None = None,
     ) -> Estimate:
         """Propagate mean and square root over ``dt_s`` with the input held.
 
         Mean: one RK4 step of eq. 34. When ``yaw_rate_dock_rad_s`` is given (a measured turn rate,
         counter-clockwise positive, from the autopilot) the heading follows it instead of the
         steering model, and F's heading row is dropped accordingly (the heading is then driven by a
-        measured input, not by delta). Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with
+        measured input, not by delta). When ``speed_m_s`` is given (the autopilot's measured ground
+        speed) the range and bearing move with it instead of with the speed state, like odometry,
+        and F's speed column is dropped from those rows; the speed state keeps eq. 34's first-order
+        response to V_c (the controller's model) and is corrected by the speed measurement. A real
+        autopilot tracks V_c only partly at docking speed, so the model's speed would move the
+        estimate too far while the rover slows down. Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with
         ``Phi = I + F dt + (F dt)^2 / 2`` at the prior mean.
         """
         use_inv = self._use_inverse(est)
@@ -146,22 +152,37 @@ class SquareRootEKF:
             x, s_in = est.x, est.S
             m = self.model
             fx_base, jac, q = m.f, m.jac_x, self.process_noise
-        if yaw_rate_dock_rad_s is None:
+        r = None if yaw_rate_dock_rad_s is None else float(yaw_rate_dock_rad_s)
+        v_in = None if speed_m_s is None else float(speed_m_s)
+        if r is None and v_in is None:
             fx = fx_base
         else:
-            r = float(yaw_rate_dock_rad_s)
+            t_v = self.model.speed_time_constant_s
 
             def fx(y: np.ndarray, u: np.ndarray) -> np.ndarray:
-                d = fx_base(y, u)
-                d[2] = r
+                if v_in is None:
+                    d = fx_base(y, u)
+                else:
+                    yk = y.copy()
+                    yk[3] = v_in
+                    d = fx_base(yk, u)
+                    d[3] = -(y[3] - u[1]) / t_v
+                if r is not None:
+                    d[2] = r
                 return d
         k1 = fx(x, u)
         k2 = fx(x + 0.5 * dt_s * k1, u)
         k3 = fx(x + 0.5 * dt_s * k2, u)
         k4 = fx(x + dt_s * k3, u)
         x_new = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        f_jac = jac(x, u)
-        if yaw_rate_dock_rad_s is not None:
+        if v_in is None:
+            f_jac = jac(x, u)
+        else:
+            xk = x.copy()
+            xk[3] = v_in
+            f_jac = jac(xk, u)
+            f_jac[:3, 3] = 0.0
+        if r is not None:
             f_jac[2, :] = 0.0
         fdt = f_jac * dt_s
         phi = np.eye(4) + fdt + 0.5 * (fdt @ fdt)

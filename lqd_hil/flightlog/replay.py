@@ -126,15 +126,18 @@ def replay(log: FlightLog, cfg: Config | None = None) -> ReplayResult:
     u_rep, ph_rep, tp_rep, x_rep, trqp_rep = [], [], [], [], []
     qc = np.asarray(use.controller.state_weight)
     measured_rate = recorded_cfg.runtime.use_measured_yaw_rate
+    measured_speed = recorded_cfg.runtime.use_measured_speed
     for rec in ticks:
-        yaw_rate = None
+        yaw_rate = speed = None
         if measured_rate and rec.telemetry is not None:
             yaw_rate = frames.yaw_rate_ned_to_dock(rec.telemetry["yaw_rate_ned_rad_s"])
+        if measured_speed and rec.telemetry is not None:
+            speed = float(rec.telemetry["speed_m_s"])
         if (rec.phase == Phase.ABORTED and core.phase.moving and abort_reason is not None
                 and abort_reason == Reason.TARGET_LOST):
             core.abort(rec.t_s, abort_reason)  # the runtime applied it before this tick
         z, range_m = core_inputs(rec.z)
-        res = core.tick(rec.t_s, z, yaw_rate, range_m=range_m)
+        res = core.tick(rec.t_s, z, yaw_rate, range_m=range_m, speed_m_s=speed)
         u_rep.append(res.u.copy())
         ph_rep.append(str(res.phase))
         tp_rep.append(res.estimate.trace_p)

@@ -361,7 +361,8 @@ class Runtime:
             range_m = (size_range_m(fresh.detection)
                        if (cfg.estimator.size_range and seen and fresh is not None) else None)
             before = core.phase
-            res = core.tick(t_run, z, yaw_rate, range_m=range_m)
+            res = core.tick(t_run, z, yaw_rate, range_m=range_m,
+                            speed_m_s=speed if rc.use_measured_speed else None)
             if res.phase != before:
                 self._set_phase(t_run, res.phase, str(res.reason))
             else:

@@ -341,3 +341,28 @@ def test_range_row_follows_the_camera_row_in_the_stopping_zone(camera_in_zone):
     assert core.phase == Phase.STOPPING_ZONE
     res = core.tick(0.05, (0.0, 0.0, 0.1), range_m=0.44)
     assert res.update.range_used is camera_in_zone and res.update.used[0] is camera_in_zone
+
+
+@pytest.mark.parametrize("ekf", [EKF, INV], ids=["range", "inverse_range"])
+def test_measured_speed_moves_range_and_bearing_not_the_speed_model(ekf):
+    """With the autopilot's measured speed the kinematics move like odometry; the speed state keeps
+    eq. 34's response to V_c (the controller's model)."""
+    x0 = np.array([3.0, 0.1, 0.05, 0.30])
+    est = ekf.initial(x0, np.asarray(CFG.estimator.initial_covariance), 0.0)
+    u = np.array([0.05, 0.30])
+    slow = ekf.predict(est, u, DT, speed_m_s=0.20)
+    model = ekf.predict(est, u, DT)
+    same = ekf.predict(est, u, DT, speed_m_s=0.30)  # measured = state: no change
+    np.testing.assert_allclose(same.x, model.x, rtol=1e-12, atol=1e-15)
+    # range closes at the measured 0.2 m/s (cos of a 0.05 rad line-of-sight angle), not 0.3
+    assert est.x[0] - slow.x[0] == pytest.approx(0.20 * DT * math.cos(0.05), rel=1e-3)
+    assert est.x[0] - model.x[0] == pytest.approx(0.30 * DT * math.cos(0.05), rel=1e-3)
+    # the heading rate -V tan(delta) / l and the speed state follow the model
+    assert slow.x[3] == pytest.approx(model.x[3], rel=1e-12)
+    assert slow.x[2] - est.x[2] == pytest.approx(-0.20 / CFG.vehicle.wheelbase_m * math.tan(0.05) * DT,
+                                                 rel=1e-3)
+    for s in (slow.S, same.S):
+        assert np.allclose(s, np.tril(s)) and np.all(np.diag(s) > 0)
+    # the speed state's uncertainty no longer spreads into range through the kinematics
+    p_slow, p_model = slow.S @ slow.S.T, model.S @ model.S.T
+    assert abs(p_slow[0, 3]) < abs(p_model[0, 3])
