@@ -214,7 +214,7 @@ def _read_pty_line(stdout: IO[bytes], proc: subprocess.Popen[bytes], deadline: f
     raise FirmwareError("firmware printed no 'PTY <path>' line in time")
 
 
-def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 3.0) -> int:
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 3.0) -> int:
     """SIGTERM, then SIGKILL after ``timeout_s``; returns the exit status."""
     if proc.poll() is None:
         proc.terminate()

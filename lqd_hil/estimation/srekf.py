@@ -154,19 +154,24 @@ class SquareRootEKF:
             fx_base, jac, q = m.f, m.jac_x, self.process_noise
         r = None if yaw_rate_dock_rad_s is None else float(yaw_rate_dock_rad_s)
         v_in = None if speed_m_s is None else float(speed_m_s)
+
+        def kinematic(y: np.ndarray) -> np.ndarray:
+            """y with the measured speed in place of the speed state (the kinematics' V)."""
+            if v_in is None:
+                return y
+            yk = y.copy()
+            yk[3] = v_in
+            return yk
+
         if r is None and v_in is None:
             fx = fx_base
         else:
             t_v = self.model.speed_time_constant_s
 
             def fx(y: np.ndarray, u: np.ndarray) -> np.ndarray:
-                if v_in is None:
-                    d = fx_base(y, u)
-                else:
-                    yk = y.copy()
-                    yk[3] = v_in
-                    d = fx_base(yk, u)
-                    d[3] = -(y[3] - u[1]) / t_v
+                d = fx_base(kinematic(y), u)
+                if v_in is not None:
+                    d[3] = -(y[3] - u[1]) / t_v  # the speed state keeps its own response to V_c
                 if r is not None:
                     d[2] = r
                 return d
@@ -175,12 +180,8 @@ class SquareRootEKF:
         k3 = fx(x + 0.5 * dt_s * k2, u)
         k4 = fx(x + dt_s * k3, u)
         x_new = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        if v_in is None:
-            f_jac = jac(x, u)
-        else:
-            xk = x.copy()
-            xk[3] = v_in
-            f_jac = jac(xk, u)
+        f_jac = jac(kinematic(x), u)
+        if v_in is not None:
             f_jac[:3, 3] = 0.0
         if r is not None:
             f_jac[2, :] = 0.0

@@ -31,7 +31,7 @@ def tick_record(
 ) -> TickRecord:
     """The record of one tick. ``z`` is the measurement handed to the core (None where absent):
     [beta - psi, psi, V], plus the size-based range as a 4th entry when ``estimator.size_range``
-    is on (see :func:`core_inputs` for the inverse)."""
+    is on (:func:`recorded_z`; :func:`core_inputs` is the inverse)."""
     est = result.estimate
     ctl = result.control
     solver = None
@@ -69,6 +69,14 @@ def tick_record(
         solver=solver,
         truth=truth,
     )
+
+
+def recorded_z(
+    z: tuple[float | None, float | None, float | None], range_m: float | None, size_range: bool
+) -> tuple[float | None, ...]:
+    """The ``z`` a tick record keeps: the 3-row measurement, plus the size-based range handed to
+    the core as a 4th entry when ``estimator.size_range`` is on (the inverse of :func:`core_inputs`)."""
+    return (*z, range_m) if size_range else z
 
 
 def core_inputs(

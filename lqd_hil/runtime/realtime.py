@@ -30,6 +30,7 @@ import logging
 import os
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
 
@@ -52,30 +53,38 @@ def realtime_python() -> Iterator[None]:
             gc.enable()
 
 
+@dataclass(frozen=True, slots=True)
+class Scheduling:
+    """What the loop's thread runs under: ``description`` (e.g. ``"SCHED_FIFO 10"``) and whether
+    a requested SCHED_FIFO was not granted (``fell_back``: refused or not on this platform)."""
+
+    description: str
+    fell_back: bool = False
+
+
 @contextlib.contextmanager
-def tick_thread_priority(priority: int) -> Iterator[str]:
+def tick_thread_priority(priority: int) -> Iterator[Scheduling]:
     """Run the calling thread under SCHED_FIFO at ``priority`` (1-99) for the block; 0: unchanged.
 
     Yields what the thread runs under, e.g. ``"SCHED_FIFO 10"`` or ``"SCHED_OTHER (SCHED_FIFO 10
-    refused: [Errno 1] Operation not permitted)"``, and restores the previous policy at exit.
+    refused: [Errno 1] Operation not permitted)"`` (``fell_back``), and restores the previous
+    policy at exit.
     """
     if priority == 0:
-        yield "SCHED_OTHER"
+        yield Scheduling("SCHED_OTHER")
         return
     if not hasattr(os, "sched_setscheduler"):
-        yield "SCHED_OTHER (SCHED_FIFO not available on this platform)"
+        yield Scheduling("SCHED_OTHER (SCHED_FIFO not available on this platform)", fell_back=True)
         return
     old_policy = os.sched_getscheduler(0)
     old_param = os.sched_getparam(0)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as exc:
-        what = f"SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})"
-        log.info("tick thread: %s", what)
-        yield what
+        yield Scheduling(f"SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})", fell_back=True)
         return
     try:
-        yield f"SCHED_FIFO {priority}"
+        yield Scheduling(f"SCHED_FIFO {priority}")
     finally:
         try:
             os.sched_setscheduler(0, old_policy, old_param)

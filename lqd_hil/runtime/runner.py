@@ -53,7 +53,7 @@ import numpy as np
 
 from lqd_hil.config import Config, to_dict
 from lqd_hil.docking import Phase, Reason, exit_code
-from lqd_hil.flightlog.convert import tick_record
+from lqd_hil.flightlog.convert import recorded_z, tick_record
 from lqd_hil.flightlog.writer import FlightLogWriter
 from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
@@ -190,12 +190,12 @@ class Runtime:
                 break
             except LinkError as exc:
                 if self.stop_event.is_set():
-                    return  # run() reports the interruption
+                    raise LinkCancelled("stop requested while opening the link") from exc
                 if self.clock() > deadline:
                     raise LinkTimeout("link did not open", lc.connect_timeout_s, str(exc)) from exc
                 self.stop_event.wait(0.5)
         # The blocking steps below end with LinkCancelled when the stop_event is set (the rover's
-        # ``cancel``); between them it is checked as well, so a stop requested meanwhile never
+        # ``cancel``, checked before each command it sends), so a stop requested meanwhile never
         # leads to GUIDED and arming.
         self.rover.wait_heartbeat(timeout_s=lc.connect_timeout_s)
         self.rover.request_message_intervals()
@@ -203,13 +203,9 @@ class Runtime:
         for w in params.warnings(lc.system_id):
             warnings.append(w)
             log.warning("%s", w)
-        if self.stop_event.is_set():
-            return
         outcome = self.rover.set_guided(timeout_s=lc.mode_timeout_s)
         if outcome.reasons:
             log.info("GUIDED after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
-        if self.stop_event.is_set():
-            return
         outcome = self.rover.arm(timeout_s=lc.arm_timeout_s)
         if outcome.reasons:
             log.info("armed after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
@@ -234,12 +230,13 @@ class Runtime:
         self._set_phase(self.clock() - t0, Phase.WAIT_TARGET)
         try:
             with tick_thread_priority(self.cfg.runtime.realtime_priority) as scheduling:
-                outcome.scheduling = scheduling
-                if "refused" in scheduling or "not available" in scheduling:
-                    warnings.append(f"tick thread: {scheduling}; grant CAP_SYS_NICE (docs/runtime.md) "
-                                    "or set runtime.realtime_priority = 0")
+                outcome.scheduling = scheduling.description
+                if scheduling.fell_back:
+                    warnings.append(f"tick thread: {scheduling.description}; grant CAP_SYS_NICE "
+                                    "(docs/runtime.md) or set runtime.realtime_priority = 0")
                     log.warning("%s", warnings[-1])
-                self._event(self.clock() - t0, "info", "scheduling", {"tick_thread": scheduling})
+                self._event(self.clock() - t0, "info", "scheduling",
+                            {"tick_thread": scheduling.description})
                 return self._loop(outcome, t0)
         except LinkDown as exc:  # a write failed: the transport is gone
             return self._link_lost(outcome, t0, f"link write failed: {exc}")
@@ -385,7 +382,7 @@ class Runtime:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
                     self.seq, res, time.time(),
-                    z=(*z, range_m) if cfg.estimator.size_range else z,
+                    z=recorded_z(z, range_m, cfg.estimator.size_range),
                     frame_id=fresh.frame_id if fresh is not None else None,
                     frame_t_s=(fresh.t_capture_s - t0) if fresh is not None else None,
                     detection=det, telemetry=telemetry,

@@ -155,7 +155,7 @@ def run_once(
     writer = None
     if log_path is not None:
         from lqd_hil.config import to_dict
-        from lqd_hil.flightlog.convert import tick_record
+        from lqd_hil.flightlog.convert import recorded_z, tick_record
         from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions
 
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -217,7 +217,7 @@ def run_once(
                 range_err_at[tt] = abs(float(est.x[0]) - pose.range_m)
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
-            zr = (*z, range_m) if cfg.estimator.size_range else z
+            zr = recorded_z(z, range_m, cfg.estimator.size_range)
             writer.write_tick(tick_record(k, res, float(t), z=zr, truth={
                 "rho_m": pose.range_m, "beta_rad": pose.bearing_rad, "psi_rad": pose.theta_rad,
                 "speed_m_s": pose.speed_m_s, "north_m": pose.x_m, "east_m": -pose.y_m,

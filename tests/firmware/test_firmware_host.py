@@ -23,6 +23,8 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from sitl.firmware import stop_process
+
 COMPANION_SYSID = 255
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MODE_HOLD = 4
@@ -63,13 +65,7 @@ def _read_pty_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
 
 
 def _stop(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+    stop_process(proc, 5.0)
     if proc.stdout is not None:
         proc.stdout.close()
 

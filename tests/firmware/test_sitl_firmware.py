@@ -28,7 +28,7 @@ import pytest
 from pymavlink import mavutil
 from waiting import wait_for
 
-from sitl.firmware import LineReader, format_sen, parse_act, parse_hello
+from sitl.firmware import LineReader, format_sen, parse_act, parse_hello, stop_process
 
 COMPANION_SYSID = 255
 COMPANION_COMPID = 191
@@ -90,13 +90,7 @@ def start_sitl(firmware_binary: Path, tmp_path: Path) -> Iterator[Callable[..., 
         yield start
     finally:
         for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            stop_process(proc, 10.0)
         for f in logs:
             f.close()
 

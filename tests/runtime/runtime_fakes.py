@@ -36,6 +36,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, cast
 
+from link.fake_autopilot import ROVER_PARAMS  # the parameters the link tests' fake rover answers
+
 from lqd_hil.config import Config
 from lqd_hil.flightlog.record import TickRecord
 from lqd_hil.flightlog.writer import FlightLogWriter
@@ -70,14 +72,6 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 SAFETY_ARMED = 128
 CUSTOM_MODE_ENABLED = 1
-ROVER_PARAMS = {
-    "WP_SPEED": 2.0,
-    "CRUISE_SPEED": 1.5,
-    "FS_GCS_ENABLE": 1.0,
-    "FS_GCS_TIMEOUT": 5.0,
-    "FS_TIMEOUT": 1.5,
-    "MAV_GCS_SYSID": 255.0,
-}
 # Camera: the default 640x480, 60 deg horizontal field of view (CONVENTIONS.md).
 CAM_CX_PX = 319.5
 CAM_FX_PX = 320.0 / math.tan(math.radians(30.0))

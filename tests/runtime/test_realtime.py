@@ -31,7 +31,7 @@ def test_priority_zero_leaves_the_thread_alone(monkeypatch: pytest.MonkeyPatch) 
 
     monkeypatch.setattr(os, "sched_setscheduler", fail, raising=False)
     with tick_thread_priority(0) as what:
-        assert what == "SCHED_OTHER"
+        assert what.description == "SCHED_OTHER" and not what.fell_back
 
 
 @linux_only
@@ -41,7 +41,9 @@ def test_refused_fifo_falls_back_and_says_why(monkeypatch: pytest.MonkeyPatch) -
 
     before = os.sched_getscheduler(0)
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    with tick_thread_priority(10) as what:
+    with tick_thread_priority(10) as sched:
+        what = sched.description
+        assert sched.fell_back
         assert what.startswith("SCHED_OTHER (SCHED_FIFO 10 refused")
         assert "not permitted" in what
         assert os.sched_getscheduler(0) == before
@@ -54,8 +56,9 @@ def test_fifo_applies_to_this_thread_only_and_is_restored() -> None:
 
     def body() -> None:
         before = os.sched_getscheduler(0)
-        with tick_thread_priority(7) as what:
-            seen["what"] = what
+        with tick_thread_priority(7) as sched:
+            seen["what"] = sched.description
+            seen["fell_back"] = sched.fell_back
             seen["inside"] = os.sched_getscheduler(0)
             seen["param"] = os.sched_getparam(0).sched_priority
             seen["main"] = os.sched_getscheduler(main_tid)
@@ -67,10 +70,10 @@ def test_fifo_applies_to_this_thread_only_and_is_restored() -> None:
     t.start()
     t.join(10)
     if str(seen["what"]).startswith("SCHED_OTHER"):  # not root and no CAP_SYS_NICE here
-        assert "refused" in str(seen["what"])
+        assert "refused" in str(seen["what"]) and seen["fell_back"]
         assert seen["inside"] == seen["before"]
     else:
-        assert seen["what"] == "SCHED_FIFO 7"
+        assert seen["what"] == "SCHED_FIFO 7" and not seen["fell_back"]
         assert seen["inside"] == os.SCHED_FIFO and seen["param"] == 7
         assert seen["main"] != os.SCHED_FIFO  # the other threads keep their policy
     assert seen["after"] == seen["before"]

@@ -21,6 +21,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 from waiting import WaitTimeout, wait_for
 
+from sitl.firmware import stop_process
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -39,14 +41,7 @@ class Sitl:
         return f"tcp:127.0.0.1:{self.info['tcp_port']}"
 
     def stop(self, timeout_s: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        return self.proc.returncode
+        return stop_process(self.proc, timeout_s)
 
     def record(self) -> dict[str, Any]:
         self.stop()

@@ -17,6 +17,8 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
+from sitl.firmware import stop_process
+
 pytestmark = [pytest.mark.interop, pytest.mark.sitl]
 
 OFFLINE_HINTS = ("Temporary failure in name resolution", "Network is unreachable",
@@ -74,10 +76,4 @@ def test_mavproxy_sees_rover_and_switches_to_guided(mavproxy: Path, sitl_factory
         assert hb.type == mavutil.mavlink.MAV_TYPE_GROUND_ROVER
         print(console()[-1500:], file=sys.stderr)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        stop_process(proc, 10.0)
