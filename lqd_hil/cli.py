@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -63,6 +64,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             print("lqd-hil simulate: --pylon-height-error must be in (-0.9, 9)", file=sys.stderr)
             return 2
         scenario = dataclasses.replace(scenario, pylon_height_error=args.pylon_height_error)
+    from lqd_hil.sim.world import Imperfections
+
+    imp = Imperfections.realism() if args.realism else Imperfections()
+    for name, value, limit in (("crab_rad", args.crab_deg, 10.0),
+                               ("gyro_bias_rad_s", args.gyro_bias_deg_s, 5.0)):
+        if value is not None:
+            if not (math.isfinite(value) and abs(value) <= limit):
+                print(f"lqd-hil simulate: --{name.split('_rad')[0].replace('_', '-')} must be within "
+                      f"+-{limit:g}", file=sys.stderr)
+                return 2
+            imp = dataclasses.replace(imp, **{name: math.radians(value)})
+    scenario = dataclasses.replace(scenario, imperfections=imp)
     results = run_many(cfg, scenario, args.runs, args.seed, args.workers, args.horizon)
     agg = aggregate(results, cfg, args.horizon)
     if not args.per_run:
@@ -239,6 +252,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pylon-height-error", type=float, default=0.0, metavar="E",
                    help="with estimator.size_range: the configured pylon height is the true one "
                    "times (1 + E), e.g. 0.2 = 20 %% too high (simulation only)")
+    s.add_argument("--realism", action="store_true",
+                   help="the sensors of a real rover: travel 1.6 deg off the camera axis, gyro bias "
+                   "-0.19 deg/s, frames 150 ms late at 12/s, ground speed 5.4 %% low (docs/estimation.md)")
+    s.add_argument("--crab-deg", type=float, default=None,
+                   help="direction of travel minus camera axis, deg (overrides --realism's)")
+    s.add_argument("--gyro-bias-deg-s", type=float, default=None,
+                   help="measured minus true yaw rate, deg/s (overrides --realism's)")
     s.add_argument("--json", action="store_true", help="print the figures as JSON")
     s.add_argument("--per-run", action="store_true", help="include every run's figures in the JSON")
 

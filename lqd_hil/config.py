@@ -83,14 +83,30 @@ class CameraConfig:
     """Where the camera can see the target (Table 1: 30 deg half-view angle)."""
 
     half_view_deg: float = 30.0
+    mount_yaw_deg: float = 0.0
+    edge_margin_deg: float = 3.0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.half_view_deg < 90.0):
             raise ConfigError("camera.half_view_deg", f"must be in (0, 90) deg, got {self.half_view_deg!r}")
+        if not (math.isfinite(self.mount_yaw_deg) and abs(self.mount_yaw_deg) <= 45.0):
+            raise ConfigError("camera.mount_yaw_deg", f"must be within +-45 deg, got {self.mount_yaw_deg!r}")
+        if not (math.isfinite(self.edge_margin_deg) and 0.0 <= self.edge_margin_deg < self.half_view_deg):
+            raise ConfigError("camera.edge_margin_deg",
+                              f"must be in [0, half_view_deg), got {self.edge_margin_deg!r}")
 
     @property
     def half_view_rad(self) -> float:
         return math.radians(self.half_view_deg)
+
+    @property
+    def mount_yaw_rad(self) -> float:
+        """The camera axis relative to the rover's body axis, counter-clockwise (rad)."""
+        return math.radians(self.mount_yaw_deg)
+
+    @property
+    def edge_margin_rad(self) -> float:
+        return math.radians(self.edge_margin_deg)
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,7 +132,7 @@ class EstimatorConfig:
     """
 
     process_noise: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 1e-5)
-    measurement_noise: tuple[float, ...] = (0.0012, 3.0462e-4, 1e-4)
+    measurement_noise: tuple[float, ...] = (0.0012, 3.0462e-6, 1e-4)
     initial_covariance: tuple[float, ...] = (2.25, 0.0076, 0.0003, 0.01)
     initial_range_m: float = 5.0
     range_floor_m: float = 0.3
@@ -126,8 +142,23 @@ class EstimatorConfig:
     size_range: bool = False
     size_range_relative_sd: float = 0.15
     size_range_gate_sd: float = 4.0
+    travel_offset: bool = True
+    travel_offset_sd_deg: float = 3.0
+    travel_offset_drift_deg: float = 0.05
+    gyro_bias: bool = True
+    gyro_bias_sd_deg_s: float = 0.5
+    gyro_bias_drift_deg_s: float = 0.005
+    track_offset_sd_deg: float = 2.0
+    use_track_offset: bool = True
 
     def __post_init__(self) -> None:
+        for key in ("travel_offset_sd_deg", "gyro_bias_sd_deg_s", "track_offset_sd_deg"):
+            _positive(f"estimator.{key}", getattr(self, key))
+        for key in ("travel_offset_drift_deg", "gyro_bias_drift_deg_s"):
+            _nonnegative(f"estimator.{key}", getattr(self, key))
+        if self.travel_offset_sd_deg > 30.0:
+            raise ConfigError("estimator.travel_offset_sd_deg",
+                              f"must be at most 30 deg, got {self.travel_offset_sd_deg!r}")
         _diag_pd("estimator.process_noise", self.process_noise, 4, semi=True)
         _diag_pd("estimator.measurement_noise", self.measurement_noise, 3)
         _diag_pd("estimator.initial_covariance", self.initial_covariance, 4)
@@ -211,6 +242,8 @@ class DockingConfig:
     terminal_steering: Literal["controller", "heading_hold"] = "heading_hold"
     terminal_range_m: float = 1.0
     heading_time_constant_s: float = 0.5
+    terminal_lookahead_m: float = 0.0
+    terminal_min_speed_m_s: float = 0.08
     max_duration_s: float = 60.0
     target_lost_timeout_s: float = 1.0
     telemetry_timeout_s: float = 0.5
@@ -225,6 +258,8 @@ class DockingConfig:
         _positive("docking.max_duration_s", self.max_duration_s)
         _positive("docking.target_lost_timeout_s", self.target_lost_timeout_s)
         _positive("docking.telemetry_timeout_s", self.telemetry_timeout_s)
+        _nonnegative("docking.terminal_lookahead_m", self.terminal_lookahead_m)
+        _nonnegative("docking.terminal_min_speed_m_s", self.terminal_min_speed_m_s)
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,6 +12,16 @@ the measurements): chasing the line of sight near the dock turns a 0.1 m lateral
 range information; driving parallel to the dock axis keeps the heading on psi_f and makes the
 bearing rate V y / rho^2 grow as the dock comes close, which is what pins the range down for the
 stop rule.
+
+Two refinements for real autopilots (docs/estimation.md, "the last half metre"):
+
+* ``docking.terminal_lookahead_m`` L > 0 adds a lateral term: the held heading becomes
+  ``psi_d = psi_f - atan(y_hat / L)`` with the estimated lateral offset from the approach line
+  ``y_hat = -rho_hat sin(beta_hat - psi_f)``, so an offset left at the start of the terminal phase
+  decays over about L of travel instead of carrying the pylon out of the view;
+* ``docking.terminal_min_speed_m_s`` floors the speed command below ``docking.stopping_zone_m``
+  (until the stop): an autopilot creeps on small speed commands (ArduPilot Rover was measured at
+  0.04-0.07 m/s for 6-7 s), which stretches the dead-reckoned last metre.
 """
 
 from __future__ import annotations
@@ -32,8 +42,21 @@ def terminal_steering_rad(cfg: Config, x_hat: np.ndarray) -> float | None:
     dc = cfg.docking
     if dc.terminal_steering != "heading_hold" or x_hat[0] >= dc.terminal_range_m:
         return None
-    err = wrap_angle(float(x_hat[2]) - cfg.controller.final_heading_rad)
+    psi_f = cfg.controller.final_heading_rad
+    psi_d = psi_f
+    if dc.terminal_lookahead_m > 0.0:
+        y_hat = -float(x_hat[0]) * math.sin(float(x_hat[1]) - psi_f)
+        psi_d = psi_f - math.atan(y_hat / dc.terminal_lookahead_m)
+    err = wrap_angle(float(x_hat[2]) - psi_d)
     v = max(float(x_hat[3]), MIN_HOLD_SPEED_M_S)
     delta = math.atan(cfg.vehicle.wheelbase_m * err / (v * dc.heading_time_constant_s))
     lim = cfg.vehicle.max_steer_rad
     return min(max(delta, -lim), lim)
+
+
+def terminal_speed_m_s(cfg: Config, x_hat: np.ndarray, v_cmd_m_s: float) -> float:
+    """The speed command with ``docking.terminal_min_speed_m_s`` applied below the stopping zone."""
+    dc = cfg.docking
+    if dc.terminal_min_speed_m_s <= 0.0 or x_hat[0] >= dc.stopping_zone_m:
+        return v_cmd_m_s
+    return max(v_cmd_m_s, dc.terminal_min_speed_m_s)

@@ -8,12 +8,16 @@ same commands bit for bit.
 Order within a tick at time t:
 
 1. predict the estimate from the previous tick to t with the command that was in force
-   (and the measured turn rate, when the caller has one);
-2. measurement update with z = [beta - psi, psi, V] (the camera row dropped in the stopping zone
-   unless ``docking.camera_in_zone``) and, with ``estimator.size_range``, the size-based range
-   the caller passes (dropped with the camera row; ignored when the option is off, so a replay
-   with the option off is the bearing-only counterfactual);
-3. supervisor transition on the estimated range;
+   (and the measured turn rate and ground speed of the :class:`~lqd_hil.observation.Observation`,
+   when ``runtime.use_measured_yaw_rate`` / ``runtime.use_measured_speed`` say so);
+2. measurement update with z = [beta - psi, psi, V] built from the observation (:meth:`DockingCore.z`:
+   the camera bearing corrected by the camera's mounting offset and moved from its exposure time
+   to t; the camera row dropped near the edge of the view and in the stopping zone unless
+   ``docking.camera_in_zone``), the direction of travel (``estimator.use_track_offset``) and, with
+   ``estimator.size_range``, the size-based range (dropped with the camera row; ignored when the
+   option is off, so a replay with the option off is the bearing-only counterfactual);
+3. supervisor transition on the estimated range, and the target-lost rule (pylon unseen longer
+   than ``docking.target_lost_timeout_s`` in APPROACH);
 4. the controller's command in APPROACH and STOPPING_ZONE (gain frozen and K_lambda dropped in the
    zone), stop otherwise; below ``docking.terminal_range_m`` with ``docking.terminal_steering =
    "heading_hold"`` the steering is the heading hold of :mod:`lqd_hil.terminal` (speed command kept).
@@ -21,6 +25,8 @@ Order within a tick at time t:
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from dataclasses import dataclass
 
@@ -30,8 +36,13 @@ from lqd_hil.config import Config
 from lqd_hil.control.controllers import Controller, ControlOutput, make_controller
 from lqd_hil.docking import Phase, Reason, SupervisorState, abort, start, supervise
 from lqd_hil.estimation.estimate import Estimate
-from lqd_hil.estimation.srekf import EstimatorError, SquareRootEKF, UpdateInfo
-from lqd_hil.terminal import terminal_steering_rad
+from lqd_hil.estimation.srekf import NO_UPDATE, EstimatorError, SquareRootEKF, UpdateInfo
+from lqd_hil.model import wrap_angle
+from lqd_hil.observation import Observation
+from lqd_hil.terminal import terminal_speed_m_s, terminal_steering_rad
+
+#: Longest exposure-to-tick delay the core corrects a bearing over (s); an older bearing is not used.
+MAX_BEARING_LAG_S = 0.5
 
 STOP = np.zeros(2)
 STOP.setflags(write=False)
@@ -49,6 +60,9 @@ class TickResult:
     t_s: float
     estimate: Estimate
     update: UpdateInfo
+    z: tuple[float | None, ...]
+    """The measurement handed to the filter: [beta - psi, psi, V] (None where not used), plus the
+    size-based range as a 4th entry when ``estimator.size_range`` is on."""
     phase: Phase
     reason: Reason
     u: np.ndarray
@@ -75,6 +89,9 @@ class DockingCore:
         self.rejected_measurements = 0
         self.range_used = 0
         self.range_gated = 0
+        self.last_seen_s = t0_s
+        self._mount = cfg.camera.mount_yaw_rad
+        self._edge = cfg.camera.half_view_rad - cfg.camera.edge_margin_rad
 
     @property
     def phase(self) -> Phase:
@@ -86,72 +103,113 @@ class DockingCore:
         if x0 is not None:
             self.estimate = self.ekf.initial(np.asarray(x0, dtype=float),
                                              np.asarray(self.cfg.estimator.initial_covariance), t_s)
-        self.estimate = Estimate(self.estimate.x, self.estimate.S, t_s, self.estimate.camera_in_view)
+        self.estimate = dataclasses.replace(self.estimate, t_s=t_s)
         self.state = start(t_s, Phase.APPROACH)
+        self.last_seen_s = t_s
 
     def abort(self, t_s: float, reason: Reason) -> None:
         """Enter ABORTED (the command becomes stop)."""
         self.state = abort(self.state, t_s, reason)
         self.u = STOP
 
-    def tick(
-        self,
-        t_s: float,
-        z: tuple[float | None, float | None, float | None],
-        yaw_rate_dock_rad_s: float | None = None,
-        *,
-        range_m: float | None = None,
-        speed_m_s: float | None = None,
-    ) -> TickResult:
-        """Run one tick at time ``t_s`` with measurement ``z`` (None where not measured) and,
-        optionally, a range measured from the pylon's apparent size (used only with
-        ``estimator.size_range``) and the measured ground speed that moves the prediction
-        (``runtime.use_measured_speed``; see :meth:`SquareRootEKF.predict`)."""
+    def z(self, obs: Observation, est: Estimate) -> tuple[float | None, float | None, float | None]:
+        """The paper's z = [beta - psi, psi, V] at ``obs.t_s`` from an observation, given the
+        predicted estimate.
+
+        The camera row: the bearing plus the camera's mounting offset (``camera.mount_yaw_deg``),
+        plus the body's turn since the frame's exposure (``heading - heading_at_bearing``) and the
+        line of sight's own motion over that time (``beta_dot * lag`` at the estimate, eq. 34):
+        what the camera would have seen at t. Not used within ``camera.edge_margin_deg`` of the
+        half-view edge (a pylon at the edge of the view is cut and its centre biased) or when the
+        frame is older than ``MAX_BEARING_LAG_S``."""
+        z1: float | None = None
+        b = obs.bearing_rad
+        if b is not None and math.isfinite(b) and abs(b) < self._edge:
+            z1 = b + self._mount
+            lag = 0.0 if obs.bearing_t_s is None else obs.t_s - obs.bearing_t_s
+            if not (0.0 <= lag <= MAX_BEARING_LAG_S):
+                z1 = None
+            else:
+                if obs.heading_at_bearing_rad is not None and obs.heading_rad is not None:
+                    z1 += wrap_angle(obs.heading_at_bearing_rad - obs.heading_rad)
+                if lag > 0.0:
+                    x = est.x
+                    v = x[3] if obs.speed_m_s is None else obs.speed_m_s
+                    beta_dot = v / max(float(x[0]), self.cfg.estimator.range_floor_m) * math.sin(x[1] - x[2])
+                    z1 += beta_dot * lag
+        elif b is not None and not math.isfinite(b):
+            z1 = b  # the filter rejects and counts it
+        return (z1, obs.heading_rad, obs.speed_m_s)
+
+    def tick(self, obs: Observation) -> TickResult:
+        """Run one tick at ``obs.t_s`` with what the observation holds (see the module doc)."""
         t_start = time.perf_counter()
         cfg = self.cfg
+        rc = cfg.runtime
+        t_s = obs.t_s
         est = self.estimate
         control: ControlOutput | None = None
+        if obs.target_seen:
+            self.last_seen_s = t_s
         if self.state.phase.terminal:
             # The run is over: the estimate is frozen (near the dock the camera geometry is
             # degenerate) and the command is stop.
             self.u = STOP
-            return TickResult(t_s, est, UpdateInfo((False, False, False), 0, (None, None, None)),
+            return TickResult(t_s, est, NO_UPDATE, self._recorded((None, None, None), None),
                               self.state.phase, self.state.reason, self.u, None,
                               time.perf_counter() - t_start)
+        range_m = obs.range_m if cfg.estimator.size_range else None
+        z: tuple[float | None, float | None, float | None] = (None, None, None)
         try:
             dt = t_s - est.t_s
             if dt > 0.0:
-                est = self.ekf.predict(est, self.u, dt, yaw_rate_dock_rad_s, speed_m_s)
-            if not cfg.estimator.size_range:
-                range_m = None
+                est = self.ekf.predict(est, self.u, dt,
+                                       obs.yaw_rate_rad_s if rc.use_measured_yaw_rate else None,
+                                       obs.speed_m_s if rc.use_measured_speed else None)
+            z = self.z(obs, est)
             if self.state.phase == Phase.STOPPING_ZONE and not cfg.docking.camera_in_zone:
                 z = (None, z[1], z[2])
                 range_m = None
-            est, info = self.ekf.update(est, z, range_m)
+            if z[0] is None:
+                range_m = None
+            course = obs.track_offset_rad if cfg.estimator.use_track_offset else None
+            est, info = self.ekf.update(est, z, range_m, course)
         except EstimatorError:
             self.abort(t_s, Reason.ESTIMATOR_FAILURE)
-            info = UpdateInfo((False, False, False), 0, (None, None, None))
+            info = NO_UPDATE
         self.rejected_measurements += info.rejected
         self.range_used += info.range_used
         self.range_gated += info.range_gated
         self.estimate = est
         self.state = supervise(cfg.docking, self.state, t_s, float(est.x[0]))
+        if (self.state.phase == Phase.APPROACH
+                and t_s - self.last_seen_s > cfg.docking.target_lost_timeout_s):
+            self.abort(t_s, Reason.TARGET_LOST)
         if self.state.phase.moving:
             control = self.controller.step(est, frozen=self.state.phase == Phase.STOPPING_ZONE)
             if control.status == "stop":
                 self.abort(t_s, Reason.SOLVER_FAILURE)
             else:
                 delta_t = terminal_steering_rad(cfg, est.x)
-                self.u = control.u if delta_t is None else _readonly(np.array([delta_t, control.u[1]]))
+                v_t = terminal_speed_m_s(cfg, est.x, float(control.u[1]))
+                if delta_t is None and v_t == control.u[1]:
+                    self.u = control.u
+                else:
+                    self.u = _readonly(np.array([control.u[0] if delta_t is None else delta_t, v_t]))
         else:
             self.u = STOP
         return TickResult(
             t_s=t_s,
             estimate=est,
             update=info,
+            z=self._recorded(z, range_m),
             phase=self.state.phase,
             reason=self.state.reason,
             u=self.u,
             control=control,
             compute_s=time.perf_counter() - t_start,
         )
+
+    def _recorded(self, z: tuple[float | None, float | None, float | None],
+                  range_m: float | None) -> tuple[float | None, ...]:
+        return (*z, range_m) if self.cfg.estimator.size_range else z

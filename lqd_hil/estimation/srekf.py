@@ -23,6 +23,18 @@ relative error to first order) on w = 1/rho; see :meth:`SquareRootEKF.update` fo
 whose log-range innovation is beyond ``size_range_gate_sd`` standard deviations (a wrong blob) is
 gated out.
 
+Auxiliary states (docs/estimation.md), after the paper's four, each enabled by a config key:
+
+* ``travel_offset`` o (rad): the direction of travel minus the direction the camera looks (crab
+  of the wheels, a camera mounted a degree off, the autopilot's yaw error). The model's psi is the
+  direction of travel (what eq. 34's kinematics need); the camera then measures
+  ``beta - psi + o`` and the compass (the autopilot's body yaw) ``psi - o``. o is a random walk,
+  observable from the swerve (the bearing rate depends on the travel direction) and, when the
+  autopilot has a position estimate, from the track row ``z = o`` (its positions' track
+  against its body heading).
+* ``gyro_bias`` b (rad/s, dock frame): with a measured yaw rate r the heading is predicted by
+  ``psi_dot = r - b``; b is a random walk, observable against the compass.
+
 Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite (or a range
 that is not > 0) is rejected (its row is dropped and counted), never propagated. The functions
 are pure: an :class:`Estimate` in, a new one out.
@@ -32,7 +44,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,9 +54,10 @@ from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.model import DockingModel, H, wrap_angle
 
 _ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
-_RANGE_ROW = np.array([1.0, 0.0, 0.0, 0.0])  # the size-based range row: rho (or w = 1/rho)
-_RANGE_ROW.setflags(write=False)
 
+#: Names of the auxiliary states, in the order they follow [rho, beta, psi, V] when enabled.
+TRAVEL_OFFSET = "travel_offset"
+GYRO_BIAS = "gyro_bias"
 
 _Field = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -69,7 +82,7 @@ class UpdateInfo:
 
     The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
     was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
-    valid range was given)."""
+    valid range was given). ``course_used``: the track-offset row was applied."""
 
     used: tuple[bool, bool, bool]
     rejected: int
@@ -77,6 +90,10 @@ class UpdateInfo:
     range_used: bool = False
     range_gated: bool = False
     range_innovation_m: float | None = None
+    course_used: bool = False
+
+
+NO_UPDATE = UpdateInfo((False, False, False), 0, (None, None, None))
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,7 +104,10 @@ class SquareRootEKF:
     0: never) and its standard deviation below ``inverse_max_relative_sd`` times the range (the
     estimate is reported in rho either way). ``range_relative_sd``: relative standard deviation
     of a size-based range measurement; ``range_gate_sd``: its innovation gate in standard
-    deviations (inf: no gate)."""
+    deviations (inf: no gate). ``aux``: names of the auxiliary states (``TRAVEL_OFFSET``,
+    ``GYRO_BIAS``), ``aux_prior_sd`` their prior standard deviations (rad, rad/s),
+    ``aux_noise`` their random-walk densities (rad^2/s, rad^2/s^3); ``track_offset_sd_rad`` the
+    per-sample standard deviation of a measured travel offset (the autopilot's track)."""
 
     model: DockingModel
     process_noise: np.ndarray
@@ -97,32 +117,82 @@ class SquareRootEKF:
     inverse_max_relative_sd: float = math.inf
     range_relative_sd: float = 0.15
     range_gate_sd: float = math.inf
+    aux: tuple[str, ...] = ()
+    aux_prior_sd: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    aux_noise: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    track_offset_sd_rad: float = math.radians(2.0)
 
     @classmethod
     def from_config(cls, cfg: Config) -> SquareRootEKF:
+        ec = cfg.estimator
+        aux: list[str] = []
+        prior: list[float] = []
+        noise: list[float] = []
+        if ec.travel_offset:
+            aux.append(TRAVEL_OFFSET)
+            prior.append(math.radians(ec.travel_offset_sd_deg))
+            noise.append(math.radians(ec.travel_offset_drift_deg) ** 2)
+        if ec.gyro_bias:
+            aux.append(GYRO_BIAS)
+            prior.append(math.radians(ec.gyro_bias_sd_deg_s))
+            noise.append(math.radians(ec.gyro_bias_drift_deg_s) ** 2)
         return cls(
             model=DockingModel.from_config(cfg),
-            process_noise=np.asarray(cfg.estimator.process_noise, dtype=float),
-            measurement_sd=np.sqrt(np.asarray(cfg.estimator.measurement_noise, dtype=float)),
+            process_noise=np.asarray(ec.process_noise, dtype=float),
+            measurement_sd=np.sqrt(np.asarray(ec.measurement_noise, dtype=float)),
             half_view_rad=cfg.camera.half_view_rad,
             inverse_below_m={"range": 0.0, "inverse_range": math.inf,
-                             "hybrid": cfg.estimator.hybrid_switch_range_m}[cfg.estimator.parameterisation],
-            inverse_max_relative_sd=(cfg.estimator.hybrid_max_relative_sd
-                                     if cfg.estimator.parameterisation == "hybrid" else math.inf),
-            range_relative_sd=cfg.estimator.size_range_relative_sd,
-            range_gate_sd=cfg.estimator.size_range_gate_sd or math.inf,
+                             "hybrid": ec.hybrid_switch_range_m}[ec.parameterisation],
+            inverse_max_relative_sd=(ec.hybrid_max_relative_sd
+                                     if ec.parameterisation == "hybrid" else math.inf),
+            range_relative_sd=ec.size_range_relative_sd,
+            range_gate_sd=ec.size_range_gate_sd or math.inf,
+            aux=tuple(aux),
+            aux_prior_sd=np.asarray(prior, dtype=float),
+            aux_noise=np.asarray(noise, dtype=float),
+            track_offset_sd_rad=math.radians(ec.track_offset_sd_deg),
         )
 
-    def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0) -> Estimate:
-        """Prior N(x0, diag(p0_diag)) as an Estimate with S = sqrt(P0)."""
+    # ---- indices --------------------------------------------------------------------------------
+    def _index(self, name: str) -> int | None:
+        return 4 + self.aux.index(name) if name in self.aux else None
+
+    @property
+    def n(self) -> int:
+        return 4 + len(self.aux)
+
+    def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0,
+                aux0: np.ndarray | None = None) -> Estimate:
+        """Prior N(x0, diag(p0_diag)) as an Estimate with S = sqrt(P0); the auxiliary states
+        start at ``aux0`` (default 0) with their prior standard deviations."""
         x = np.asarray(x0, dtype=float).copy()
         s0 = np.diag(np.sqrt(np.asarray(p0_diag, dtype=float)))
-        return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x))
+        k = len(self.aux)
+        if k == 0:
+            return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x))
+        a0 = np.zeros(k) if aux0 is None else np.asarray(aux0, dtype=float).copy()
+        s_aux = np.zeros((k, 4 + k))
+        s_aux[:, 4:] = np.diag(self.aux_prior_sd)
+        return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x, a0), aux=a0, S_aux=s_aux)
 
-    def in_view(self, x: np.ndarray) -> bool:
-        """Whether the estimated line of sight lies inside the camera's half-view angle."""
-        return abs(wrap_angle(x[1] - x[2])) < self.half_view_rad
+    def offset(self, est: Estimate) -> float:
+        """The estimated travel offset o (rad; 0 when the filter does not estimate it)."""
+        i = self._index(TRAVEL_OFFSET)
+        return 0.0 if i is None else float(est.aux[i - 4])
 
+    def in_view(self, x: np.ndarray, aux: np.ndarray | None = None) -> bool:
+        """Whether the estimated line of sight lies inside the camera's half-view angle (the
+        camera looks along psi - o)."""
+        i = self._index(TRAVEL_OFFSET)
+        o = 0.0 if (i is None or aux is None or aux.shape[0] == 0) else float(aux[i - 4])
+        return abs(wrap_angle(x[1] - x[2] + o)) < self.half_view_rad
+
+    def _from_full(self, y: np.ndarray, s: np.ndarray, t_s: float) -> Estimate:
+        if y.shape[0] == 4:
+            return Estimate(x=y, S=s, t_s=t_s, camera_in_view=self.in_view(y))
+        return Estimate.from_full(y, s, t_s, self.in_view(y[:4], y[4:]))
+
+    # ---- prediction -----------------------------------------------------------------------------
     def predict(
         self,
         est: Estimate,
@@ -135,64 +205,83 @@ class SquareRootEKF:
 
         Mean: one RK4 step of eq. 34. When ``yaw_rate_dock_rad_s`` is given (a measured turn rate,
         counter-clockwise positive, from the autopilot) the heading follows it instead of the
-        steering model, and F's heading row is dropped accordingly (the heading is then driven by a
+        steering model (``psi_dot = r - b`` with the gyro-bias state b when the filter runs one),
+        and F's heading row is replaced accordingly (the heading is then driven by a
         measured input, not by delta). When ``speed_m_s`` is given (the autopilot's measured ground
         speed) the range and bearing move with it instead of with the speed state, like odometry,
         and F's speed column is dropped from those rows; the speed state keeps eq. 34's first-order
         response to V_c (the controller's model) and is corrected by the speed measurement. A real
         autopilot tracks V_c only partly at docking speed, so the model's speed would move the
-        estimate too far while the rover slows down. Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with
-        ``Phi = I + F dt + (F dt)^2 / 2`` at the prior mean.
+        estimate too far while the rover slows down. The auxiliary states are random walks.
+        Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with ``Phi = I + F dt + (F dt)^2 / 2`` at
+        the prior mean.
         """
         use_inv = self._use_inverse(est)
+        y_in, s_full = est.full()
+        n = y_in.shape[0]
         if use_inv:
-            x, s_in = inv.to_inverse(est.x, est.S)
-            fx_base, jac, q = self._inverse_model(x)
+            x, s_in = inv.to_inverse(y_in, s_full)
+            fx_base, jac, q4 = self._inverse_model(x)
         else:
-            x, s_in = est.x, est.S
+            x, s_in = y_in, s_full
             m = self.model
-            fx_base, jac, q = m.f, m.jac_x, self.process_noise
+            fx_base, jac, q4 = m.f, m.jac_x, self.process_noise
         r = None if yaw_rate_dock_rad_s is None else float(yaw_rate_dock_rad_s)
         v_in = None if speed_m_s is None else float(speed_m_s)
+        i_b = self._index(GYRO_BIAS) if r is not None else None
 
         def kinematic(y: np.ndarray) -> np.ndarray:
-            """y with the measured speed in place of the speed state (the kinematics' V)."""
+            """The first four states with the measured speed in place of the speed state."""
+            yk = y[:4]
             if v_in is None:
-                return y
-            yk = y.copy()
+                return yk
+            yk = yk.copy()
             yk[3] = v_in
             return yk
 
-        if r is None and v_in is None:
+        if n == 4 and r is None and v_in is None:
             fx = fx_base
         else:
             t_v = self.model.speed_time_constant_s
 
             def fx(y: np.ndarray, u: np.ndarray) -> np.ndarray:
-                d = fx_base(kinematic(y), u)
+                d4 = fx_base(kinematic(y), u)
                 if v_in is not None:
-                    d[3] = -(y[3] - u[1]) / t_v  # the speed state keeps its own response to V_c
+                    d4[3] = -(y[3] - u[1]) / t_v  # the speed state keeps its own response to V_c
                 if r is not None:
-                    d[2] = r
+                    d4[2] = r if i_b is None else r - y[i_b]
+                if n == 4:
+                    return d4
+                d = np.zeros(n)
+                d[:4] = d4
                 return d
         k1 = fx(x, u)
         k2 = fx(x + 0.5 * dt_s * k1, u)
         k3 = fx(x + 0.5 * dt_s * k2, u)
         k4 = fx(x + dt_s * k3, u)
         x_new = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        f_jac = jac(kinematic(x), u)
+        f4 = jac(kinematic(x), u)
         if v_in is not None:
-            f_jac[:3, 3] = 0.0
+            f4[:3, 3] = 0.0
         if r is not None:
-            f_jac[2, :] = 0.0
+            f4[2, :] = 0.0
+        if n == 4:
+            f_jac = f4
+            q = q4
+        else:
+            f_jac = np.zeros((n, n))
+            f_jac[:4, :4] = f4
+            if i_b is not None:
+                f_jac[2, i_b] = -1.0
+            q = np.concatenate((q4, self.aux_noise))
         fdt = f_jac * dt_s
-        phi = np.eye(4) + fdt + 0.5 * (fdt @ fdt)
+        phi = np.eye(n) + fdt + 0.5 * (fdt @ fdt)
         s_new = _tria(np.hstack((phi @ s_in, np.diag(np.sqrt(q * dt_s)))))
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
             raise EstimatorError("prediction produced a non-finite state")
         if use_inv:
             x_new, s_new = inv.from_inverse(x_new, s_new)
-        return Estimate(x=x_new, S=s_new, t_s=est.t_s + dt_s, camera_in_view=self.in_view(x_new))
+        return self._from_full(x_new, s_new, est.t_s + dt_s)
 
     def _use_inverse(self, est: Estimate) -> bool:
         """Whether this step runs on 1/rho (S[0, 0] is sigma_rho: row 0 of S has one entry)."""
@@ -228,13 +317,32 @@ class SquareRootEKF:
 
         return f, jac, inv.process_noise_inverse(self.process_noise, float(y[0]), w_max)
 
+    # ---- measurement update ---------------------------------------------------------------------
+    def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:
+        """A measurement row on the full state: ``base`` (4,) plus ``offset_sign`` on o."""
+        n = self.n
+        if n == 4:
+            return base
+        row = np.zeros(n)
+        row[:4] = base
+        i = self._index(TRAVEL_OFFSET)
+        if i is not None:
+            row[i] = offset_sign
+        return row
+
     def update(
         self,
         est: Estimate,
         z: tuple[float | None, float | None, float | None],
         range_m: float | None = None,
+        track_offset_rad: float | None = None,
     ) -> tuple[Estimate, UpdateInfo]:
         """Square-root measurement update with z = [beta - psi, psi, V] (eq. 36); None = not measured.
+
+        With the travel-offset state the rows are ``beta - psi + o`` (camera) and ``psi - o``
+        (compass); ``track_offset_rad`` (optional) measures o itself (the autopilot's track
+        against its body heading, :class:`~lqd_hil.observation.TravelOffsetTracker`), with
+        standard deviation ``track_offset_sd_rad``; it is ignored without the offset state.
 
         The camera row is used only while the measured bearing is inside the half-view angle.
         ``range_m`` (optional) is a range measured from the pylon's apparent size; its row is
@@ -256,14 +364,16 @@ class SquareRootEKF:
         rejected = 0
         nu_all: list[float | None] = []
         use_inv = self._use_inverse(est)
+        y_in, s_full = est.full()
+        n = y_in.shape[0]
         if use_inv:
-            x, s_in = inv.to_inverse(est.x, est.S)
+            x, s_in = inv.to_inverse(y_in, s_full)
         else:
-            x, s_in = est.x, est.S
-        pred = H @ x
+            x, s_in = y_in, s_full
         h_rows: list[np.ndarray] = []
         sds: list[float] = []
         nus: list[float] = []
+        signs = (1.0, -1.0, 0.0)  # how o enters the camera, compass and speed rows
         for i in range(3):
             zi = z[i]
             if zi is None:
@@ -277,14 +387,28 @@ class SquareRootEKF:
                 used.append(False)
                 nu_all.append(None)
                 continue
-            nu = zf - pred[i]
+            row = self._row(H[i], signs[i])
+            nu = zf - float(row @ x)
             if _ANGLE_ROWS[i]:
                 nu = wrap_angle(nu)
-            h_rows.append(H[i])
+            h_rows.append(row)
             sds.append(float(self.measurement_sd[i]))
             nus.append(nu)
             used.append(True)
             nu_all.append(nu)
+        course_used = False
+        i_off = self._index(TRAVEL_OFFSET)
+        if track_offset_rad is not None and i_off is not None:
+            c = float(track_offset_rad)
+            if not math.isfinite(c):
+                rejected += 1
+            else:
+                row = np.zeros(n)
+                row[i_off] = 1.0
+                h_rows.append(row)
+                sds.append(self.track_offset_sd_rad)
+                nus.append(wrap_angle(c - float(x[i_off])))
+                course_used = True
         range_used = range_gated = False
         range_nu: float | None = None
         if range_m is not None:
@@ -302,17 +426,19 @@ class SquareRootEKF:
                 if self._gated(r, x, s_in, use_inv):
                     range_gated = True
                 else:
-                    h_rows.append(_RANGE_ROW)
+                    row = np.zeros(n)
+                    row[0] = 1.0
+                    h_rows.append(row)
                     sds.append(sd)
                     nus.append(nu)
                     range_used = True
         info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
-                          range_used, range_gated, range_nu)
+                          range_used, range_gated, range_nu, course_used)
         if not h_rows:
-            return Estimate(x=est.x, S=est.S, t_s=est.t_s, camera_in_view=est.camera_in_view), info
+            return est, info
         m_rows = len(h_rows)
         hm = np.vstack(h_rows)
-        pre = np.zeros((m_rows + 4, m_rows + 4))
+        pre = np.zeros((m_rows + n, m_rows + n))
         pre[:m_rows, :m_rows] = np.diag(sds)
         pre[:m_rows, m_rows:] = hm @ s_in
         pre[m_rows:, m_rows:] = s_in
@@ -327,4 +453,4 @@ class SquareRootEKF:
             raise EstimatorError("measurement update produced a non-finite state")
         if use_inv:
             x_new, s_new = inv.from_inverse(x_new, s_new)
-        return Estimate(x=x_new, S=s_new, t_s=est.t_s, camera_in_view=self.in_view(x_new)), info
+        return self._from_full(x_new, s_new, est.t_s), info

@@ -7,8 +7,25 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from lqd_hil.estimation.estimate import Estimate
+from lqd_hil.estimation.srekf import GYRO_BIAS, TRAVEL_OFFSET
 from lqd_hil.flightlog.record import TickRecord
+from lqd_hil.observation import Observation
 from lqd_hil.tick import TickResult
+
+
+def aux_record(est: Estimate, names: tuple[str, ...]) -> dict[str, float | None] | None:
+    """The record's ``aux`` object: the auxiliary states named ``names`` (the filter's order)."""
+    if not names:
+        return None
+    sd = est.aux_sd()
+    out: dict[str, float | None] = {"travel_offset_rad": None, "travel_offset_sd_rad": None,
+                                    "gyro_bias_rad_s": None, "gyro_bias_sd_rad_s": None}
+    for i, name in enumerate(names):
+        key = {TRAVEL_OFFSET: "travel_offset_rad", GYRO_BIAS: "gyro_bias_rad_s"}[name]
+        out[key] = float(est.aux[i])
+        out[key.replace("_rad", "_sd_rad")] = float(sd[i])
+    return out
 
 
 def _opt(v: float) -> float | None:
@@ -20,7 +37,7 @@ def tick_record(
     result: TickResult,
     t_wall_s: float,
     *,
-    z: tuple[float | None, ...],
+    obs: Observation | None = None,
     frame_id: int | None = None,
     frame_t_s: float | None = None,
     detection: Mapping[str, Any] | None = None,
@@ -28,11 +45,14 @@ def tick_record(
     sent: Mapping[str, Any] | None = None,
     late: bool = False,
     truth: Mapping[str, Any] | None = None,
+    aux_names: tuple[str, ...] = (),
 ) -> TickRecord:
-    """The record of one tick. ``z`` is the measurement handed to the core (None where absent):
+    """The record of one tick: the observation handed to the core (kept verbatim, replay feeds it
+    back) and what the core made of it: ``z`` (the measurement the filter got, None where absent:
     [beta - psi, psi, V], plus the size-based range as a 4th entry when ``estimator.size_range``
-    is on (:func:`recorded_z`; :func:`core_inputs` is the inverse)."""
+    is on), the estimate with its auxiliary states, the command."""
     est = result.estimate
+    z = result.z
     ctl = result.control
     solver = None
     gain = None
@@ -68,20 +88,14 @@ def tick_record(
         late=late,
         solver=solver,
         truth=truth,
+        obs=None if obs is None else obs.to_dict(),
+        aux=aux_record(est, aux_names),
     )
-
-
-def recorded_z(
-    z: tuple[float | None, float | None, float | None], range_m: float | None, size_range: bool
-) -> tuple[float | None, ...]:
-    """The ``z`` a tick record keeps: the 3-row measurement, plus the size-based range handed to
-    the core as a 4th entry when ``estimator.size_range`` is on (the inverse of :func:`core_inputs`)."""
-    return (*z, range_m) if size_range else z
 
 
 def core_inputs(
     z: tuple[float | None, ...],
 ) -> tuple[tuple[float | None, float | None, float | None], float | None]:
-    """A recorded ``z`` split into what :meth:`DockingCore.tick` takes: the 3-row measurement and
-    the size-based range (None when the record has none)."""
+    """A recorded ``z`` split into the 3-row measurement and the size-based range (None when the
+    record has none): how a log written before observations were recorded is replayed."""
     return (z[0], z[1], z[2]), (z[3] if len(z) == 4 else None)

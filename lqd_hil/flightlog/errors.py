@@ -28,7 +28,7 @@ class UnsupportedSchemaVersionError(FlightLogReadError):
         self.supported = supported
         super().__init__(
             f"{path}: flight-log schema version {found} is not supported: this lqd-hil reads "
-            f"schema version {supported}. The log was written by a newer lqd-hil; upgrade "
+            f"schema versions 1 to {supported}. The log was written by a newer lqd-hil; upgrade "
             f"lqd-hil to read it (the raw MCAP still opens in any MCAP viewer)."
         )
 

@@ -111,7 +111,9 @@ class ChannelInfo:
 
 
 def _check_version(path: str, value: str | None) -> None:
-    if value is not None and value != str(SCHEMA_VERSION):
+    """Logs of this schema version and of every earlier one read (later versions only add
+    optional fields); a newer or unknown version does not."""
+    if value is not None and value not in {str(v) for v in range(1, SCHEMA_VERSION + 1)}:
         raise UnsupportedSchemaVersionError(path, value, SCHEMA_VERSION)
 
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any, ClassVar
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Version of the flight-log schema (tick, event and channel layout). Bump on any change that an
 older reader would misread; readers refuse logs whose version is newer than theirs."""
 
@@ -349,7 +349,10 @@ def _bits_equal(a: Any, b: Any) -> bool:
     return type(a) is type(b) and a == b
 
 
-def _spec(spec: Spec, doc: str) -> Any:
+def _spec(spec: Spec, doc: str, since: int = 1) -> Any:
+    """A record field; ``since``: the schema version that added it (later ones default to None)."""
+    if since > 1:
+        return field(default=None, metadata={"spec": spec, "doc": doc, "since": since})
     return field(metadata={"spec": spec, "doc": doc})
 
 
@@ -369,6 +372,7 @@ class _Record:
     __slots__ = ()
     SCHEMA_NAME: ClassVar[str]
     _SPECS: ClassVar[tuple[tuple[str, Spec], ...]]
+    _ADDED: ClassVar[frozenset[str]]
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -391,13 +395,17 @@ class _Record:
             raise RecordError(f"{name}: expected a JSON object, got {type(data).__name__}")
         keys = [f for f, _ in cls._SPECS]
         if data.keys() != set(keys):
-            missing = sorted(set(keys) - set(data))
+            # Fields added in later schema versions are optional: a log written before them
+            # reads with None there.
+            missing = sorted(f for f, s in cls._SPECS
+                             if f not in data and not (f in cls._ADDED and isinstance(s, OptionalSpec)))
             extra = sorted(set(data) - set(keys))
-            raise RecordError(f"{name}: missing fields {missing}, unknown fields {extra}")
+            if missing or extra:
+                raise RecordError(f"{name}: missing fields {missing}, unknown fields {extra}")
         obj = object.__new__(cls)
         for f, s in cls._SPECS:
             # decode() validates as coerce() does, so __post_init__ is not run a second time
-            object.__setattr__(obj, f, s.decode(data[f], f"{name}.{f}"))
+            object.__setattr__(obj, f, s.decode(data[f], f"{name}.{f}") if f in data else None)
         return obj
 
     def identical(self, other: object) -> bool:
@@ -440,6 +448,7 @@ def _rebuild(cls: Any, data: dict[str, Any]) -> Any:
 
 def _finish(cls: Any) -> Any:
     cls._SPECS = tuple((f.name, f.metadata["spec"]) for f in fields(cls))
+    cls._ADDED = frozenset(f.name for f in fields(cls) if f.metadata.get("since", 1) > 1)
     return cls
 
 
@@ -479,6 +488,35 @@ SOLVER_SPEC = ObjectSpec(
         "residual": _F("relative CARE residual of the solution"),
     },
     "Riccati solver outcome",
+)
+_OPT_F = OptionalSpec(_F())
+OBSERVATION_SPEC = ObjectSpec(
+    {
+        "t_s": _F("tick time on the run clock, s"),
+        "bearing_rad": OptionalSpec(_F(), "usable camera bearing from the camera axis, rad, positive "
+                                    "left (null: no fresh usable frame)"),
+        "bearing_t_s": OptionalSpec(_F(), "estimated exposure time of that frame on the run clock, s"),
+        "heading_rad": OptionalSpec(_F(), "autopilot body heading, dock frame (counter-clockwise), rad"),
+        "heading_at_bearing_rad": OptionalSpec(_F(), "body heading at the frame's exposure time "
+                                               "(telemetry history), dock frame, rad"),
+        "yaw_rate_rad_s": OptionalSpec(_F(), "measured yaw rate, dock frame (counter-clockwise), rad/s"),
+        "speed_m_s": OptionalSpec(_F(), "measured ground speed, m/s"),
+        "track_offset_rad": OptionalSpec(_F(), "direction of travel minus body heading from the "
+                                   "autopilot's positions, rad (null: none)"),
+        "range_m": OptionalSpec(_F(), "size-based range of the frame, m (null: not usable)"),
+        "target_seen": BoolSpec("the pylon was seen in a fresh frame this tick"),
+    },
+    "what the tick knew (lqd_hil.observation.Observation), verbatim: replay feeds it back",
+)
+AUX_SPEC = ObjectSpec(
+    {
+        "travel_offset_rad": _OPT_F,
+        "travel_offset_sd_rad": _OPT_F,
+        "gyro_bias_rad_s": _OPT_F,
+        "gyro_bias_sd_rad_s": _OPT_F,
+    },
+    "auxiliary filter states: direction of travel minus camera axis (rad), gyro yaw-rate bias "
+    "(rad/s, dock frame), with their standard deviations; null where not estimated",
 )
 TRUTH_SPEC = ObjectSpec(
     {
@@ -553,6 +591,12 @@ class TickRecord(_Record):
     truth: Mapping[str, Any] | None = _spec(
         OptionalSpec(TRUTH_SPEC), "ground truth, only in simulator/emulator runs"
     )
+    obs: Mapping[str, Any] | None = _spec(
+        OptionalSpec(OBSERVATION_SPEC), "the tick's observation (schema 2; null in older logs)", since=2
+    )
+    aux: Mapping[str, Any] | None = _spec(
+        OptionalSpec(AUX_SPEC), "auxiliary filter states after the update (schema 2)", since=2
+    )
 
 
 EVENT_KINDS = ("phase_change", "failsafe", "error", "info")
@@ -614,7 +658,8 @@ def schema_markdown() -> str:
     out += ["#### Objects inside `TickRecord`", "", "| object.key | type | meaning, units |",
             "|---|---|---|"]
     for name, spec in (("detection", DETECTION_SPEC), ("telemetry", TELEMETRY_SPEC),
-                       ("sent", SENT_SPEC), ("solver", SOLVER_SPEC), ("truth", TRUTH_SPEC)):
+                       ("sent", SENT_SPEC), ("solver", SOLVER_SPEC), ("truth", TRUTH_SPEC),
+                       ("obs", OBSERVATION_SPEC), ("aux", AUX_SPEC)):
         for key, s in spec.props.items():
             doc = s.description or (s.inner.description if isinstance(s, OptionalSpec) else "")
             out.append(f"| `{name}.{key}` | {_type_text(s)} | {doc} |")

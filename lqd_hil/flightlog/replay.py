@@ -8,7 +8,7 @@ an open-loop counterfactual (the vehicle would have moved differently, so later 
 differ too); the side-by-side figures say how far the commands, the eq. 14 cost and the
 uncertainty move.
 
-``lqd-hil replay LOG [--config FILE] [--json] [--plot FILE] [--frames]``
+``lqd-hil replay LOG [--config FILE] [--json] [--plot FILE] [--frames] [--truth FILE] [--frame-latency S]``
 """
 
 from __future__ import annotations
@@ -25,11 +25,12 @@ from typing import Any
 import numpy as np
 
 from lqd_hil.config import Config, ConfigError, from_dict, load_config
-from lqd_hil.docking import Phase, Reason
-from lqd_hil.flightlog.convert import core_inputs
+from lqd_hil.flightlog import legacy
+from lqd_hil.flightlog.convert import aux_record
 from lqd_hil.flightlog.reader import FlightLog, FlightLogReadError
 from lqd_hil.flightlog.record import TickRecord
-from lqd_hil.link import frames
+from lqd_hil.flightlog.truth import REPORT_TIMES_S, Track, TruthError, range_errors
+from lqd_hil.observation import Observation
 from lqd_hil.tick import DockingCore
 
 
@@ -51,6 +52,12 @@ class ReplayResult:
     cost_eq14_recorded: float
     cost_eq14_replayed: float
     same_config: bool
+    t_wall_s: np.ndarray
+    x_recorded: np.ndarray  # (N, 4)
+    x_replayed: np.ndarray  # (N, 4)
+    sigma_rho_replayed: np.ndarray
+    aux_replayed: list[dict[str, float | None] | None]
+    t_start_s: float
 
     @property
     def max_abs_diff(self) -> float:
@@ -91,13 +98,6 @@ def _start(log: FlightLog) -> tuple[float, np.ndarray]:
     raise ReplayError("the log has no 'acquired' event with the filter's start (x0)")
 
 
-def _abort_reason(log: FlightLog) -> Reason | None:
-    for ev in log.events:
-        if ev.kind == "failsafe" and ev.reason in Reason.__members__.values():
-            return Reason(ev.reason)
-    return None
-
-
 def _eq14(cfg: Config, x: np.ndarray, u: np.ndarray, tr_qp: np.ndarray, dt: np.ndarray) -> float:
     qc = np.asarray(cfg.controller.state_weight)
     rc = np.asarray(cfg.controller.control_weight)
@@ -107,8 +107,30 @@ def _eq14(cfg: Config, x: np.ndarray, u: np.ndarray, tr_qp: np.ndarray, dt: np.n
     return float(np.sum(((xd * xd) @ qc + (u * u) @ rc + tr_qp) * dt))
 
 
-def replay(log: FlightLog, cfg: Config | None = None) -> ReplayResult:
-    """Replay ``log`` with ``cfg`` (default: the recorded config)."""
+def tick_observations(log: FlightLog, cfg: Config, ticks: list[TickRecord],
+                      frame_latency_s: float | None = None) -> list[Observation]:
+    """The observation of every tick: recorded verbatim (schema 2), or rebuilt from an older
+    log's measurements, telemetry and raw MAVLink (:mod:`lqd_hil.flightlog.legacy`, frame
+    exposure = capture time minus ``frame_latency_s``, default 0)."""
+    if all(r.obs is not None for r in ticks):
+        return [Observation.from_dict(r.obs) for r in ticks if r.obs is not None]
+    alpha = _dock_axis(log)
+    return legacy.observations(log, cfg, ticks, alpha, frame_latency_s or 0.0)
+
+
+def _dock_axis(log: FlightLog) -> float:
+    for ev in log.events:
+        if ev.reason == "acquired" and ev.detail and "dock_axis_ned_rad" in ev.detail:
+            return float(ev.detail["dock_axis_ned_rad"])
+    raise ReplayError("the log has no 'acquired' event with the dock axis")
+
+
+def replay(log: FlightLog, cfg: Config | None = None, frame_latency_s: float | None = None) -> ReplayResult:
+    """Replay ``log`` with ``cfg`` (default: the recorded config). Every tick's observation goes
+    through the docking core, which applies the config's runtime and estimator options to it (so
+    another ``runtime.use_measured_*`` or estimator setting is a real counterfactual). A log
+    written before observations were recorded is replayed on observations rebuilt from it, with
+    frame exposure ``frame_latency_s`` before capture (default 0: as that runtime used them)."""
     if log.config is None:
         raise ReplayError("the log's config record is missing (damaged log?)")
     try:
@@ -122,27 +144,18 @@ def replay(log: FlightLog, cfg: Config | None = None) -> ReplayResult:
                           "replay cannot be exact across a gap")
     t0, x0 = _start(log)
     core = DockingCore(use, x0, t0)
-    abort_reason = _abort_reason(log)
-    u_rep, ph_rep, tp_rep, x_rep, trqp_rep = [], [], [], [], []
+    obs_list = tick_observations(log, use, ticks, frame_latency_s)
+    u_rep, ph_rep, tp_rep, x_rep, trqp_rep, sd_rep, aux_rep = [], [], [], [], [], [], []
     qc = np.asarray(use.controller.state_weight)
-    measured_rate = recorded_cfg.runtime.use_measured_yaw_rate
-    measured_speed = recorded_cfg.runtime.use_measured_speed
-    for rec in ticks:
-        yaw_rate = speed = None
-        if measured_rate and rec.telemetry is not None:
-            yaw_rate = frames.yaw_rate_ned_to_dock(rec.telemetry["yaw_rate_ned_rad_s"])
-        if measured_speed and rec.telemetry is not None:
-            speed = float(rec.telemetry["speed_m_s"])
-        if (rec.phase == Phase.ABORTED and core.phase.moving and abort_reason is not None
-                and abort_reason == Reason.TARGET_LOST):
-            core.abort(rec.t_s, abort_reason)  # the runtime applied it before this tick
-        z, range_m = core_inputs(rec.z)
-        res = core.tick(rec.t_s, z, yaw_rate, range_m=range_m, speed_m_s=speed)
+    for obs in obs_list:
+        res = core.tick(obs)
         u_rep.append(res.u.copy())
         ph_rep.append(str(res.phase))
         tp_rep.append(res.estimate.trace_p)
         x_rep.append(res.estimate.x.copy())
         trqp_rep.append(float(qc @ np.diag(res.estimate.P)))
+        sd_rep.append(float(res.estimate.S[0, 0]))
+        aux_rep.append(aux_record(res.estimate, core.ekf.aux))
     t = np.array([r.t_s for r in ticks])
     dt = np.diff(t, append=t[-1] + use.controller.dt_s) if t.size else t
     u_rec = np.array([r.u for r in ticks], dtype=float).reshape(-1, 2)
@@ -163,6 +176,12 @@ def replay(log: FlightLog, cfg: Config | None = None) -> ReplayResult:
         cost_eq14_replayed=_eq14(use, np.array(x_rep).reshape(-1, 4), u_r, np.array(trqp_rep), dt)
         if t.size else 0.0,
         same_config=cfg is None or cfg == recorded_cfg,
+        t_wall_s=np.array([r.t_wall_s for r in ticks]),
+        x_recorded=x_rec,
+        x_replayed=np.array(x_rep, dtype=float).reshape(-1, 4),
+        sigma_rho_replayed=np.array(sd_rep),
+        aux_replayed=aux_rep,
+        t_start_s=t0,
     )
 
 
@@ -199,13 +218,50 @@ def replay_frames(log: FlightLog, cfg: Config) -> dict[str, Any]:
     }
 
 
-def plot_replay(result: ReplayResult, out: Path) -> Path:
+def _truth_report(result: ReplayResult, track: Track) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, x in (("recorded", result.x_recorded), ("replayed", result.x_replayed)):
+        e = range_errors(result.t_s, result.t_wall_s, x[:, 0], track, result.t_start_s)
+        for tt in REPORT_TIMES_S:
+            out[f"range_error_{name}_at_{tt:g}s_m"] = e["error_at_s"][f"{tt:g}"]
+        out[f"range_error_{name}_rms_m"] = e["rms_m"]
+        out[f"range_error_{name}_final_m"] = e["final_m"]
+        if name == "replayed":
+            out["true_range_final_m"] = e["final_true_range_m"]
+    aux = [a for a in result.aux_replayed if a is not None]
+    if aux:
+        last = aux[-1]
+        if last["travel_offset_rad"] is not None:
+            out["travel_offset_final_deg"] = math.degrees(last["travel_offset_rad"])
+        if last["gyro_bias_rad_s"] is not None:
+            out["gyro_bias_final_deg_s"] = math.degrees(last["gyro_bias_rad_s"])
+    return out
+
+
+def plot_replay(result: ReplayResult, out: Path, track: Track | None = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    n = 3 if track is None else 5
+    fig, axes = plt.subplots(n, 1, figsize=(9, 8 if track is None else 12), sharex=True)
+    if track is not None:
+        t = result.t_s
+        truth = track.range_at(result.t_wall_s)
+        rho = result.x_replayed[:, 0]
+        sd = result.sigma_rho_replayed
+        axes[3].plot(t, truth, "k-", label="true")
+        axes[3].plot(t, result.x_recorded[:, 0], "b-", label="recorded estimate")
+        axes[3].plot(t, rho, "r--", label="replayed estimate")
+        axes[3].fill_between(t, rho - sd, rho + sd, color="r", alpha=0.15, label="replayed 1σ")
+        axes[3].set_ylabel("range (m)")
+        axes[3].legend(fontsize=8)
+        axes[4].plot(t, result.x_recorded[:, 0] - truth, "b-", label="recorded")
+        axes[4].plot(t, rho - truth, "r--", label="replayed")
+        axes[4].axhline(0.0, color="k", lw=0.5)
+        axes[4].set_ylabel("range error (m)")
+        axes[4].legend(fontsize=8)
     t = result.t_s
     axes[0].plot(t, np.degrees(result.u_recorded[:, 0]), "b-", label="recorded")
     axes[0].plot(t, np.degrees(result.u_replayed[:, 0]), "r--", label="replayed")
@@ -217,7 +273,7 @@ def plot_replay(result: ReplayResult, out: Path) -> Path:
     axes[2].semilogy(t, result.trace_p_recorded, "b-")
     axes[2].semilogy(t, result.trace_p_replayed, "r--")
     axes[2].set_ylabel("Tr P")
-    axes[2].set_xlabel("t (s)")
+    axes[-1].set_xlabel("t (s)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
     fig.suptitle(f"replay: max |Δu| = {result.max_abs_diff:.3g}"
@@ -239,19 +295,29 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--plot", metavar="FILE", help="recorded vs replayed commands and Tr P (PNG)")
     p.add_argument("--frames", action="store_true", help="also replay recorded frames through "
                    "the segmentation")
+    p.add_argument("--truth", metavar="FILE", help="true track (JSON, docs/flightlog.md): print and "
+                   "plot the range estimate's error over time, recorded and replayed")
+    p.add_argument("--frame-latency", type=float, default=None, metavar="S",
+                   help="for a log older than recorded observations: frame exposure this long "
+                   "before its capture time (default 0, as that runtime assumed)")
     args = p.parse_args(argv)
     try:
+        if args.frame_latency is not None and not (0.0 <= args.frame_latency <= 1.0):
+            raise ReplayError(f"--frame-latency must be in 0..1 s, got {args.frame_latency}")
         log = FlightLog.open(args.log)
         cfg = load_config(args.config) if args.config else None
-        result = replay(log, cfg)
+        track = Track.load(args.truth) if args.truth else None
+        result = replay(log, cfg, args.frame_latency)
         report = result.summary()
+        if track is not None:
+            report.update(_truth_report(result, track))
         if args.frames:
             report["frames"] = replay_frames(log, cfg or from_dict(log.config or {}))
-    except (FlightLogReadError, ReplayError, ConfigError, OSError) as exc:
+    except (FlightLogReadError, ReplayError, ConfigError, OSError, TruthError) as exc:
         print(f"lqd-hil replay: {exc}", file=sys.stderr)
         return 2
     if args.plot:
-        report["plot"] = str(plot_replay(result, Path(args.plot)))
+        report["plot"] = str(plot_replay(result, Path(args.plot), track))
     if args.json:
         json.dump(report, sys.stdout, indent=2)
         print()

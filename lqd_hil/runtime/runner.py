@@ -53,7 +53,7 @@ import numpy as np
 
 from lqd_hil.config import Config, to_dict
 from lqd_hil.docking import Phase, Reason, exit_code
-from lqd_hil.flightlog.convert import recorded_z, tick_record
+from lqd_hil.flightlog.convert import tick_record
 from lqd_hil.flightlog.writer import FlightLogWriter
 from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
@@ -66,12 +66,17 @@ from lqd_hil.link.errors import (
     LinkError,
     LinkTimeout,
 )
+from lqd_hil.link.telemetry import TelemetrySnapshot
+from lqd_hil.observation import Observation
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
 from lqd_hil.vision.segmentation import Detection
 
 log = logging.getLogger(__name__)
+
+#: Ground speed below which the velocity's direction says nothing of the direction of travel (m/s).
+COURSE_MIN_SPEED_M_S = 0.1
 
 
 def size_range_m(det: Detection) -> float | None:
@@ -257,7 +262,6 @@ class Runtime:
         consecutive_late = 0
         streak = 0
         last_frame_id = -1
-        last_seen = self.clock()
         terminal_ticks = 0
         stale_since: float | None = None
         stale_names: tuple[str, ...] = ()
@@ -326,8 +330,6 @@ class Runtime:
             seen = (fresh is not None and fresh.detection.detected
                     and fresh.detection.confidence >= rc.min_confidence
                     and math.isfinite(fresh.detection.bearing_rad))
-            if seen:
-                last_seen = now
             telemetry = {"yaw_ned_rad": yaw, "yaw_rate_ned_rad_s": att.yaw_rate_ned_rad_s,
                          "speed_m_s": speed, "age_s": now - snap.attitude.t_rx_s}
             sp: SteeringSetpoint | None = None
@@ -345,21 +347,9 @@ class Runtime:
                     continue
             core = self.core
             assert core is not None and self.alpha is not None
-            if (core.phase == Phase.APPROACH
-                    and now - last_seen > cfg.docking.target_lost_timeout_s):
-                core.abort(t_run, Reason.TARGET_LOST)
-            # A pylon wider than the view (its edges cut by the image border) still counts as
-            # seen, but its bearing is biased: the filter dead-reckons instead.
-            z1 = (fresh.detection.bearing_rad
-                  if (seen and fresh is not None and not fresh.detection.edges_clipped) else None)
-            z = (z1, frames.yaw_ned_to_dock_heading(yaw, self.alpha), speed)
-            yaw_rate = (frames.yaw_rate_ned_to_dock(att.yaw_rate_ned_rad_s)
-                        if rc.use_measured_yaw_rate else None)
-            range_m = (size_range_m(fresh.detection)
-                       if (cfg.estimator.size_range and seen and fresh is not None) else None)
+            obs = self._observe(t_run, t0, snap, fresh, seen)
             before = core.phase
-            res = core.tick(t_run, z, yaw_rate, range_m=range_m,
-                            speed_m_s=speed if rc.use_measured_speed else None)
+            res = core.tick(obs)
             if res.phase != before:
                 self._set_phase(t_run, res.phase, str(res.reason))
             else:
@@ -381,8 +371,7 @@ class Runtime:
             if self.log is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
-                    self.seq, res, time.time(),
-                    z=recorded_z(z, range_m, cfg.estimator.size_range),
+                    self.seq, res, time.time(), obs=obs, aux_names=core.ekf.aux,
                     frame_id=fresh.frame_id if fresh is not None else None,
                     frame_t_s=(fresh.t_capture_s - t0) if fresh is not None else None,
                     detection=det, telemetry=telemetry,
@@ -401,6 +390,37 @@ class Runtime:
                     msg = {"DOCKED": "stopped at the dock", "STOPPED": "time limit"}.get(
                         str(res.phase), str(res.reason))
                     return self._finish(outcome, res.phase, res.reason, msg, t0)
+
+    def _observe(self, t_run: float, t0: float, snap: TelemetrySnapshot, fresh: Sighting | None,
+                 seen: bool) -> Observation:
+        """The tick's :class:`Observation` from the newest telemetry and the fresh sighting (the
+        one place the live inputs are assembled; the core decides how each is used)."""
+        cfg = self.cfg
+        alpha = self.alpha
+        assert alpha is not None and snap.attitude is not None and snap.vfr_hud is not None
+        att = snap.attitude.value
+        speed = snap.vfr_hud.value.groundspeed_m_s
+        heading = frames.yaw_ned_to_dock_heading(att.yaw_ned_rad, alpha)
+        bearing = bearing_t = heading_at = None
+        # A pylon wider than the view (its edges cut by the image border) still counts as
+        # seen, but its bearing is biased: the filter dead-reckons instead.
+        if seen and fresh is not None and not fresh.detection.edges_clipped:
+            bearing = fresh.detection.bearing_rad
+            bearing_t = fresh.t_capture_s - t0
+            heading_at = heading
+        course = None
+        lp = snap.local_position
+        if (lp is not None and lp.is_fresh(cfg.docking.telemetry_timeout_s, t_run + t0)
+                and math.hypot(lp.value.v_north_m_s, lp.value.v_east_m_s) >= COURSE_MIN_SPEED_M_S):
+            course = frames.yaw_ned_to_dock_heading(
+                frames.course_ned(lp.value.v_north_m_s, lp.value.v_east_m_s), alpha)
+        range_m = (size_range_m(fresh.detection)
+                   if (cfg.estimator.size_range and seen and fresh is not None) else None)
+        return Observation(
+            t_s=t_run, bearing_rad=bearing, bearing_t_s=bearing_t, heading_rad=heading,
+            heading_at_bearing_rad=heading_at,
+            yaw_rate_rad_s=frames.yaw_rate_ned_to_dock(att.yaw_rate_ned_rad_s),
+            speed_m_s=speed, track_offset_rad=course, range_m=range_m, target_seen=seen)
 
     def _acquire(self, t_run: float, yaw: float, speed: float, s: Sighting) -> None:
         cfg = self.cfg

@@ -20,6 +20,7 @@ passed the dock plane (X >= 0), and its final heading error is within 10 deg.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,7 @@ from lqd_hil.config import Config
 from lqd_hil.control.controllers import Controller
 from lqd_hil.docking import Phase
 from lqd_hil.model import wrap_angle
-from lqd_hil.sim.world import Rover, Sensors, SizeRangeSensor, TruePose
+from lqd_hil.sim.world import Imperfections, Observer, Rover, Sensors, SizeRangeSensor, TruePose
 from lqd_hil.tick import DockingCore
 
 ScenarioName = Literal["fig8", "range-offset"]
@@ -54,6 +55,7 @@ class Scenario:
     true_range_mean_m: float = 5.0
     true_range_sd_m: float = 0.0
     pylon_height_error: float = 0.0
+    imperfections: Imperfections = field(default_factory=Imperfections)
 
     @classmethod
     def named(cls, name: str) -> Scenario:
@@ -140,6 +142,7 @@ def run_once(
     rover = Rover(cfg.vehicle.wheelbase_m, cfg.vehicle.speed_time_constant_s, cfg.vehicle.max_steer_rad)
     sd = np.sqrt(np.asarray(cfg.estimator.measurement_noise))
     sensors = Sensors(cfg.camera.half_view_rad, float(sd[0]), float(sd[1]), float(sd[2]))
+    observer = Observer(sensors, scenario.imperfections, dt, np.random.default_rng([seed, run_index, 2]))
     q = np.asarray(cfg.estimator.process_noise, dtype=float)
     pose = scenario.draw_truth(cfg, rng)
     rho0 = pose.range_m
@@ -155,7 +158,7 @@ def run_once(
     writer = None
     if log_path is not None:
         from lqd_hil.config import to_dict
-        from lqd_hil.flightlog.convert import recorded_z, tick_record
+        from lqd_hil.flightlog.convert import tick_record
         from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions
 
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -189,12 +192,14 @@ def run_once(
     n_max = round(horizon / dt)
     while k < n_max:
         t = k * dt
-        z = sensors.measure(pose, rng)
-        range_m = None
-        if size_sensor is not None and size_rng is not None:
-            reading = size_sensor.measure(pose, size_rng)
-            range_m = reading if z[0] is not None else None  # detected in this frame
-        res = core.tick(t, z, range_m=range_m)
+        pose = dataclasses.replace(pose, t_s=t)
+        obs, frame_rel, in_view = observer.observe(pose, rng)
+        if size_sensor is not None and size_rng is not None and frame_rel is not None:
+            body = TruePose(pose.x_m, pose.y_m, pose.bearing_rad - frame_rel, pose.speed_m_s, t)
+            reading = size_sensor.measure(body, size_rng)
+            if in_view:  # detected in this frame
+                obs = dataclasses.replace(obs, range_m=reading)
+        res = core.tick(obs)
         u = res.u
         est = res.estimate
         if res.control is not None:
@@ -217,8 +222,7 @@ def run_once(
                 range_err_at[tt] = abs(float(est.x[0]) - pose.range_m)
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
-            zr = recorded_z(z, range_m, cfg.estimator.size_range)
-            writer.write_tick(tick_record(k, res, float(t), z=zr, truth={
+            writer.write_tick(tick_record(k, res, float(t), obs=obs, aux_names=core.ekf.aux, truth={
                 "rho_m": pose.range_m, "beta_rad": pose.bearing_rad, "psi_rad": pose.theta_rad,
                 "speed_m_s": pose.speed_m_s, "north_m": pose.x_m, "east_m": -pose.y_m,
                 "yaw_ned_rad": -pose.theta_rad}))
@@ -249,7 +253,7 @@ def run_once(
     for tt in TRACE_TIMES_S:
         trace_p_at.setdefault(tt, res.estimate.trace_p)
         range_err_at.setdefault(tt, abs(float(res.estimate.x[0]) - pose.range_m))
-    heading_err = math.degrees(abs(wrap_angle(pose.theta_rad - psi_f)))
+    heading_err = math.degrees(abs(wrap_angle(observer.body_heading(pose) - psi_f)))
     final_range = pose.range_m
     docked = (
         res.phase == Phase.DOCKED

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lqd_hil.model import wrap_angle as wrap_pi
+from lqd_hil.observation import Observation
 from lqd_hil.vision.pylon_geometry import apparent_height_px, range_from_height_px
 
 
@@ -186,3 +188,107 @@ class SizeRangeSensor:
             return None
         return range_from_height_px(height, rel, self.fy, self.assumed_height_m, self.base_radius_m,
                                     self.camera_height_m)
+
+
+@dataclass(frozen=True, slots=True)
+class Imperfections:
+    """How a real rover's sensors differ from the ideal ones of :class:`Sensors` (docs/estimation.md
+    gives the figures measured on ArduPilot Rover).
+
+    ``crab_rad``: direction of travel minus body heading (wheel crab, camera mounted off the
+    direction of travel; the camera and the compass look along the body); ``gyro_bias_rad_s``:
+    measured minus true yaw rate (counter-clockwise); ``latency_s``: exposure-to-tick age of the
+    newest frame; ``frame_hz``: new frames per second (0: one every tick); ``speed_scale``:
+    measured over true ground speed. ``gyro_sd_rad_s`` and ``track_offset_sd_rad`` are the white noise of
+    the yaw rate and of the travel offset measured from the autopilot's positions (given above
+    ``course_min_speed_m_s``; ``track_offset_sd_rad = 0`` gives none at all).
+    """
+
+    crab_rad: float = 0.0
+    gyro_bias_rad_s: float = 0.0
+    latency_s: float = 0.0
+    frame_hz: float = 0.0
+    speed_scale: float = 1.0
+    gyro_sd_rad_s: float = math.radians(0.2)
+    track_offset_sd_rad: float = math.radians(1.5)
+    course_min_speed_m_s: float = 0.1
+
+    @classmethod
+    def realism(cls) -> Imperfections:
+        """The figures measured on a real ArduPilot Rover SITL (crab 1.6 deg, gyro bias
+        -0.19 deg/s, 150 ms frame latency at 12 frames/s, ground speed 5.4 % low)."""
+        return cls(crab_rad=math.radians(1.6), gyro_bias_rad_s=math.radians(-0.19), latency_s=0.15,
+                   frame_hz=12.0, speed_scale=0.946)
+
+
+class Observer:
+    """The simulated sensors of one run as the runtime sees them: the paper's camera, compass and
+    speed (:class:`Sensors`, same noise stream as before), plus a gyro, a course and the
+    :class:`Imperfections`. Keeps the pose history the frame latency needs. ``aux_rng`` draws
+    the gyro and course noise (its own stream, so the paper's noise is the same with and without
+    them)."""
+
+    def __init__(self, sensors: Sensors, imperfect: Imperfections, dt_s: float,
+                 aux_rng: np.random.Generator) -> None:
+        self.sensors = sensors
+        self.imp = imperfect
+        self.dt_s = dt_s
+        self.rng = aux_rng
+        self._history: list[tuple[TruePose, float]] = []  # (pose, measured body heading)
+        self._next_frame_s = 0.0
+        self._prev: TruePose | None = None
+
+    def body_heading(self, pose: TruePose) -> float:
+        return pose.theta_rad - self.imp.crab_rad
+
+    def observe(self, pose: TruePose, rng: np.random.Generator) -> tuple[Observation, float | None, bool]:
+        """The observation at ``pose.t_s`` (the camera from the pose ``latency_s`` earlier), the
+        true relative bearing of the frame's pose (for a size-range sensor; None: no new frame),
+        and whether the frame's bearing is in view."""
+        imp = self.imp
+        body = TruePose(pose.x_m, pose.y_m, self.body_heading(pose), pose.speed_m_s, pose.t_s)
+        cam, compass, speed = self.sensors.measure(body, rng)
+        self._history.append((pose, compass))
+        keep = round(max(imp.latency_s, 0.0) / self.dt_s) + 2
+        if len(self._history) > keep:
+            del self._history[: len(self._history) - keep]
+        aux = self.rng.standard_normal(2)
+        # camera: a new frame this tick?
+        new_frame = imp.frame_hz <= 0.0 or pose.t_s + 1e-9 >= self._next_frame_s
+        bearing = bearing_t = heading_at = None
+        frame_pose: TruePose | None = None
+        if new_frame:
+            if imp.frame_hz > 0.0:
+                self._next_frame_s = max(self._next_frame_s + 1.0 / imp.frame_hz, pose.t_s)
+            lag_ticks = min(round(imp.latency_s / self.dt_s), len(self._history) - 1)
+            old_pose, old_compass = self._history[-1 - lag_ticks]
+            if lag_ticks == 0:
+                bearing = cam
+            else:
+                old_body = TruePose(old_pose.x_m, old_pose.y_m, self.body_heading(old_pose),
+                                    old_pose.speed_m_s, old_pose.t_s)
+                rel = wrap_pi(old_body.bearing_rad - old_body.theta_rad)
+                # the camera noise of this tick's draw, applied to the old geometry
+                noise = 0.0 if cam is None else cam - wrap_pi(body.bearing_rad - body.theta_rad)
+                bearing = rel + noise if abs(rel) < self.sensors.half_view_rad else None
+            bearing_t = old_pose.t_s
+            heading_at = old_compass
+            frame_pose = old_pose
+        yaw_rate = None
+        if self._prev is not None:
+            true_rate = (pose.theta_rad - self._prev.theta_rad) / self.dt_s
+            yaw_rate = true_rate + imp.gyro_bias_rad_s + imp.gyro_sd_rad_s * aux[0]
+        self._prev = pose
+        course = None
+        if imp.track_offset_sd_rad > 0.0 and pose.speed_m_s >= imp.course_min_speed_m_s:
+            course = imp.crab_rad + imp.track_offset_sd_rad * aux[1]
+        obs = Observation(
+            t_s=pose.t_s, bearing_rad=bearing, bearing_t_s=bearing_t if bearing is not None else None,
+            heading_rad=compass, heading_at_bearing_rad=heading_at if bearing is not None else None,
+            yaw_rate_rad_s=yaw_rate, speed_m_s=speed * imp.speed_scale, track_offset_rad=course,
+            target_seen=bearing is not None,
+        )
+        rel_frame = None
+        if frame_pose is not None:
+            rel_frame = wrap_pi(frame_pose.bearing_rad - self.body_heading(frame_pose))
+        return obs, rel_frame, bearing is not None

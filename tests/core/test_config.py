@@ -15,7 +15,8 @@ def test_defaults_are_table_1():
     assert c.controller.state_weight == (9.0, 1.0, 1.0, 1.0)
     assert c.controller.control_weight == (100.0, 100.0)
     assert c.estimator.process_noise == (1e-5,) * 4
-    assert c.estimator.measurement_noise == (0.0012, 3.0462e-4, 1e-4)
+    # Table 1 but for the compass: (0.1 deg)^2, the accuracy of an autopilot heading (docs/estimation.md)
+    assert c.estimator.measurement_noise == (0.0012, 3.0462e-6, 1e-4)
     assert c.estimator.initial_covariance == (2.25, 0.0076, 0.0003, 0.01)
     # beyond the paper, off by default: the filter is bearing-only as in the paper
     assert c.estimator.size_range is False

@@ -9,8 +9,11 @@ from lqd_hil.config import Config
 from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.srekf import SquareRootEKF
 from lqd_hil.model import H, wrap_angle
+from lqd_hil.observation import Observation
 
-CFG = Config().replace(estimator={"parameterisation": "range"})
+# The paper's four-state filter (no auxiliary states; those are tested in test_srekf_aux.py).
+PAPER = {"travel_offset": False, "gyro_bias": False}
+CFG = Config().replace(estimator={"parameterisation": "range", **PAPER})
 EKF = SquareRootEKF.from_config(CFG)
 DT = 0.05
 
@@ -118,7 +121,7 @@ def test_measured_yaw_rate_drives_heading():
 
 # --- inverse-range (modified polar) parameterisation ------------------------------------------
 
-INV_CFG = Config().replace(estimator={"parameterisation": "inverse_range"})
+INV_CFG = Config().replace(estimator={"parameterisation": "inverse_range", **PAPER})
 INV = SquareRootEKF.from_config(INV_CFG)
 
 
@@ -190,7 +193,7 @@ def test_inverse_range_rejects_non_finite_measurements(bad):
 
 
 def test_hybrid_switches_to_inverse_range_only_when_close_and_certain():
-    cfg = Config().replace(estimator={"parameterisation": "hybrid", "hybrid_switch_range_m": 2.0,
+    cfg = Config().replace(estimator={"parameterisation": "hybrid", **PAPER, "hybrid_switch_range_m": 2.0,
                                       "hybrid_max_relative_sd": 0.25})
     ekf = SquareRootEKF.from_config(cfg)
     u = np.array([0.1, 0.3])
@@ -322,10 +325,10 @@ def test_range_row_from_config_and_ignored_by_the_core_when_off():
     x0 = np.array([5.0, 0.0, 0.0, 0.0])
     z = (0.0, 0.0, 0.0)
     off_a, off_b, core_on = DockingCore(Config(), x0), DockingCore(Config(), x0), DockingCore(on, x0)
-    ra = off_a.tick(0.0, z)
-    rb = off_b.tick(0.0, z, range_m=3.0)
+    ra = off_a.tick(Observation.from_z(0.0, z))
+    rb = off_b.tick(Observation.from_z(0.0, z, range_m=3.0))
     assert np.array_equal(ra.estimate.x, rb.estimate.x) and not rb.update.range_used
-    rc = core_on.tick(0.0, z, range_m=3.0)
+    rc = core_on.tick(Observation.from_z(0.0, z, range_m=3.0))
     assert rc.update.range_used and core_on.range_used == 1
     assert rc.estimate.x[0] < 4.5  # pulled from the 5 m prior towards the measured 3 m
 
@@ -337,9 +340,9 @@ def test_range_row_follows_the_camera_row_in_the_stopping_zone(camera_in_zone):
 
     cfg = Config().replace(estimator={"size_range": True}, docking={"camera_in_zone": camera_in_zone})
     core = DockingCore(cfg, np.array([0.45, 0.0, 0.0, 0.1]))
-    core.tick(0.0, (0.0, 0.0, 0.1))
+    core.tick(Observation.from_z(0.0, (0.0, 0.0, 0.1)))
     assert core.phase == Phase.STOPPING_ZONE
-    res = core.tick(0.05, (0.0, 0.0, 0.1), range_m=0.44)
+    res = core.tick(Observation.from_z(0.05, (0.0, 0.0, 0.1), range_m=0.44))
     assert res.update.range_used is camera_in_zone and res.update.used[0] is camera_in_zone
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from lqd_hil.config import Config
+from lqd_hil.observation import Observation
 from lqd_hil.terminal import MIN_HOLD_SPEED_M_S, terminal_steering_rad
 from lqd_hil.tick import DockingCore
 
@@ -49,9 +50,9 @@ def test_saturates_and_survives_zero_speed():
 
 def test_tick_uses_heading_hold_below_terminal_range_and_keeps_speed_command():
     x0 = np.array([0.9, 0.0, 0.03, 0.3])
-    hold = DockingCore(HOLD, x0).tick(0.0, (-0.03, 0.03, 0.3))
-    plain = DockingCore(HOLD.replace(docking={"terminal_steering": "controller"}), x0).tick(
-        0.0, (-0.03, 0.03, 0.3))
+    obs = Observation.from_z(0.0, (-0.03, 0.03, 0.3))
+    hold = DockingCore(HOLD, x0).tick(obs)
+    plain = DockingCore(HOLD.replace(docking={"terminal_steering": "controller"}), x0).tick(obs)
     expect = terminal_steering_rad(HOLD, hold.estimate.x)
     assert expect is not None and hold.u[0] == pytest.approx(expect, rel=1e-12)
     assert hold.u[1] == plain.u[1]

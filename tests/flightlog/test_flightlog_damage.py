@@ -185,7 +185,7 @@ def test_unknown_schema_version_is_refused_clearly(tmp_path: Path,
     monkeypatch.undo()
     with pytest.raises(UnsupportedSchemaVersionError,
                        match=r"schema version 99 is not supported: this lqd-hil reads schema "
-                             r"version 1.*upgrade lqd-hil"):
+                             r"versions 1 to \d+.*upgrade lqd-hil"):
         FlightLog.open(w.path)
     # the same for an unfinalised copy (scanning path)
     data = w.path.read_bytes()

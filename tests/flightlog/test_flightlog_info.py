@@ -9,6 +9,7 @@ import pytest
 from flightlog_helpers import WrittenLog
 
 from lqd_hil.flightlog.info import info_main
+from lqd_hil.flightlog.record import SCHEMA_VERSION
 
 
 def test_info_text(written_log: WrittenLog, capsys: pytest.CaptureFixture[str]) -> None:
@@ -33,7 +34,7 @@ def test_info_json(written_log: WrittenLog, capsys: pytest.CaptureFixture[str]) 
     assert s["events"] == {"phase_change": 1, "failsafe": 1}
     assert s["failsafes"] == [{"t_s": 6.0, "phase": "hold", "reason": "target_lost"}]
     assert s["frames"] == 30 and s["mavlink_packets"] == 240
-    assert s["versions"]["schema_version"] == "1"
+    assert s["versions"]["schema_version"] == str(SCHEMA_VERSION)
     assert {c["topic"]: c["messages"] for c in s["channels"]}["/lqd/tick"] == 120
     assert s["damage"] == [] and s["missing_ticks"] == []
 

@@ -112,8 +112,10 @@ def test_prediction_is_the_estimators_own_propagation() -> None:
     """With the expected measurements (zero innovation) the square-root EKF ends where the batch
     predictor does: same mean, same covariance. The predictor models the filter on the range
     (the paper's parameterisation); the default inverse-range filter differs from it only to
-    second order (relative 2.4e-8 in the mean along this path)."""
-    cfg = Config().replace(estimator={"parameterisation": "range"})
+    second order (relative 2.4e-8 in the mean along this path). It models the paper's four
+    states: the filter's auxiliary states (travel offset, gyro bias) are off here."""
+    cfg = Config().replace(estimator={"parameterisation": "range", "travel_offset": False,
+                                      "gyro_bias": False})
     ekf = SquareRootEKF.from_config(cfg)
     pred = BatchPredictor.from_config(cfg)
     est = ekf.initial(np.array([4.0, 0.1, -0.1, 0.2]), np.asarray(cfg.estimator.initial_covariance))
