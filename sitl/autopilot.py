@@ -12,7 +12,9 @@ Written from ArduPilot Rover's documented behaviour and the structure of its cod
 - ``Motors`` follows AP_MotorsUGV.output_regular for a steering vehicle: throttle slew limit
   (MOT_SLEWRATE), throttle limit (MOT_THR_MAX), steering scaled down above MOT_SPD_SCA_BASE.
 - ``Autopilot`` holds the vehicle-level behaviour: mode numbers, mode entry that needs a position
-  estimate, arming refused with "PreArm: ..." during the boot delay, GUIDED submodes and their
+  estimate, arming refused during the boot delay (``BootConfig``: either the short
+  "PreArm: AHRS: waiting for home", or the sequence a real Rover SITL shows while its EKF3
+  starts), GUIDED submodes and their
   3 s timeout ("target not received last 3secs, stopping"), and the GCS failsafe (FS_GCS_ENABLE,
   FS_GCS_TIMEOUT, then FS_TIMEOUT, FS_ACTION; only heartbeats from MAV_GCS_SYSID count).
 
@@ -45,6 +47,12 @@ SEVERITY_INFO = 6
 ARM_FORCE_MAGIC = 21196.0
 GUIDED_TIMEOUT_S = 3.0  # fixed on Rover 4.6/4.7 (no GUID_TIMEOUT parameter)
 PREARM_TEXT = "PreArm: AHRS: waiting for home"
+#: what ArduPilot Rover 4.7 SITL says to an arming request while its EKF3 starts
+ARM_GYROS_TEXT = "Arm: Gyros inconsistent"
+ARM_AHRS_TEXT = "Arm: AHRS: not using configured AHRS type"
+EKF_ORIGIN_TEXT = "EKF3 IMU0 origin set"
+AHRS_ACTIVE_TEXT = "AHRS: EKF3 active"
+PREARM_STYLES = ("home", "ekf3")
 
 
 class Mode(IntEnum):
@@ -313,17 +321,42 @@ class Motors:
 
 @dataclass(frozen=True, slots=True)
 class BootConfig:
-    """Boot timing: arming refused before ``prearm_delay_s``, position estimate (EKF origin) from
-    ``ekf_delay_s`` on (seconds of simulation time)."""
+    """Boot timing (seconds of simulation time): arming refused before ``prearm_delay_s``,
+    position estimate (EKF origin) from ``ekf_delay_s`` on.
+
+    ``prearm_texts`` says how a refusal reads: ``home`` one "PreArm: AHRS: waiting for home";
+    ``ekf3`` as ArduPilot Rover SITL while EKF3 starts: "Arm: Gyros inconsistent" (before
+    ``gyro_cal_delay_s``) and "Arm: AHRS: not using configured AHRS type", with
+    "EKF3 IMU0 origin set" announced at ``ekf_delay_s`` and "AHRS: EKF3 active" at
+    ``prearm_delay_s``."""
 
     prearm_delay_s: float = 10.0
     ekf_delay_s: float = 5.0
+    gyro_cal_delay_s: float = 0.0
+    prearm_texts: str = "home"
 
     def __post_init__(self) -> None:
-        for name in ("prearm_delay_s", "ekf_delay_s"):
+        for name in ("prearm_delay_s", "ekf_delay_s", "gyro_cal_delay_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0, got {v}")
+        if self.prearm_texts not in PREARM_STYLES:
+            raise ValueError(f"prearm_texts must be one of {PREARM_STYLES}, "
+                             f"got {self.prearm_texts!r}")
+
+    def refusal_texts(self, t_s: float) -> tuple[str, ...]:
+        """What an arming request at ``t_s`` (before ``prearm_delay_s``) is told."""
+        if self.prearm_texts == "home":
+            return (PREARM_TEXT,)
+        if t_s < self.gyro_cal_delay_s:
+            return (ARM_GYROS_TEXT, ARM_AHRS_TEXT)
+        return (ARM_AHRS_TEXT,)
+
+    def announcements(self) -> tuple[tuple[float, str], ...]:
+        """(time, text) the autopilot announces once while it boots."""
+        if self.prearm_texts == "home":
+            return ()
+        return ((self.ekf_delay_s, EKF_ORIGIN_TEXT), (self.prearm_delay_s, AHRS_ACTIVE_TEXT))
 
 
 class Autopilot:
@@ -352,6 +385,7 @@ class Autopilot:
         self.t_s = 0.0
         self.last_steering = 0.0
         self.last_throttle = 0.0
+        self._announcements = sorted(boot.announcements())
 
     # --- status -----------------------------------------------------------------------------
     def ekf_ready(self, t_s: float) -> bool:
@@ -391,7 +425,8 @@ class Autopilot:
         if self.armed:
             return True
         if not force and self.params["ARMING_CHECK"] >= 0.5 and t_s < self.boot.prearm_delay_s:
-            self._text(t_s, PREARM_TEXT, SEVERITY_CRITICAL)
+            for text in self.boot.refusal_texts(t_s):
+                self._text(t_s, text, SEVERITY_CRITICAL)
             return False
         self.armed = True
         self._text(t_s, "Throttle armed", SEVERITY_INFO)
@@ -484,6 +519,8 @@ class Autopilot:
                east_m: float) -> tuple[float, float]:
         """One loop tick: mode logic and controllers. Returns (steering, throttle), each -1..1."""
         self.t_s = t_s
+        while self._announcements and t_s >= self._announcements[0][0]:
+            self._text(t_s, self._announcements.pop(0)[1], SEVERITY_INFO)
         self._failsafe_check(t_s)
         m = self.motors
         steering, throttle = 0.0, 0.0
@@ -526,8 +563,12 @@ class Autopilot:
         return self.last_steering, self.last_throttle
 
     def _calc_throttle(self, target_speed: float, dt: float, t_s: float, speed: float) -> float:
+        """Mode::calc_throttle: the speed controller, or the stop controller once the
+        acceleration-limited target is zero."""
         m = self.motors
         target = self.att.desired_speed_accel_limited(target_speed, dt, t_s, speed)
+        if target == 0.0:
+            return self._stop(dt, t_s, speed)
         return self.att.throttle_out_speed(target, m.limit_thr_low, m.limit_thr_high, dt, t_s,
                                            speed)
 

@@ -22,6 +22,7 @@ from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
 from .mavlink_server import TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
 from .physics import PhysicsConfigError, VehicleConfig, noiseless
+from .profiles import DEFAULT_PROFILE, PROFILES, add_profiled, apply_profile
 
 log = logging.getLogger("sitl")
 
@@ -75,6 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Rover emulator: an ArduPilot-Rover-compatible MAVLink vehicle with physics "
                     "and a synthetic camera. Units: metres, seconds, degrees on the command line.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--profile", default=DEFAULT_PROFILE, choices=sorted(PROFILES),
+                    help="table of defaults for the options marked 'per --profile': ideal (the "
+                         "vehicle does what it is told) or realism (as a real ArduPilot Rover "
+                         "SITL: crab, gyro bias and delay, slow turn-rate response, speed "
+                         "overshoot, 30 s start-up); options given explicitly win")
     g = ap.add_argument_group("MAVLink transports")
     g.add_argument("--host", default="127.0.0.1", help="address the TCP/UDP servers bind to")
     g.add_argument("--tcp-port", type=_port, default=5760, help="TCP server port (0: free port)")
@@ -111,18 +117,25 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--duration", type=float, default=None,
                    help="stop after this many simulation seconds")
     g = ap.add_argument_group("autopilot")
-    g.add_argument("--tuning", default="default", choices=("default", "tuned"),
-                   help="parameter profile: ArduPilot defaults, or gains tuned for docking speed")
+    add_profiled(g, "--tuning", choices=("default", "tuned"),
+                 help="parameter profile: ArduPilot defaults, or gains tuned for docking speed")
     g.add_argument("--param-file", default=None,
                    help="ArduPilot-style parameter file (NAME VALUE lines), applied after "
                         "--tuning")
     g.add_argument("--param", type=_param_assignment, action="append", default=[],
                    metavar="NAME=VALUE", help="set one parameter (repeatable), applied last")
-    g.add_argument("--prearm-delay", type=float, default=10.0,
-                   help="s after boot during which arming is refused with a PreArm message")
-    g.add_argument("--ekf-delay", type=float, default=5.0,
-                   help="s after boot until the position estimate (EKF origin) is ready; "
-                        "GUIDED is refused before")
+    add_profiled(g, "--prearm-delay", type=float,
+                 help="s after boot during which arming is refused")
+    add_profiled(g, "--ekf-delay", type=float,
+                 help="s after boot until the position estimate (EKF origin) is ready; "
+                      "GUIDED is refused before")
+    add_profiled(g, "--prearm-texts", choices=("home", "ekf3"),
+                 help="what a refused arming says: 'PreArm: AHRS: waiting for home' (home), or "
+                      "ArduPilot SITL's EKF3 start-up: 'Arm: Gyros inconsistent', 'Arm: AHRS: "
+                      "not using configured AHRS type', then 'AHRS: EKF3 active' (ekf3)")
+    add_profiled(g, "--prearm-gyro-delay", type=float,
+                 help="with --prearm-texts ekf3: s after boot during which a refusal also "
+                      "says 'Arm: Gyros inconsistent'")
     g = ap.add_argument_group("scene and vehicle")
     g.add_argument("--start-north", type=float, default=0.0, help="m")
     g.add_argument("--start-east", type=float, default=0.0, help="m")
@@ -136,15 +149,35 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-noise", action="store_true", help="no process or sensor noise")
     g.add_argument("--compass-bias-deg", type=float, default=0.0,
                    help="compass reads this much clockwise of the true heading")
-    g.add_argument("--speed-sensor-scale", type=float, default=1.0,
-                   help="reported ground speed (with --firmware: encoder distance) = scale * true")
-    g.add_argument("--drive-full-speed", type=float, default=None, metavar="M_S",
-                   help="speed the drive delivers at full throttle (default 12 m/s for the "
-                        "emulator's autopilot, 2 m/s with --firmware)")
-    g.add_argument("--steer-full-scale-deg", type=float, default=None,
-                   help="wheel angle the servo would reach at full output before the 16 deg "
-                        "stop (default 60 for the emulator's autopilot, 16 with --firmware: "
-                        "delta = steer_norm x 16 deg)")
+    add_profiled(g, "--compass-noise-deg", type=float,
+                 help="standard deviation of the compass (ATTITUDE yaw) noise")
+    add_profiled(g, "--crab-deg", type=float,
+                 help="direction of travel minus body heading, deg clockwise: positions and "
+                      "LOCAL_POSITION_NED velocity move this far clockwise of the ATTITUDE yaw "
+                      "and of the camera axis")
+    add_profiled(g, "--gyro-bias-deg-s", type=float,
+                 help="gyro (ATTITUDE yawspeed, and the autopilot's rate loop) = true yaw rate "
+                      "+ this, deg/s clockwise")
+    add_profiled(g, "--gyro-delay-s", type=float,
+                 help="the gyro reports the yaw rate of this long ago (whole 0.01 s ticks)")
+    add_profiled(g, "--speed-sensor-scale", type=float,
+                 help="reported ground speed, VFR_HUD and LOCAL_POSITION_NED velocity (with "
+                      "--firmware: encoder distance) = scale x true")
+    add_profiled(g, "--drive-full-speed", type=float, metavar="M_S",
+                 help="speed the drive delivers at full throttle (None: 12 m/s for the "
+                      "emulator's autopilot, 2 m/s with --firmware)")
+    add_profiled(g, "--drive-deadband", type=float,
+                 help="throttle magnitude (0..0.5) the drive needs before the wheels turn")
+    add_profiled(g, "--speed-tau-s", type=float,
+                 help="time constant of the vehicle's speed response to the drive, s")
+    add_profiled(g, "--speed-est-lag-s", type=float,
+                 help="lag of the autopilot's ground-speed estimate (VFR_HUD), first order, s")
+    add_profiled(g, "--steer-full-scale-deg", type=float,
+                 help="wheel angle the servo would reach at full output before the 16 deg "
+                      "stop (None: 60 for the emulator's autopilot, 16 with --firmware: "
+                      "delta = steer_norm x 16 deg)")
+    add_profiled(g, "--steer-tau-s", type=float,
+                 help="time constant of the steering servo, s")
     g = ap.add_argument_group("camera (needs sitl.camera and sitl.http)")
     g.add_argument("--no-camera", action="store_true", help="do not serve the camera")
     g.add_argument("--camera-host", default="127.0.0.1")
@@ -205,9 +238,17 @@ def _vehicle(args: argparse.Namespace, firmware: bool) -> VehicleConfig:
     steer_full = (math.radians(args.steer_full_scale_deg) if args.steer_full_scale_deg is not None
                   else base.max_steer_rad if firmware else base.steer_full_scale_rad)
     vehicle = dataclasses.replace(base, compass_bias_rad=math.radians(args.compass_bias_deg),
+                                  compass_noise_rad=math.radians(args.compass_noise_deg),
+                                  crab_rad=math.radians(args.crab_deg),
+                                  gyro_bias_rad_s=math.radians(args.gyro_bias_deg_s),
+                                  gyro_delay_s=args.gyro_delay_s,
                                   speed_sensor_scale=args.speed_sensor_scale,
                                   drive_full_speed_m_s=full_speed,
-                                  steer_full_scale_rad=steer_full)
+                                  steer_full_scale_rad=steer_full,
+                                  steer_tau_s=args.steer_tau_s,
+                                  drive_deadband=args.drive_deadband,
+                                  speed_tau_s=args.speed_tau_s,
+                                  speed_est_lag_s=args.speed_est_lag_s)
     return noiseless(vehicle) if args.no_noise else vehicle
 
 
@@ -257,7 +298,9 @@ def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
         lockstep_sysid=args.lockstep_sysid,
         seed=args.seed,
         signing_key=args.signing_key,
-        boot=BootConfig(prearm_delay_s=args.prearm_delay, ekf_delay_s=args.ekf_delay),
+        boot=BootConfig(prearm_delay_s=args.prearm_delay, ekf_delay_s=args.ekf_delay,
+                        gyro_cal_delay_s=args.prearm_gyro_delay,
+                        prearm_texts=args.prearm_texts),
         vehicle=vehicle,
         scene=_scene(args),
         duration_s=args.duration,
@@ -268,9 +311,15 @@ def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
     return cfg, params
 
 
+def parse_args(argv: list[str] | None = None,
+               parser: argparse.ArgumentParser | None = None) -> argparse.Namespace:
+    """Parse the command line and fill the options not given from ``--profile``'s table."""
+    return apply_profile((parser or build_parser()).parse_args(argv))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(argv, parser)
     logging.basicConfig(level=args.log_level, format="lqd-sitl %(levelname)s %(message)s",
                         stream=sys.stderr)
     emu: Emulator | FirmwareLoop

@@ -35,6 +35,7 @@ from .autopilot import (
     RESULT_DENIED,
     RESULT_FAILED,
     RESULT_UNSUPPORTED,
+    SEVERITY_INFO,
     Autopilot,
     BootConfig,
     Event,
@@ -43,7 +44,7 @@ from .autopilot import (
 )
 from .mavlink_server import Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
-from .physics import VehicleConfig, wrap_pi
+from .physics import VehicleConfig, course_rad, wrap_pi
 from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
@@ -59,13 +60,14 @@ MSG_ATTITUDE = M.MAVLINK_MSG_ID_ATTITUDE
 MSG_LOCAL_POSITION_NED = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_GLOBAL_POSITION_INT = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_VFR_HUD = M.MAVLINK_MSG_ID_VFR_HUD
-MSG_WHEEL_DISTANCE = M.MAVLINK_MSG_ID_WHEEL_DISTANCE
 MSG_AUTOPILOT_VERSION = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 MSG_HOME_POSITION = M.MAVLINK_MSG_ID_HOME_POSITION
 
+#: messages with an ArduPilot "ap_message" that the emulator sends; SET_MESSAGE_INTERVAL for any
+#: other id is DENIED with "No ap_message for mavlink id (N)", as Rover does for ids it cannot
+#: schedule (WHEEL_DISTANCE among them: Rover does not stream it)
 STREAMABLE = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_SYSTEM_TIME, MSG_ATTITUDE,
-              MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_VFR_HUD, MSG_WHEEL_DISTANCE,
-              MSG_HOME_POSITION)
+              MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_VFR_HUD, MSG_HOME_POSITION)
 REQUESTABLE = (*STREAMABLE, MSG_AUTOPILOT_VERSION)
 
 #: default per-link stream intervals, seconds of simulation time
@@ -77,7 +79,6 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
     MSG_VFR_HUD: 0.25,
     MSG_LOCAL_POSITION_NED: 0.25,
     MSG_GLOBAL_POSITION_INT: 0.25,
-    MSG_WHEEL_DISTANCE: 0.25,
 }
 
 #: REQUEST_DATA_STREAM (legacy, used by MAVProxy) stream id -> messages
@@ -86,7 +87,7 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_POSITION: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
     M.MAV_DATA_STREAM_EXTRA1: (MSG_ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA2: (MSG_VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (MSG_SYSTEM_TIME, MSG_WHEEL_DISTANCE),
+    M.MAV_DATA_STREAM_EXTRA3: (MSG_SYSTEM_TIME,),
 }
 
 SET_ATT_YAW_RATE_IGNORE = 1 << 2
@@ -96,6 +97,9 @@ VEL_IGNORE = (1 << 3) | (1 << 4)
 ACC_IGNORE = (1 << 6) | (1 << 7)
 YAW_IGNORE = 1 << 10
 YAW_RATE_IGNORE = 1 << 11
+
+TOO_FAST_TEXT = "Requested rate for message ID {} too fast. Increase SCHED_LOOP_RATE"
+NO_AP_MESSAGE_TEXT = "No ap_message for mavlink id ({})"
 
 
 class EmulatorConfigError(ValueError):
@@ -368,20 +372,16 @@ class Emulator(World):
         elif msgid == MSG_LOCAL_POSITION_NED:
             if not self.ap.ekf_ready(self.t_s):
                 return True  # no EKF origin yet: ArduPilot sends nothing
-            v = st.speed_m_s
-            mav.local_position_ned_send(boot_ms, st.north_m, st.east_m, 0.0,
-                                        v * math.cos(st.yaw_ned_rad),
-                                        v * math.sin(st.yaw_ned_rad), 0.0)
+            vn, ve = self._velocity_ne()
+            mav.local_position_ned_send(boot_ms, st.north_m, st.east_m, 0.0, vn, ve, 0.0)
         elif msgid == MSG_GLOBAL_POSITION_INT:
             if not self.ap.ekf_ready(self.t_s):
                 return True
             lat, lon = self.lat_lon(st.north_m, st.east_m)
-            v = st.speed_m_s
+            vn, ve = self._velocity_ne()
             mav.global_position_int_send(
                 boot_ms, round(lat * 1e7), round(lon * 1e7),
-                round(self.cfg.scene.home_alt_m * 1000), 0,
-                round(v * math.cos(st.yaw_ned_rad) * 100),
-                round(v * math.sin(st.yaw_ned_rad) * 100), 0,
+                round(self.cfg.scene.home_alt_m * 1000), 0, round(vn * 100), round(ve * 100), 0,
                 round(math.degrees(s.yaw_ned_rad) * 100) % 36000)
         elif msgid == MSG_SYSTEM_TIME:
             mav.system_time_send(int((self.unix_at_boot_s + self.t_s) * 1e6), boot_ms)
@@ -391,13 +391,6 @@ class Emulator(World):
             fence = M.MAV_SYS_STATUS_GEOFENCE  # present and healthy, not enabled (no fence)
             mav.sys_status_send(sensors | fence, sensors, sensors | fence, 100, 12600, -1, -1,
                                 0, 0, 0, 0, 0, 0)
-        elif msgid == MSG_WHEEL_DISTANCE:
-            # two wheel encoders at the front axle, track 0.25 m: left runs on the outside of a
-            # right (clockwise) turn
-            half_track = 0.125
-            turn = st.yaw_ned_rad - self.cfg.scene.start_yaw_ned_rad
-            dist = [st.distance_m + half_track * turn, st.distance_m - half_track * turn]
-            mav.wheel_distance_send(int(self.t_s * 1e6), 2, dist + [0.0] * 14)
         elif msgid == MSG_HOME_POSITION:
             if not self.ap.ekf_ready(self.t_s):
                 return True
@@ -417,6 +410,13 @@ class Emulator(World):
         else:
             return False
         return True
+
+    def _velocity_ne(self) -> tuple[float, float]:
+        """The EKF's velocity: along the direction of travel (body heading + crab), its size
+        scaled like the reported ground speed (on ArduPilot both come from the same estimate)."""
+        v = self.state.speed_m_s * self.cfg.vehicle.speed_sensor_scale
+        c = course_rad(self.state, self.cfg.vehicle)
+        return v * math.cos(c), v * math.sin(c)
 
     def lat_lon(self, north_m: float, east_m: float) -> tuple[float, float]:
         sc = self.cfg.scene
@@ -471,6 +471,7 @@ class Emulator(World):
             link.mav.command_ack_send(M.MAVLINK_MSG_ID_SET_MODE,
                                       RESULT_ACCEPTED if ok else RESULT_FAILED, 0, 0, src[0],
                                       src[1])
+            self._flush_events()  # STATUSTEXT is queued: it follows the ACK
         elif mtype in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
             if mtype == "SET_ATTITUDE_TARGET":
                 accepted = self._set_attitude_target(msg)
@@ -640,14 +641,53 @@ class Emulator(World):
             if msg.start_stop == 0 or msg.req_message_rate <= 0:
                 link.set_interval(msgid, 0.0, self.t_s)
             else:
-                link.set_interval(msgid, 1.0 / min(50, msg.req_message_rate), self.t_s)
+                # stream rates are capped (not refused) at 0.8 x SCHED_LOOP_RATE
+                link.set_interval(msgid, max(1.0 / msg.req_message_rate, self._min_interval_s(),
+                                             TICK_S), self.t_s)
 
     def _command(self, link: Link, msg: Any, src: tuple[int, int], command: int,
                  p: tuple[float, ...]) -> None:
         self.stats["commands"] += 1
         result = self._command_result(link, command, p)
-        self._flush_events()
         link.mav.command_ack_send(command, result, 0, 0, src[0], src[1])
+        # ArduPilot queues STATUSTEXT and sends it from its telemetry loop: after the ACK
+        self._flush_events()
+
+    def _min_interval_s(self) -> float:
+        """GCS_MAVLINK::cap_message_interval: no message faster than 0.8 x SCHED_LOOP_RATE."""
+        return 1.0 / (0.8 * self.params["SCHED_LOOP_RATE"])
+
+    def _set_message_interval(self, link: Link, p: tuple[float, ...]) -> int:
+        """GCS_MAVLINK::set_message_interval of ArduPilot 4.7 (refusals explained by STATUSTEXT
+        after the ACK)."""
+        if not _finite(p[0], p[1], p[2]):
+            return RESULT_FAILED
+        if p[2] != 0:
+            return RESULT_DENIED  # param3: response target, only 0 (the requester) supported
+        msgid = int(p[0])
+        if msgid not in STREAMABLE:
+            self.ap.events.append(Event(self.t_s, "statustext", NO_AP_MESSAGE_TEXT.format(msgid),
+                                        SEVERITY_INFO))
+            return RESULT_DENIED
+        interval_us = int(p[1])
+        if interval_us == 0:
+            interval_ms = round(DEFAULT_INTERVALS_S.get(msgid, 0.0) * 1000)
+        elif interval_us == -1:
+            interval_ms = 0
+        elif interval_us < 0:
+            return RESULT_DENIED
+        elif interval_us < 1000:
+            interval_ms = 1
+        else:
+            interval_ms = min(interval_us // 1000, 60_000)
+        loop_period_us = 1_000_000 // int(self.params["SCHED_LOOP_RATE"])
+        if interval_ms != 0 and interval_ms * 800 < loop_period_us:
+            self.ap.events.append(Event(self.t_s, "statustext", TOO_FAST_TEXT.format(msgid),
+                                        SEVERITY_INFO))
+            return RESULT_DENIED
+        link.set_interval(msgid, max(interval_ms / 1000, TICK_S) if interval_ms else 0.0,
+                          self.t_s)
+        return RESULT_ACCEPTED
 
     def _command_result(self, link: Link, command: int, p: tuple[float, ...]) -> int:
         t = self.t_s
@@ -663,22 +703,12 @@ class Emulator(World):
                 return RESULT_ACCEPTED if self.ap.disarm(t) else RESULT_FAILED
             return RESULT_UNSUPPORTED
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if not _finite(p[0], p[1]):
-                return RESULT_FAILED
-            msgid, interval_us = int(p[0]), p[1]
-            if msgid not in STREAMABLE:
-                return RESULT_FAILED
-            if interval_us == -1:
-                link.set_interval(msgid, 0.0, t)
-            elif interval_us == 0:
-                link.set_interval(msgid, DEFAULT_INTERVALS_S.get(msgid, 0.0), t)
-            elif interval_us > 0:
-                link.set_interval(msgid, max(interval_us * 1e-6, TICK_S), t)
-            else:
-                return RESULT_FAILED
-            return RESULT_ACCEPTED
+            return self._set_message_interval(link, p)
         if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            if not _finite(p[0]) or int(p[0]) not in STREAMABLE:
+            if not _finite(p[0]):
+                return RESULT_FAILED
+            if int(p[0]) not in STREAMABLE:
+                link.mav.message_interval_send(int(p[0]) & 0xFFFF, 0)  # 0: not available
                 return RESULT_FAILED
             iv = link.intervals_s.get(int(p[0]))
             link.mav.message_interval_send(int(p[0]), round(iv * 1e6) if iv else -1)

@@ -94,6 +94,8 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("MOT_SPD_SCA_BASE", 1.0, 0.0, 10.0, "m/s above which steering is scaled down by speed"),
     _f("MOT_SLEWRATE", 100.0, 0.0, 1000.0, "%/s, throttle slew-rate limit (0: none)"),
     _i8("MOT_THR_MAX", 100, 5, 100, "%, throttle limit"),
+    _i16("SCHED_LOOP_RATE", 50, 50, 400, "Hz, main-loop rate: a message interval faster than "
+         "0.8 x this is DENIED (the emulator's own loop stays at 100 Hz)"),
 )
 
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}

@@ -3,7 +3,7 @@
 World frame: local NED at home; ``north_m``, ``east_m``; ``yaw_ned_rad`` clockwise from north.
 The reference point is the FRONT AXLE centre (where the camera sits); the rear wheels steer.
 
-    d(north)/dt = V cos(yaw),  d(east)/dt = V sin(yaw)
+    d(north)/dt = V cos(yaw + crab),  d(east)/dt = V sin(yaw + crab)
     d(yaw)/dt   = (V / l_a) tan(delta)            (delta > 0 turns clockwise = right)
     dV/dt       = (V_drive - V) / T_v,            V_drive = drive_full_speed * throttle
     delta       : servo, first-order lag tau_s towards clip(full_scale * steering, +-delta_max),
@@ -11,8 +11,13 @@ The reference point is the FRONT AXLE centre (where the camera sits); the rear w
 
 (in the dock frame's counter-clockwise convention: psi_dot = -V tan(delta) / l_a.)
 
+``crab`` is the angle from the body heading (what the compass, ATTITUDE and the camera axis
+follow) to the direction of travel, clockwise positive like yaw (0 by default; a real rover's
+wheel alignment, camera mounting and the autopilot's yaw error all look like this).
+
 Process noise: a yaw random walk proportional to distance travelled and a speed random walk
-while driving. Sensors: compass (noise + bias), gyro (noise), ground speed (first-order lag of
+while driving. Sensors: compass (noise + bias), gyro (bias, delay and noise; the delay is applied by
+the caller, which keeps the history, see ``sense``), ground speed (first-order lag of
 the estimate, noise, scale factor).
 """
 
@@ -62,6 +67,12 @@ class VehicleConfig:
     speed_sensor_scale: float = 1.0
     #: lag of the autopilot's ground-speed estimate (GPS/EKF velocity), first order
     speed_est_lag_s: float = 0.2
+    #: direction of travel minus body heading, rad, clockwise positive (see the module doc)
+    crab_rad: float = 0.0
+    #: constant error of the gyro's yaw rate (reported = true + bias), rad/s
+    gyro_bias_rad_s: float = 0.0
+    #: the gyro reports the yaw rate of this long ago, s (kept by the caller, see ``sense``)
+    gyro_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         positive = ("wheelbase_m", "max_steer_rad", "steer_full_scale_rad", "speed_tau_s",
@@ -72,7 +83,7 @@ class VehicleConfig:
                 raise PhysicsConfigError(f"{name} must be a positive finite number, got {v}")
         nonneg = ("steer_tau_s", "yaw_noise_rad_sqrt_m", "speed_noise_m_s_sqrt_s",
                   "compass_noise_rad", "gyro_noise_rad_s", "speed_sensor_noise_m_s",
-                  "speed_est_lag_s")
+                  "speed_est_lag_s", "gyro_delay_s")
         for name in nonneg:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -84,6 +95,12 @@ class VehicleConfig:
             raise PhysicsConfigError("max_steer_rad must be below 60 deg")
         if not math.isfinite(self.compass_bias_rad):
             raise PhysicsConfigError("compass_bias_rad must be finite")
+        if not (math.isfinite(self.crab_rad) and abs(self.crab_rad) <= math.radians(30)):
+            raise PhysicsConfigError(f"crab_rad must be within +-30 deg, got {self.crab_rad}")
+        if not (math.isfinite(self.gyro_bias_rad_s)
+                and abs(self.gyro_bias_rad_s) <= math.radians(10)):
+            raise PhysicsConfigError(
+                f"gyro_bias_rad_s must be within +-10 deg/s, got {self.gyro_bias_rad_s}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,7 +164,7 @@ def step(state: VehicleState, cfg: VehicleConfig, steering: float, throttle: flo
     ds = v_mid * dt_s
     if cfg.yaw_noise_rad_sqrt_m > 0 and ds != 0.0:
         d_yaw += cfg.yaw_noise_rad_sqrt_m * math.sqrt(abs(ds)) * float(rng.standard_normal())
-    yaw_mid = state.yaw_ned_rad + 0.5 * d_yaw
+    course_mid = state.yaw_ned_rad + 0.5 * d_yaw + cfg.crab_rad
     if cfg.speed_est_lag_s > 0:
         v_est = state.speed_est_m_s + (1.0 - math.exp(-dt_s / cfg.speed_est_lag_s)) * (
             v - state.speed_est_m_s)
@@ -155,8 +172,8 @@ def step(state: VehicleState, cfg: VehicleConfig, steering: float, throttle: flo
         v_est = v
     return VehicleState(
         t_s=state.t_s + dt_s,
-        north_m=state.north_m + ds * math.cos(yaw_mid),
-        east_m=state.east_m + ds * math.sin(yaw_mid),
+        north_m=state.north_m + ds * math.cos(course_mid),
+        east_m=state.east_m + ds * math.sin(course_mid),
         yaw_ned_rad=wrap_pi(state.yaw_ned_rad + d_yaw),
         speed_m_s=v,
         steer_rad=steer,
@@ -167,12 +184,22 @@ def step(state: VehicleState, cfg: VehicleConfig, steering: float, throttle: flo
     )
 
 
-def sense(state: VehicleState, cfg: VehicleConfig, rng: np.random.Generator) -> SensorReading:
-    """Noisy compass, gyro and ground-speed readings of ``state``."""
+def course_rad(state: VehicleState, cfg: VehicleConfig) -> float:
+    """Direction of travel (NED, clockwise from north): the body heading plus the crab angle."""
+    return wrap_pi(state.yaw_ned_rad + cfg.crab_rad)
+
+
+def sense(state: VehicleState, cfg: VehicleConfig, rng: np.random.Generator,
+          true_yaw_rate_rad_s: float | None = None) -> SensorReading:
+    """Noisy compass, gyro and ground-speed readings of ``state``.
+
+    ``true_yaw_rate_rad_s``: the true yaw rate the gyro sees (the one ``cfg.gyro_delay_s`` ago,
+    from the caller's history); default ``state``'s own. The gyro adds ``gyro_bias_rad_s``."""
     yaw = state.yaw_ned_rad + cfg.compass_bias_rad
     if cfg.compass_noise_rad > 0:
         yaw += cfg.compass_noise_rad * float(rng.standard_normal())
-    rate = state.yaw_rate_ned_rad_s
+    rate = state.yaw_rate_ned_rad_s if true_yaw_rate_rad_s is None else true_yaw_rate_rad_s
+    rate += cfg.gyro_bias_rad_s
     if cfg.gyro_noise_rad_s > 0:
         rate += cfg.gyro_noise_rad_s * float(rng.standard_normal())
     speed = state.speed_est_m_s * cfg.speed_sensor_scale

@@ -14,6 +14,7 @@ import json
 import math
 import os
 import threading
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,10 @@ class World:
         self.rng = np.random.default_rng(seed)
         self.state = VehicleState(north_m=scene.start_north_m, east_m=scene.start_east_m,
                                   yaw_ned_rad=wrap_pi(scene.start_yaw_ned_rad))
-        self.sensor: SensorReading = sense(self.state, vehicle, self.rng)
+        #: true yaw rates of the last ticks, oldest first: the gyro reads the first (its delay)
+        self._rate_history: deque[float] = deque(
+            [0.0], maxlen=round(vehicle.gyro_delay_s / TICK_S) + 1)
+        self.sensor: SensorReading = sense(self.state, vehicle, self.rng, 0.0)
         self.ticks = 0
         self.renderer = renderer
         self.occluded = False
@@ -63,7 +67,8 @@ class World:
         """One tick of the true vehicle under normalised actuator outputs, then its sensors."""
         self.state = step(self.state, self.vehicle, steering, throttle, TICK_S, self.rng)
         self.ticks += 1
-        self.sensor = sense(self.state, self.vehicle, self.rng)
+        self._rate_history.append(self.state.yaw_rate_ned_rad_s)
+        self.sensor = sense(self.state, self.vehicle, self.rng, self._rate_history[0])
 
     def record_pose_if_due(self) -> None:
         if self.t_s + 1e-9 >= self._next_record_t:
