@@ -12,6 +12,7 @@ import signal
 import statistics
 import time
 
+import numpy as np
 import pytest
 import serial
 
@@ -191,7 +192,7 @@ def test_message_intervals_within_ten_percent(sitl_factory, client_factory) -> N
            ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 100_000}
     for msgid, us in req.items():
         assert c.command(ML.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, us) == ML.MAV_RESULT_ACCEPTED
-    assert c.command(ML.MAV_CMD_SET_MESSAGE_INTERVAL, 999, 1000) == ML.MAV_RESULT_FAILED
+    assert c.command(ML.MAV_CMD_SET_MESSAGE_INTERVAL, 999, 1000) == ML.MAV_RESULT_DENIED
     msgs = c.drain(2.5)
     for mtype, msgid in (("ATTITUDE", 30), ("VFR_HUD", 74), ("LOCAL_POSITION_NED", 32)):
         times = [m.time_boot_ms for m in msgs if m.get_type() == mtype] if mtype != "VFR_HUD" \
@@ -212,6 +213,77 @@ def test_message_intervals_within_ten_percent(sitl_factory, client_factory) -> N
     assert c.command(ML.MAV_CMD_GET_MESSAGE_INTERVAL, 30) == ML.MAV_RESULT_ACCEPTED
     mi = c.wait_msg("MESSAGE_INTERVAL", 2.0, include_seen=True)
     assert mi.message_id == 30 and mi.interval_us == 50_000
+
+
+def _ack_then_text(c, msgid: int, interval_us: int, text: str | None) -> int:
+    """SET_MESSAGE_INTERVAL; with ``text``, that STATUSTEXT must come after the ACK (cut to the
+    field's 50 characters, as ArduPilot's send_text does)."""
+    c.msgs.clear()
+    result = c.command(ML.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, interval_us)
+    if text is not None:
+        text = text[:50]
+        c.wait_text(lambda t: t == text, 2.0)
+        kinds = [(m.get_type(), getattr(m, "text", None)) for m in c.msgs
+                 if m.get_type() in ("COMMAND_ACK", "STATUSTEXT")]
+        assert kinds.index(("STATUSTEXT", text)) > kinds.index(("COMMAND_ACK", None))
+    return result
+
+
+def test_message_rates_follow_ardupilots_scheduler_rule(sitl_factory, client_factory) -> None:
+    """GCS_MAVLINK::set_message_interval: faster than 0.8 x SCHED_LOOP_RATE (50 Hz) is DENIED,
+    ids Rover has no ap_message for too; each with its STATUSTEXT after the ACK."""
+    _s, c = ready_vehicle(sitl_factory, client_factory, "--speedup", "4")
+    too_fast = "Requested rate for message ID 30 too fast. Increase SCHED_LOOP_RATE"
+    assert _ack_then_text(c, 30, 20_000, too_fast) == ML.MAV_RESULT_DENIED  # 50 Hz
+    assert _ack_then_text(c, 30, 24_999, too_fast) == ML.MAV_RESULT_DENIED  # 24 ms < 25 ms
+    assert _ack_then_text(c, 30, 25_000, None) == ML.MAV_RESULT_ACCEPTED  # 40 Hz: the limit
+    assert _ack_then_text(c, 30, 40_000, None) == ML.MAV_RESULT_ACCEPTED  # 25 Hz
+    assert _ack_then_text(c, 9000, 50_000, "No ap_message for mavlink id (9000)") \
+        == ML.MAV_RESULT_DENIED  # WHEEL_DISTANCE: Rover does not stream it
+    assert _ack_then_text(c, 74, 20_000,
+                          "Requested rate for message ID 74 too fast. Increase SCHED_LOOP_RATE") \
+        == ML.MAV_RESULT_DENIED
+    assert _ack_then_text(c, 30, -5, None) == ML.MAV_RESULT_DENIED
+    # ATTITUDE really runs at the accepted 25 Hz
+    att = [m.time_boot_ms for m in c.drain(1.0) if m.get_type() == "ATTITUDE"]
+    assert statistics.median(b - a for a, b in itertools.pairwise(att)) == 40
+    # a faster loop allows faster messages
+    c.m.mav.param_set_send(1, 1, b"SCHED_LOOP_RATE", 100, ML.MAV_PARAM_TYPE_INT16)
+    c.wait_msg("PARAM_VALUE", 2.0, lambda m: m.param_id == "SCHED_LOOP_RATE"
+               and m.param_value == 100)
+    assert _ack_then_text(c, 30, 20_000, None) == ML.MAV_RESULT_ACCEPTED
+
+
+def test_realism_telemetry_shows_crab_and_low_speed_report(sitl_factory, client_factory) -> None:
+    """In lockstep over MAVLink: LOCAL_POSITION_NED moves (and its velocity points) 1.6 deg
+    anticlockwise of ATTITUDE's yaw; VFR_HUD and the velocity read 5.4 % below the positions."""
+    s = sitl_factory("--profile", "realism", "--lockstep", "--prearm-delay", "0", "--seed", "4")
+    c = client_factory(s.tcp)
+    c.wait_heartbeat()
+    assert c.arm() == 0 and c.set_mode(GUIDED) == 0
+    for msgid in (30, 32, 74):
+        assert c.command(ML.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 50_000) == 0
+    rows = []
+    for k in range(240):
+        c.msgs.clear()
+        c.turn_rate_thrust(0.0, 0.15)  # 0.3 m/s
+        want = 50 * (k + 1)
+        att = c.wait_msg("ATTITUDE", 3.0, lambda m, w=want: m.time_boot_ms == w,
+                         include_seen=True)
+        lpn = c.wait_msg("LOCAL_POSITION_NED", 3.0, lambda m, w=want: m.time_boot_ms == w,
+                         include_seen=True)
+        hud = c.wait_msg("VFR_HUD", 3.0, include_seen=True)
+        rows.append((att.yaw, lpn.x, lpn.y, lpn.vx, lpn.vy, hud.groundspeed))
+    a = np.array(rows[80:])  # after the speed has settled (4 s)
+    course = np.arctan2(np.diff(a[:, 2]), np.diff(a[:, 1]))
+    off_pos = np.degrees(np.angle(np.exp(1j * (course - a[1:, 0]))))
+    off_vel = np.degrees(np.angle(np.exp(1j * (np.arctan2(a[:, 4], a[:, 3]) - a[:, 0]))))
+    assert float(np.mean(off_pos)) == pytest.approx(-1.6, abs=0.2)
+    assert float(np.mean(off_vel)) == pytest.approx(-1.6, abs=0.2)
+    pos_speed = np.hypot(np.diff(a[:, 1]), np.diff(a[:, 2])) / 0.05
+    assert float(np.mean(a[1:, 5]) / np.mean(pos_speed)) == pytest.approx(0.946, abs=0.01)
+    assert float(np.mean(np.hypot(a[:, 3], a[:, 4])) / np.mean(pos_speed)) \
+        == pytest.approx(0.946, abs=0.01)
 
 
 def test_param_read_set_round_trip(sitl_factory, client_factory) -> None:
