@@ -11,14 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.autopilot import (
-    AHRS_ACTIVE_TEXT,
-    ARM_AHRS_TEXT,
-    ARM_GYROS_TEXT,
-    PREARM_TEXT,
-    Autopilot,
-    Mode,
-)
+from sitl.autopilot import Autopilot, Mode
 from sitl.cli import build, build_parser, parse_args
 from sitl.profiles import PROFILES, UNSET
 from sitl.world import TICK_S, World
@@ -29,6 +22,12 @@ SAMPLE_EVERY = 4
 SETPOINT_EVERY = 5  # the runtime's 20 Hz
 
 Command = Callable[[float], tuple[float, float]]
+
+# what ArduPilot Rover 4.7 SITL said (recorded), spelled out here rather than taken from sitl/
+ARM_GYROS_TEXT = "Arm: Gyros inconsistent"
+ARM_AHRS_TEXT = "Arm: AHRS: not using configured AHRS type"
+AHRS_ACTIVE_TEXT = "AHRS: EKF3 active"
+PREARM_TEXT = "PreArm: AHRS: waiting for home"
 
 
 def vehicle(*argv: str) -> tuple[World, Autopilot]:
