@@ -12,9 +12,11 @@ from collections.abc import Iterator
 import cv2
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from sitl.camera import Renderer, SceneConfig
 from sitl.http import CameraServer
+from sitl.mjpeg_client import MjpegPart, MjpegReader, open_idle_viewer
 
 POSE = (0.3, -0.2, 0.12, 5.0, 0.0)  # cam north, east, yaw; pylon north, east
 
@@ -171,3 +173,96 @@ def test_bad_arguments_rejected() -> None:
         CameraServer("127.0.0.1", 70000, lambda: b"", lambda: {}, lambda on: None)
     with pytest.raises(ValueError, match="fps"):
         CameraServer("127.0.0.1", 0, lambda: b"", lambda: {}, lambda on: None, fps=0.0)
+
+
+def _read_parts(reader: MjpegReader, duration_s: float) -> list[MjpegPart]:
+    parts: list[MjpegPart] = []
+    t_end = time.monotonic() + duration_s
+    for part in reader.parts():
+        parts.append(part)
+        if part.t_rx >= t_end:
+            break
+    return parts
+
+
+def test_one_render_per_frame_fanned_out_to_every_viewer(served) -> None:
+    """Five viewers: frame_fn runs once per served frame, not once per viewer and frame, and
+    every viewer gets the same bytes."""
+    server, scene = served
+    readers = [MjpegReader(server.url + "/stream.mjpg") for _ in range(5)]
+    got: list[list[MjpegPart]] = [[] for _ in readers]
+    try:
+        calls0 = scene.calls
+        threads = [threading.Thread(target=lambda i=i: got[i].extend(_read_parts(readers[i], 1.5)))
+                   for i in range(len(readers))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10.0)
+        calls = scene.calls - calls0
+    finally:
+        for r in readers:
+            r.close()
+    most = max(len(g) for g in got)
+    assert min(len(g) for g in got) >= 15
+    assert calls <= most + 10  # one call per frame (without fan-out: about 5 x most)
+    common = set.intersection(*({p.jpeg for p in g} for g in got))
+    assert len(common) >= min(len(g) for g in got) // 2
+
+
+def test_streams_are_bounded_with_a_clear_503() -> None:
+    server = CameraServer("127.0.0.1", 0, lambda: b"\xff\xd8\xff\xd9", lambda: {},
+                          lambda on: None, fps=20.0, max_streams=2)
+    server.start()
+    readers: list[MjpegReader] = []
+    try:
+        for _ in range(2):
+            readers.append(MjpegReader(server.url + "/stream.mjpg"))
+            assert readers[-1].status == 200 and next(readers[-1].parts()).jpeg
+        with MjpegReader(server.url + "/stream.mjpg") as third:
+            assert third.status == 503 and third.headers["retry-after"] == "1"
+            assert "at most 2" in json.loads(third.body)["error"]
+        readers.pop(0).close()
+        wait_for(lambda: server.streams == 1, 5.0, "the closed stream to end")
+        readers.append(MjpegReader(server.url + "/stream.mjpg"))
+        assert readers[-1].status == 200
+        assert server.stats["refused"] == 1
+        assert _get(server.url + "/truth")[0] == 200  # other endpoints are not bounded
+    finally:
+        for r in readers:
+            r.close()
+        server.stop()
+
+
+def test_viewers_that_never_read_are_dropped_and_do_not_slow_the_others(served) -> None:
+    server = CameraServer("127.0.0.1", 0, served[1].frame, lambda: {}, lambda on: None,
+                          fps=30.0, client_timeout_s=0.5)
+    server.start()
+    idle = []
+    try:
+        with MjpegReader(server.url + "/stream.mjpg") as reader:
+            idle = [open_idle_viewer(server.url + "/stream.mjpg") for _ in range(10)]
+            parts = _read_parts(reader, 2.0)
+            wait_for(lambda: server.stats["dropped"] == 10, 5.0, "the idle viewers dropped")
+            assert server.streams == 1
+        gaps = np.diff([p.t_rx for p in parts])
+        assert len(parts) >= 30 and gaps.max() < 0.5
+    finally:
+        for s in idle:
+            s.close()
+        server.stop()
+
+
+def test_stop_returns_quickly_with_a_viewer_that_never_reads() -> None:
+    big = bytes(200_000)  # fills the socket buffers at once
+    server = CameraServer("127.0.0.1", 0, lambda: big, lambda: {}, lambda on: None, fps=30.0)
+    server.start()
+    idle = open_idle_viewer(server.url + "/stream.mjpg")
+    try:
+        wait_for(lambda: server.stats["frames"] >= 3, 5.0, "frames produced")
+        t0 = time.monotonic()
+        server.stop()
+        assert time.monotonic() - t0 < 1.5  # the blocked send is cut, not waited out
+    finally:
+        idle.close()
+        server.stop()
