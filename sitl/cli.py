@@ -19,9 +19,11 @@ from typing import Any
 from .autopilot import BootConfig
 from .emulator import Emulator, EmulatorConfig, EmulatorConfigError, Scene
 from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
+from .http import DEFAULT_FPS, DEFAULT_MAX_STREAMS
 from .mavlink_server import TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
 from .physics import PhysicsConfigError, VehicleConfig, noiseless
+from .world import CameraTiming
 
 log = logging.getLogger("sitl")
 
@@ -156,6 +158,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pylon-height-m", type=float, default=0.46)
     g.add_argument("--pylon-diameter-m", type=float, default=0.28, help="base diameter")
     g.add_argument("--pylon-color", default="orange", help="pylon colour name or R,G,B")
+    g.add_argument("--camera-fps", type=float, default=DEFAULT_FPS,
+                   help="MJPEG frames per second (wall clock), the same frames to every viewer")
+    g.add_argument("--camera-render-hz", type=float, default=None,
+                   help="renders per second of simulation time; the frames served in between "
+                        "repeat the last render byte for byte (default: a new render for every "
+                        "served frame)")
+    g.add_argument("--camera-latency-s", type=float, default=0.0,
+                   help="a frame shows the vehicle pose from this long ago (simulation s)")
+    g.add_argument("--camera-max-streams", type=int, default=DEFAULT_MAX_STREAMS,
+                   help="MJPEG streams served at once; one more is answered with HTTP 503")
     g = ap.add_argument_group("output")
     g.add_argument("--record", default=None, metavar="PATH",
                    help="write the run record (JSON) here at exit")
@@ -195,6 +207,13 @@ def make_renderer(args: argparse.Namespace) -> Any | None:
         "colour": args.pylon_color}))
     scene = camera.SceneConfig()
     return camera.Renderer(camera=cam, pylon=pylon, scene=scene, seed=args.seed)
+
+
+def camera_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword arguments of ``start_camera`` (raises ValueError for a bad value)."""
+    return {"timing": CameraTiming(latency_s=args.camera_latency_s,
+                                   render_hz=args.camera_render_hz),
+            "fps": args.camera_fps, "max_streams": args.camera_max_streams}
 
 
 def _vehicle(args: argparse.Namespace, firmware: bool) -> VehicleConfig:
@@ -279,6 +298,7 @@ def main(argv: list[str] | None = None) -> int:
             fw_cfg = build_firmware(args)
         else:
             cfg, params = build(args)
+        cam_opts = camera_options(args)
     except (ParamError, PhysicsConfigError, EmulatorConfigError, FirmwareError,
             ValueError) as exc:
         parser.error(str(exc))
@@ -300,7 +320,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     try:
         if renderer is not None:
-            emu.start_camera(args.camera_host, args.camera_port)
+            emu.start_camera(args.camera_host, args.camera_port, **cam_opts)
+    except ValueError as exc:
+        emu.close()
+        parser.error(f"camera option rejected: {exc}")
     except OSError as exc:
         emu.close()
         log.error("cannot serve the camera on %s:%s: %s", args.camera_host, args.camera_port,

@@ -52,7 +52,8 @@ def start_sitl(tmp_path: Path, *args: str) -> Sitl:
     ready = tmp_path / f"ready-{time.monotonic_ns()}.json"
     record = tmp_path / f"record-{time.monotonic_ns()}.json"
     err = tmp_path / f"stderr-{time.monotonic_ns()}.txt"
-    cmd = [sys.executable, "-m", "sitl", "--tcp-port", "0", "--no-camera",
+    camera = [] if "--camera-port" in args else ["--no-camera"]  # no camera unless asked for
+    cmd = [sys.executable, "-m", "sitl", "--tcp-port", "0", *camera,
            "--ready-file", str(ready), "--record", str(record), "--log-level", "WARNING", *args]
     env = dict(os.environ, PYTHONPATH=str(REPO))
     with open(err, "wb") as errf:
