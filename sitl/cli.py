@@ -20,7 +20,7 @@ from .autopilot import BootConfig
 from .emulator import Emulator, EmulatorConfig, EmulatorConfigError, Scene
 from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
 from .http import DEFAULT_FPS, DEFAULT_MAX_STREAMS
-from .mavlink_server import TransportError
+from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
 from .physics import PhysicsConfigError, VehicleConfig, noiseless
 from .world import CameraTiming
@@ -83,6 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-tcp", action="store_true", help="no TCP server")
     g.add_argument("--udp-port", type=_port, default=None,
                    help="UDP server port (0: free port); each peer address is a link")
+    g.add_argument("--udp-peer-timeout", type=float, default=UDP_PEER_TIMEOUT_S, metavar="S",
+                   help="a UDP peer that sends nothing for this long (wall clock) is dropped")
+    g.add_argument("--udp-max-peers", type=int, default=MAX_UDP_PEERS,
+                   help="UDP peers served at once; new ones beyond are ignored")
     g.add_argument("--serial-pty", action="store_true",
                    help="also serve MAVLink on a pseudo-terminal (its path is printed and in "
                         "the ready file)")
@@ -268,6 +272,8 @@ def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
         host=args.host,
         tcp_port=None if args.no_tcp else args.tcp_port,
         udp_port=args.udp_port,
+        udp_peer_timeout_s=args.udp_peer_timeout,
+        udp_max_peers=args.udp_max_peers,
         serial_pty=args.serial_pty,
         sysid=args.sysid,
         speedup=args.speedup,

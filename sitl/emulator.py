@@ -41,7 +41,7 @@ from .autopilot import (
     GuidedSub,
     Mode,
 )
-from .mavlink_server import Link, MavlinkServer, mavlink2
+from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
 from .physics import VehicleConfig, wrap_pi
 from .world import TICK_S, World, write_json_atomic
@@ -130,6 +130,8 @@ class EmulatorConfig:
     host: str = "127.0.0.1"
     tcp_port: int | None = 5760
     udp_port: int | None = None
+    udp_peer_timeout_s: float = UDP_PEER_TIMEOUT_S
+    udp_max_peers: int = MAX_UDP_PEERS
     serial_pty: bool = False
     sysid: int = 1
     speedup: float = 1.0
@@ -158,6 +160,11 @@ class EmulatorConfig:
         for port in (self.tcp_port, self.udp_port):
             if port is not None and not 0 <= port <= 65535:
                 raise EmulatorConfigError(f"port must be 0..65535, got {port}")
+        if not (math.isfinite(self.udp_peer_timeout_s) and self.udp_peer_timeout_s > 0):
+            raise EmulatorConfigError(
+                f"UDP peer timeout must be positive, got {self.udp_peer_timeout_s}")
+        if self.udp_max_peers < 1:
+            raise EmulatorConfigError(f"UDP max peers must be >= 1, got {self.udp_max_peers}")
         if self.tcp_port is None and self.udp_port is None and not self.serial_pty:
             raise EmulatorConfigError("no MAVLink transport: enable TCP, UDP or the serial pty")
         if self.duration_s is not None and not (self.duration_s > 0):
@@ -192,7 +199,9 @@ class Emulator(World):
         self.stats = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "bad_frames": 0,
                       "foreign_target": 0, "overruns": 0, "lockstep_steps": 0}
         self.server = MavlinkServer(cfg.sysid, cfg.host, cfg.tcp_port, cfg.udp_port,
-                                    cfg.serial_pty, cfg.signing_key, DEFAULT_INTERVALS_S)
+                                    cfg.serial_pty, cfg.signing_key, DEFAULT_INTERVALS_S,
+                                    udp_peer_timeout_s=cfg.udp_peer_timeout_s,
+                                    max_udp_peers=cfg.udp_max_peers)
         if cfg.lockstep:
             # heartbeats are wall-clock driven while time is frozen
             for link in self.server.links:

@@ -4,9 +4,13 @@ Like ArduPilot's SERIALn ports, every connected peer is its own link with its ow
 sequence numbers, signing state and message intervals. All sockets are non-blocking and served
 from one ``selectors`` loop in the emulator's thread (``MavlinkServer.poll``).
 
-- TCP: a listening socket; each accepted connection is a link. A client that does not read is
-  dropped once 1 MiB is queued for it.
-- UDP: one socket; each peer address that sent a datagram is a link (replies go to it).
+- TCP: a listening socket (backlog ``LISTEN_BACKLOG``); each accepted connection is a link. A
+  client that does not read is dropped once 1 MiB is queued for it. When ``accept()`` fails (out
+  of file descriptors) the socket is left out of the poll for a growing back-off, and the failure
+  is logged at a bounded rate (:class:`sitl.netguard.AcceptBackoff`).
+- UDP: one socket; each peer address whose first datagram holds a valid MAVLink message is a
+  link (replies go to it). A peer that sends nothing for ``udp_peer_timeout_s`` (wall clock) is
+  dropped; at most ``max_udp_peers`` at once (new peers beyond are ignored until one expires).
 - Serial: ``os.openpty``; the slave side (``pty_path``) is a real tty that pyserial opens. Bytes
   the other side does not read are dropped, as on a UART.
 """
@@ -29,10 +33,18 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from .netguard import LISTEN_BACKLOG, AcceptBackoff, transient_accept_error
+
 log = logging.getLogger("sitl.mavlink")
 
 MAX_TX_QUEUE_BYTES = 1 << 20
 RECV_CHUNK = 65536
+#: a UDP peer that sends nothing for this long (s, wall clock) is no longer a link
+UDP_PEER_TIMEOUT_S = 10.0
+#: UDP peers served at once
+MAX_UDP_PEERS = 16
+#: first byte of a MAVLink 1 / MAVLink 2 frame
+_MAVLINK_MAGIC = (0xFE, 0xFD)
 #: 10 us units from 2015-01-01, the MAVLink 2 signing timestamp epoch
 SIGNING_EPOCH_UNIX_S = 1420070400
 
@@ -231,6 +243,7 @@ class UdpLink(Link):
         super().__init__(server, "udp", f"udp:{addr[0]}:{addr[1]}", link_id)
         self.sock = sock
         self.addr = addr
+        self.last_rx = time.monotonic()
 
     def write(self, data: bytes) -> None:
         if self.closed:
@@ -256,8 +269,19 @@ class MavlinkServer:
 
     def __init__(self, sysid: int, host: str, tcp_port: int | None, udp_port: int | None,
                  serial_pty: bool, signing_key: bytes | None,
-                 default_intervals_s: dict[int, float]) -> None:
+                 default_intervals_s: dict[int, float], *,
+                 udp_peer_timeout_s: float = UDP_PEER_TIMEOUT_S,
+                 max_udp_peers: int = MAX_UDP_PEERS) -> None:
+        if not (udp_peer_timeout_s > 0 and max_udp_peers >= 1):
+            raise ValueError("udp_peer_timeout_s must be positive and max_udp_peers >= 1")
         self.sysid = sysid
+        self.udp_peer_timeout_s = float(udp_peer_timeout_s)
+        self.max_udp_peers = int(max_udp_peers)
+        #: UDP datagrams from unknown peers that held no valid message; peers over the bound
+        self.udp_rejected = 0
+        self.udp_refused = 0
+        self._next_refused_log = 0.0
+        self._next_expiry = 0.0
         self.signing_key = signing_key
         self.default_intervals_s = default_intervals_s
         self.links: list[Link] = []
@@ -268,12 +292,14 @@ class MavlinkServer:
         self._udp_links: dict[Any, UdpLink] = {}
         self.on_close: Callable[[Link], None] | None = None
         self.pty: PtyLink | None = None
+        self.accept_backoff = AcceptBackoff(f"MAVLink TCP server on {host}:{tcp_port}", log)
+        self._tcp_paused_until: float | None = None
         try:
             if tcp_port is not None:
                 self._tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
                 self._tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 self._tcp.bind((host, tcp_port))
-                self._tcp.listen(16)
+                self._tcp.listen(LISTEN_BACKLOG)
                 self._tcp.setblocking(False)
                 self._sel.register(self._tcp, selectors.EVENT_READ, ("tcp-listen", None))
             if udp_port is not None:
@@ -328,6 +354,15 @@ class MavlinkServer:
     def poll(self, timeout_s: float) -> list[tuple[Link, Any]]:
         """Wait up to ``timeout_s`` for traffic; return (link, message) pairs in arrival order."""
         out: list[tuple[Link, Any]] = []
+        now = time.monotonic()
+        if self._tcp_paused_until is not None and self._tcp is not None:
+            if now >= self._tcp_paused_until:
+                self._tcp_paused_until = None
+                self._sel.register(self._tcp, selectors.EVENT_READ, ("tcp-listen", None))
+            else:
+                timeout_s = min(timeout_s, self._tcp_paused_until - now)
+        if self._udp_links and now >= self._next_expiry:
+            self._expire_udp_peers(now)
         for key, mask in self._sel.select(max(0.0, timeout_s)):
             kind, link = key.data
             if kind == "tcp-listen":
@@ -349,8 +384,15 @@ class MavlinkServer:
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
-                log.warning("accept failed: %s", exc)
+                if transient_accept_error(exc):
+                    continue
+                # the pending connection stays queued, so the socket stays readable: leave it
+                # out of the poll for a while instead of spinning on it
+                delay = self.accept_backoff.failed(exc)
+                self._sel.unregister(self._tcp)
+                self._tcp_paused_until = time.monotonic() + delay
                 return
+            self.accept_backoff.succeeded()
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             link = TcpLink(self, sock, addr, self._take_link_id())
@@ -384,12 +426,44 @@ class MavlinkServer:
             except OSError:
                 return
             link = self._udp_links.get(addr)
-            if link is None:
-                link = UdpLink(self, self._udp, addr, self._take_link_id())
-                self._udp_links[addr] = link
-                self.links.append(link)
-                log.info("UDP peer %s", link.name)
-            out.extend((link, m) for m in link.feed(data))
+            if link is not None:
+                link.last_rx = time.monotonic()
+                out.extend((link, m) for m in link.feed(data))
+                continue
+            msgs = self._new_udp_peer(addr, data)
+            if msgs:
+                out.extend(msgs)
+
+    def _new_udp_peer(self, addr: Any, data: bytes) -> list[tuple[Link, Any]]:
+        """A datagram from an unknown address: a new link if it holds a valid message and the
+        bound allows one."""
+        if len(data) < 8 or data[0] not in _MAVLINK_MAGIC:
+            self.udp_rejected += 1
+            return []
+        if len(self._udp_links) >= self.max_udp_peers:
+            self.udp_refused += 1
+            now = time.monotonic()
+            if now >= self._next_refused_log:
+                log.warning("UDP: %d peers already (the limit), ignoring %s:%s (%d ignored so "
+                            "far)", self.max_udp_peers, addr[0], addr[1], self.udp_refused)
+                self._next_refused_log = now + 10.0
+            return []
+        assert self._udp is not None
+        link = UdpLink(self, self._udp, addr, self._take_link_id())
+        msgs = link.feed(data)
+        if not msgs:  # garbage, or (with signing) not signed with the key
+            self.udp_rejected += 1
+            return []
+        self._udp_links[addr] = link
+        self.links.append(link)
+        log.info("UDP peer %s", link.name)
+        return [(link, m) for m in msgs]
+
+    def _expire_udp_peers(self, now: float) -> None:
+        self._next_expiry = now + min(1.0, self.udp_peer_timeout_s / 4)
+        for link in list(self._udp_links.values()):
+            if now - link.last_rx > self.udp_peer_timeout_s:
+                self.drop(link, f"nothing received for {self.udp_peer_timeout_s:g} s")
 
     def close(self) -> None:
         for link in list(self.links):
