@@ -16,7 +16,7 @@ from waiting import wait_for
 
 from sitl.camera import Renderer, SceneConfig
 from sitl.http import CameraServer
-from sitl.mjpeg_client import MjpegPart, MjpegReader, open_idle_viewer
+from sitl.mjpeg_client import MjpegPart, MjpegReader, http_get, open_idle_viewer
 
 POSE = (0.3, -0.2, 0.12, 5.0, 0.0)  # cam north, east, yaw; pylon north, east
 
@@ -30,10 +30,12 @@ class _Scene:
         self.lock = threading.Lock()
         self.calls = 0
 
-    def frame(self) -> bytes:
+    def frame(self) -> tuple[bytes, dict[str, str]]:
+        """The JPEG and a frame header, as the emulator sends them (FFmpeg must skip it)."""
         with self.lock:
             self.calls += 1
-            return self.renderer.render_jpeg(*POSE, occluded=self.occluded, t_s=0.1 * self.calls)
+            jpeg = self.renderer.render_jpeg(*POSE, occluded=self.occluded, t_s=0.1 * self.calls)
+            return jpeg, {"X-Render-Seq": str(self.calls)}
 
     def truth(self) -> dict:
         return {"pose": list(POSE), **self.renderer.pylon_truth(*POSE)}
@@ -100,9 +102,10 @@ def test_truth_frame_and_occlusion_endpoints(served, measure_pylon) -> None:
     truth = json.loads(body)
     assert status == 200 and truth["pose"] == list(POSE)
     assert truth["range_m"] == pytest.approx(np.hypot(4.7, 0.2))
-    status, body = _get(server.url + "/frame.jpg")
+    status, headers, body = http_get(server.url + "/frame.jpg")
     img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
     assert status == 200 and img.shape == (480, 640, 3)
+    assert int(headers["x-render-seq"]) == scene.calls  # the frame's own headers
     assert measure_pylon(img) is not None
 
     status, body = _get(server.url + "/occlude?on=1")
