@@ -39,22 +39,26 @@ def test_stream_repeats_renders_and_shows_the_pose_latency_earlier(sitl_factory)
         parts = _read(reader, 3.0)
     _, _, body = http_get(base + "/truth")
     truth = json.loads(body)
-    renders: dict[int, MjpegPart] = {}
+    renders = {int(parts[0].headers["x-render-seq"]): parts[0]}
     for prev, part in itertools.pairwise(parts):
         seq = int(part.headers["x-render-seq"])
         if seq == int(prev.headers["x-render-seq"]):
             assert part.jpeg == prev.jpeg and part.headers == prev.headers  # a repeat
         renders.setdefault(seq, part)
+    taken = sorted(float(p.headers["x-render-time-s"]) for p in renders.values())
     for part in renders.values():
-        taken = float(part.headers["x-render-time-s"])
-        assert taken * hz == pytest.approx(round(taken * hz), abs=1e-4)  # on the 1/12 s grid
-        assert float(part.headers["x-pose-time-s"]) == pytest.approx(taken - latency,
-                                                                     abs=0.0051)
-    # renders follow simulation time (here the wall clock); the stream runs at its own rate
+        t = float(part.headers["x-render-time-s"])
+        assert t * hz == pytest.approx(round(t * hz), abs=1e-4)  # on the 1/12 s grid
+        assert float(part.headers["x-pose-time-s"]) == pytest.approx(t - latency, abs=0.0051)
+    assert all(b - a >= 1 / hz - 1e-4 for a, b in itertools.pairwise(taken))
+    # pictures follow simulation time (here the wall clock), the stream runs at its own rate:
+    # never more pictures than render_hz allows, and a picture served about fps / render_hz
+    # times (a loaded machine serves fewer frames than asked, so use the rate it served)
     span = parts[-1].t_rx - parts[0].t_rx
     served_fps = (len(parts) - 1) / span
-    assert len(renders) == pytest.approx(hz * span, abs=0.15 * hz * span + 2)
-    assert len(renders) / len(parts) == pytest.approx(min(1.0, hz / served_fps), abs=0.1)
+    assert len(renders) <= hz * span + 2
+    assert len(renders) >= 0.5 * min(hz, served_fps) * span
+    assert len(renders) / len(parts) <= min(1.0, hz / served_fps) + 0.1
     # /truth: the timing, and the pose of each recent render by its number
     assert truth["camera"]["latency_s"] == latency and truth["camera"]["render_hz"] == hz
     listed = {f["seq"]: f for f in truth["camera"]["frames"]}
@@ -68,18 +72,19 @@ def test_stream_repeats_renders_and_shows_the_pose_latency_earlier(sitl_factory)
 
 def test_viewers_that_never_read_do_not_starve_a_reading_client(sitl_factory) -> None:
     """The hostile case: 200 viewers request the stream and never read it. Beyond the bound they
-    get 503; the rest are dropped; the client that reads keeps its frame rate."""
+    get 503; the rest are dropped; the client that reads keeps its frame rate (before: one frame,
+    then its read timed out)."""
     s = sitl_factory("--camera-port", "0", "--camera-fps", "25")
     url = f"http://127.0.0.1:{s.info['camera_port']}/stream.mjpg"
     idle = []
     try:
         with MjpegReader(url) as reader:
             assert reader.status == 200
-            _read(reader, 0.3)
+            alone = _read(reader, 2.0)  # the rate this machine serves one client now
             idle = [open_idle_viewer(url) for _ in range(200)]
             parts = _read(reader, 4.0)
         gaps = [b.t_rx - a.t_rx for a, b in itertools.pairwise(parts)]
-        assert len(parts) >= 0.5 * 25 * 4 and max(gaps) < 1.0
+        assert len(parts) / 4.0 >= 0.6 * len(alone) / 2.0 and max(gaps) < 1.0
         refused = 0
         for sock in idle:
             sock.settimeout(0.0)

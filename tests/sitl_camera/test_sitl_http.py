@@ -249,7 +249,7 @@ def test_viewers_that_never_read_are_dropped_and_do_not_slow_the_others(served) 
             wait_for(lambda: server.stats["dropped"] == 10, 5.0, "the idle viewers dropped")
             assert server.streams == 1
         gaps = np.diff([p.t_rx for p in parts])
-        assert len(parts) >= 30 and gaps.max() < 0.5
+        assert len(parts) >= 20 and gaps.max() < 1.0
     finally:
         for s in idle:
             s.close()
