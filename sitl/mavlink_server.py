@@ -277,8 +277,9 @@ class MavlinkServer:
         self.sysid = sysid
         self.udp_peer_timeout_s = float(udp_peer_timeout_s)
         self.max_udp_peers = int(max_udp_peers)
-        #: UDP datagrams from unknown peers that held no valid message; peers over the bound
+        #: datagrams from unknown addresses that held no valid MAVLink message
         self.udp_rejected = 0
+        #: datagrams from new peers ignored because ``max_udp_peers`` links exist
         self.udp_refused = 0
         self._next_refused_log = 0.0
         self._next_expiry = 0.0
@@ -292,7 +293,7 @@ class MavlinkServer:
         self._udp_links: dict[Any, UdpLink] = {}
         self.on_close: Callable[[Link], None] | None = None
         self.pty: PtyLink | None = None
-        self.accept_backoff = AcceptBackoff(f"MAVLink TCP server on {host}:{tcp_port}", log)
+        self.accept_backoff = AcceptBackoff("MAVLink TCP server", log)
         self._tcp_paused_until: float | None = None
         try:
             if tcp_port is not None:
@@ -322,6 +323,7 @@ class MavlinkServer:
             udp_port=self._udp.getsockname()[1] if self._udp else None,
             pty_path=self.pty.path if self.pty else None,
         )
+        self.accept_backoff.name = f"MAVLink TCP server on {host}:{self.endpoints.tcp_port}"
 
     def _take_link_id(self) -> int:
         self._next_link_id += 1
@@ -430,9 +432,7 @@ class MavlinkServer:
                 link.last_rx = time.monotonic()
                 out.extend((link, m) for m in link.feed(data))
                 continue
-            msgs = self._new_udp_peer(addr, data)
-            if msgs:
-                out.extend(msgs)
+            out.extend(self._new_udp_peer(addr, data))
 
     def _new_udp_peer(self, addr: Any, data: bytes) -> list[tuple[Link, Any]]:
         """A datagram from an unknown address: a new link if it holds a valid message and the

@@ -54,8 +54,8 @@ class AcceptBackoff:
         if now >= self._next_log:
             more = f" ({self._unlogged} more failures since the last message)" \
                 if self._unlogged else ""
-            self.log.warning("%s: accept failed: %s; not accepting for up to %.0f ms%s",
-                             self.name, exc, self.max_delay_s * 1000, more)
+            self.log.warning("%s: accept failed: %s; retrying after a back-off of up to %g s%s",
+                             self.name, exc, self.max_delay_s, more)
             self._unlogged = 0
             self._next_log = now + self.log_interval_s
         else:
