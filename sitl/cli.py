@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MJPEG frames per second (wall clock), the same frames to every viewer")
     g.add_argument("--camera-render-hz", type=float, default=None,
                    help="renders per second of simulation time; the frames served in between "
-                        "repeat the last render byte for byte (default: a new render for every "
+                        "repeat the last render byte for byte (unset: a new render for every "
                         "served frame)")
     g.add_argument("--camera-latency-s", type=float, default=0.0,
                    help="a frame shows the vehicle pose from this long ago (simulation s)")
