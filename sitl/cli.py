@@ -19,10 +19,12 @@ from typing import Any
 from .autopilot import BootConfig
 from .emulator import Emulator, EmulatorConfig, EmulatorConfigError, Scene
 from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
-from .mavlink_server import TransportError
+from .http import DEFAULT_MAX_STREAMS
+from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
 from .physics import PhysicsConfigError, VehicleConfig, noiseless
 from .profiles import DEFAULT_PROFILE, PROFILES, add_profiled, apply_profile
+from .world import CameraTiming
 
 log = logging.getLogger("sitl")
 
@@ -87,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-tcp", action="store_true", help="no TCP server")
     g.add_argument("--udp-port", type=_port, default=None,
                    help="UDP server port (0: free port); each peer address is a link")
+    g.add_argument("--udp-peer-timeout", type=float, default=UDP_PEER_TIMEOUT_S, metavar="S",
+                   help="a UDP peer that sends nothing for this long (wall clock) is dropped")
+    g.add_argument("--udp-max-peers", type=int, default=MAX_UDP_PEERS,
+                   help="UDP peers served at once; new ones beyond are ignored")
     g.add_argument("--serial-pty", action="store_true",
                    help="also serve MAVLink on a pseudo-terminal (its path is printed and in "
                         "the ready file)")
@@ -189,6 +195,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pylon-height-m", type=float, default=0.46)
     g.add_argument("--pylon-diameter-m", type=float, default=0.28, help="base diameter")
     g.add_argument("--pylon-color", default="orange", help="pylon colour name or R,G,B")
+    add_profiled(g, "--camera-fps", type=float,
+                   help="MJPEG frames per second (wall clock), the same frames to every viewer")
+    add_profiled(g, "--camera-render-hz", type=float,
+                   help="renders per second of simulation time; the frames served in between "
+                        "repeat the last render byte for byte (unset: a new render for every "
+                        "served frame)")
+    add_profiled(g, "--camera-latency-s", type=float,
+                   help="a frame shows the vehicle pose from this long ago (simulation s)")
+    g.add_argument("--camera-max-streams", type=int, default=DEFAULT_MAX_STREAMS,
+                   help="MJPEG streams served at once; one more is answered with HTTP 503")
     g = ap.add_argument_group("output")
     g.add_argument("--record", default=None, metavar="PATH",
                    help="write the run record (JSON) here at exit")
@@ -228,6 +244,13 @@ def make_renderer(args: argparse.Namespace) -> Any | None:
         "colour": args.pylon_color}))
     scene = camera.SceneConfig()
     return camera.Renderer(camera=cam, pylon=pylon, scene=scene, seed=args.seed)
+
+
+def camera_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword arguments of ``start_camera`` (raises ValueError for a bad value)."""
+    return {"timing": CameraTiming(latency_s=args.camera_latency_s,
+                                   render_hz=args.camera_render_hz),
+            "fps": args.camera_fps, "max_streams": args.camera_max_streams}
 
 
 def _vehicle(args: argparse.Namespace, firmware: bool) -> VehicleConfig:
@@ -290,6 +313,8 @@ def build(args: argparse.Namespace) -> tuple[EmulatorConfig, ParamStore]:
         host=args.host,
         tcp_port=None if args.no_tcp else args.tcp_port,
         udp_port=args.udp_port,
+        udp_peer_timeout_s=args.udp_peer_timeout,
+        udp_max_peers=args.udp_max_peers,
         serial_pty=args.serial_pty,
         sysid=args.sysid,
         speedup=args.speedup,
@@ -328,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
             fw_cfg = build_firmware(args)
         else:
             cfg, params = build(args)
+        cam_opts = camera_options(args)
     except (ParamError, PhysicsConfigError, EmulatorConfigError, FirmwareError,
             ValueError) as exc:
         parser.error(str(exc))
@@ -349,7 +375,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     try:
         if renderer is not None:
-            emu.start_camera(args.camera_host, args.camera_port)
+            emu.start_camera(args.camera_host, args.camera_port, **cam_opts)
+    except ValueError as exc:
+        emu.close()
+        parser.error(f"camera option rejected: {exc}")
     except OSError as exc:
         emu.close()
         log.error("cannot serve the camera on %s:%s: %s", args.camera_host, args.camera_port,

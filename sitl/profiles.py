@@ -46,6 +46,9 @@ PROFILES: dict[str, Mapping[str, Any]] = {
         "drive_deadband": 0.03,
         "speed_tau_s": 0.2,
         "speed_est_lag_s": 0.2,
+        "camera_fps": 25.0,
+        "camera_render_hz": None,
+        "camera_latency_s": 0.0,
     },
     "realism": {
         "tuning": "default",
@@ -64,6 +67,9 @@ PROFILES: dict[str, Mapping[str, Any]] = {
         "drive_deadband": 0.01,
         "speed_tau_s": 3.0,
         "speed_est_lag_s": 0.2,
+        "camera_fps": 30.0,
+        "camera_render_hz": 12.0,
+        "camera_latency_s": 0.15,
     },
 }
 DEFAULT_PROFILE = "ideal"
