@@ -14,6 +14,9 @@ from .errors import FlightLogError
 from .reader import FlightLog
 
 _VERSION_KEYS = ("lqd_hil", "python", "numpy", "scipy", "mcap", "schema_version")
+#: The event the runtime writes after negotiating the telemetry rates (its detail is
+#: ``lqd_hil.link.ardupilot.RateReport.to_dict()``).
+RATES_EVENT = "message_rates"
 _HIDDEN_META = (*_VERSION_KEYS, "lqd_schema_version", "started_wall_s")
 
 
@@ -45,6 +48,9 @@ def log_summary(log: FlightLog) -> dict[str, Any]:
             {"t_s": e.t_s, "phase": e.phase, "reason": e.reason}
             for e in log.events if e.kind == "error"
         ],
+        "message_rates": next(
+            (e.detail for e in reversed(log.events)
+             if e.reason == RATES_EVENT and isinstance(e.detail, dict)), None),
         "frames": log.frame_count,
         "mavlink_packets": len(log.mavlink),
         "versions": {k: log.meta[k] for k in _VERSION_KEYS if k in log.meta},
@@ -94,6 +100,7 @@ def _format(s: dict[str, Any]) -> str:
         lines.append(f"failsafe  t={f['t_s']:.2f} s  phase {f['phase']}: {f['reason']}")
     for e in s["errors"]:
         lines.append(f"error     t={e['t_s']:.2f} s  phase {e['phase']}: {e['reason']}")
+    lines.extend(_format_rates(s["message_rates"]))
     lines.append(f"frames    {s['frames']}   mavlink packets {s['mavlink_packets']}")
     lines.append("versions  " + ", ".join(f"{k} {v}" for k, v in s["versions"].items()))
     if s["meta"]:
@@ -104,6 +111,33 @@ def _format(s: dict[str, Any]) -> str:
     for d in s["damage"]:
         lines.append(f"DAMAGE    {d['message']}")
     return "\n".join(lines)
+
+
+def _hz(v: Any) -> str:
+    return "-" if not isinstance(v, int | float) else f"{v:.1f}"
+
+
+def _format_rates(rates: dict[str, Any] | None) -> list[str]:
+    """The achieved telemetry rates: asked, granted, measured (Hz), and the autopilot's texts."""
+    if not rates:
+        return []
+    window = rates.get("window_s")
+    head = f"rates     {'message':<20} {'asked':>6} {'granted':>8} {'measured':>9}"
+    lines = [head + (f"   (Hz; measured over {window:g} s)" if isinstance(window, int | float)
+                     else "   (Hz)")]
+    for m in rates.get("messages", []):
+        flags = []
+        if m.get("required"):
+            flags.append("required")
+        if not m.get("usable", True):
+            flags.append("NOT USABLE" if m.get("required") else "not usable")
+        texts = m.get("texts") or []
+        lines.append(
+            f"          {m.get('name', '?'):<20} {_hz(m.get('requested_hz')):>6} "
+            f"{_hz(m.get('granted_hz')):>8} {_hz(m.get('measured_hz')):>9}"
+            + (f"   {', '.join(flags)}" if flags else "")
+            + (f"   {'; '.join(texts)}" if texts else ""))
+    return lines
 
 
 def info_main(argv: Sequence[str] | None = None) -> int:

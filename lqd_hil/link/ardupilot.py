@@ -17,11 +17,12 @@ What ArduPilot Rover does (checked in its source, ``Rover/GCS_Mavlink.cpp`` and
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
@@ -36,15 +37,21 @@ from lqd_hil.link.errors import (
     LinkConfigError,
     LinkDown,
     LinkTimeout,
+    NotConfirmed,
     ParamUnavailable,
+    ParamUnusable,
+    StreamRefused,
     WrongVehicle,
 )
 from lqd_hil.link.telemetry import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_TYPE_GROUND_ROVER,
+    StatusTextJoiner,
     TelemetrySnapshot,
     VehicleHeartbeat,
 )
+
+log = logging.getLogger(__name__)
 
 
 class RoverMode(IntEnum):
@@ -65,7 +72,9 @@ class RoverMode(IntEnum):
 #: SET_ATTITUDE_TARGET type_mask: ignore body roll rate (1), pitch rate (2) and attitude (128);
 #: body yaw rate (4) and thrust (64) are used.
 SET_ATTITUDE_TARGET_TYPE_MASK = 131
-#: Message rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (Hz).
+#: Message rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (Hz). ArduPilot refuses a rate
+#: faster than about 0.8 of its main loop (Rover: 50 Hz, so ATTITUDE at 50 Hz is DENIED and the
+#: adapter falls back to 25 Hz); see :meth:`ArduPilotRover.request_message_intervals`.
 DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = {
     "ATTITUDE": 50.0,
     "VFR_HUD": 20.0,
@@ -74,8 +83,24 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = {
     "SYSTEM_TIME": 1.0,
     "WHEEL_DISTANCE": 20.0,
 }
-#: Without these the runtime cannot estimate heading and speed: a refusal is an error.
+#: The slowest rate (Hz) a refused request falls back to (halving from the requested rate). For a
+#: required message it is also the slowest usable rate. A message not listed: min(rate, 1 Hz).
+MIN_MESSAGE_RATES_HZ: Mapping[str, float] = {
+    "ATTITUDE": 10.0,
+    "VFR_HUD": 5.0,
+    "LOCAL_POSITION_NED": 10.0,
+    "GLOBAL_POSITION_INT": 1.0,
+    "SYSTEM_TIME": 1.0,
+    "WHEEL_DISTANCE": 5.0,
+}
+#: Without these the runtime cannot estimate heading and speed: start-up fails when one is not
+#: streamed at a usable rate. Every other message is optional (a refusal is noted).
 REQUIRED_MESSAGES = frozenset({"ATTITUDE", "VFR_HUD"})
+#: A measured rate counts as reaching a rate when it is at least this fraction of it (a short
+#: window counts whole messages, and the link delivers them in bursts).
+RATE_TOLERANCE = 0.8
+#: How long the received messages are counted after the requests (s).
+DEFAULT_RATE_WINDOW_S = 1.0
 
 _RESULT_BY_VALUE = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
 _ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -97,6 +122,107 @@ class CommandOutcome:
     command: str
     attempts: int
     reasons: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class RateAttempt:
+    """One MAV_CMD_SET_MESSAGE_INTERVAL: the rate asked for and the MAV_RESULT name (or NO_ACK)."""
+
+    hz: float
+    result: str
+
+
+@dataclass(frozen=True, slots=True)
+class MessageRate:
+    """What became of one message's rate: asked, granted (the fastest rate the autopilot
+    accepted; None if it accepted none), measured (messages counted over the window), and the
+    autopilot's STATUSTEXT lines about it."""
+
+    name: str
+    msg_id: int
+    required: bool
+    requested_hz: float
+    min_hz: float
+    granted_hz: float | None
+    measured_hz: float
+    attempts: tuple[RateAttempt, ...]
+    texts: tuple[str, ...]
+
+    @property
+    def usable(self) -> bool:
+        """Streamed at least at ``min_hz`` (within :data:`RATE_TOLERANCE`)."""
+        return self.measured_hz >= RATE_TOLERANCE * self.min_hz
+
+    def describe(self) -> str:
+        asked = "/".join(f"{a.hz:g}" for a in self.attempts) or f"{self.requested_hz:g}"
+        results = ", ".join(sorted({_short_result(a.result) for a in self.attempts}))
+        granted = "none" if self.granted_hz is None else f"{self.granted_hz:g} Hz"
+        text = (f"asked {asked} Hz ({results}), granted {granted}, "
+                f"measured {self.measured_hz:.1f} Hz")
+        if self.required:
+            text += f" (needs >= {self.min_hz:g} Hz)"
+        return text
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "msg_id": self.msg_id,
+            "required": self.required,
+            "requested_hz": self.requested_hz,
+            "min_hz": self.min_hz,
+            "granted_hz": self.granted_hz,
+            "measured_hz": self.measured_hz,
+            "usable": self.usable,
+            "attempts": [{"hz": a.hz, "result": a.result} for a in self.attempts],
+            "texts": list(self.texts),
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class RateReport:
+    """The outcome of :meth:`ArduPilotRover.request_message_intervals`, one entry per message."""
+
+    window_s: float
+    messages: tuple[MessageRate, ...]
+
+    def __getitem__(self, name: str) -> MessageRate:
+        for m in self.messages:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    @property
+    def unusable_required(self) -> tuple[MessageRate, ...]:
+        return tuple(m for m in self.messages if m.required and not m.usable)
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """One line per message that was refused or is not streamed as asked."""
+        out = []
+        for m in self.messages:
+            if m.granted_hz != m.requested_hz or m.measured_hz < RATE_TOLERANCE * (
+                m.granted_hz or m.min_hz
+            ):
+                why = f": {'; '.join(m.texts)}" if m.texts else ""
+                out.append(f"{m.name}: {m.describe()}{why}")
+        return tuple(out)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"window_s": self.window_s, "messages": [m.to_dict() for m in self.messages]}
+
+
+def _short_result(result: str) -> str:
+    return result.removeprefix("MAV_RESULT_")
+
+
+def _fallback_rates(hz: float, floor_hz: float) -> list[float]:
+    """``hz``, then halved while above ``floor_hz``, then ``floor_hz``."""
+    out = [hz]
+    while out[-1] / 2.0 > floor_hz:
+        out.append(out[-1] / 2.0)
+    if out[-1] > floor_hz:
+        out.append(floor_hz)
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,6 +395,7 @@ class ArduPilotRover:
         *params: float,
         timeout_s: float | None = None,
         retry_interval_s: float = 1.0,
+        reason_filter: Callable[[int, str], bool] | None = None,
     ) -> CommandOutcome:
         """Send a COMMAND_LONG and wait for its COMMAND_ACK, retrying refusals until ``timeout_s``.
 
@@ -276,25 +403,23 @@ class ArduPilotRover:
         (ArduPilot refuses GUIDED and arming until its EKF is ready); DENIED and UNSUPPORTED end at
         once. Raises
         :class:`CommandRejected` (with the autopilot's STATUSTEXT reasons) or :class:`LinkTimeout`
-        (no COMMAND_ACK at all).
+        (no COMMAND_ACK at all). ``reason_filter(severity, line)`` picks the STATUSTEXT lines that
+        count as reasons (default: severity WARNING or worse).
         """
         name = _command_name(command)
         my_sys = self.conn.source_system
         deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
-        reasons: list[str] = []
         attempts = 0
         last_result: int | None = None
 
         def ack_for_us(m: Any) -> bool:
             return int(m.command) == command and int(getattr(m, "target_system", 0)) in (0, my_sys)
 
-        def texts_ok(m: Any) -> bool:
-            return int(m.severity) <= _REASON_MAX_SEVERITY
-
         with (
             self.conn.expect("COMMAND_ACK", ack_for_us) as acks,
-            self.conn.expect("STATUSTEXT", texts_ok) as texts,
+            self.conn.expect("STATUSTEXT") as texts,
         ):
+            reasons = _Reasons(texts, reason_filter or _is_warning)
             while True:
                 self._check_cancel(f"sending {name}")
                 attempts += 1
@@ -302,10 +427,13 @@ class ArduPilotRover:
                 result = self._await_final_ack(acks, name)
                 last_result = result
                 if result == _ACCEPTED:
-                    _collect(texts, reasons)
-                    return CommandOutcome(name, attempts, tuple(reasons))
-                if result is not None:
-                    self._collect_reasons(texts, reasons)
+                    reasons.collect()
+                    return CommandOutcome(name, attempts, tuple(reasons.lines))
+                if result is not None:  # the reason may come just after the ACK
+                    before = len(reasons.lines)
+                    reasons.collect()
+                    if len(reasons.lines) == before:
+                        reasons.wait(self.reason_grace_s)
                 final = result is not None and result not in _RETRYABLE
                 if final or deadline is None or time.monotonic() + retry_interval_s > deadline:
                     break
@@ -313,7 +441,7 @@ class ArduPilotRover:
                     self.cancel.wait(retry_interval_s)  # checked at the top of the loop
                 else:
                     time.sleep(retry_interval_s)
-                _collect(texts, reasons)
+                reasons.collect()
         if last_result is None:
             raise LinkTimeout(
                 f"COMMAND_ACK for {name}",
@@ -321,7 +449,7 @@ class ArduPilotRover:
                 f"{attempts} attempt(s); {self.conn.describe_state()}",
             )
         raise CommandRejected(
-            name, _RESULT_BY_VALUE.get(last_result, str(last_result)), tuple(reasons), attempts
+            name, _RESULT_BY_VALUE.get(last_result, str(last_result)), tuple(reasons.lines), attempts
         )
 
     def _await_final_ack(self, acks: Any, name: str) -> int | None:
@@ -337,51 +465,122 @@ class ArduPilotRover:
                 continue
             return int(ack.result)
 
-    def _collect_reasons(self, texts: Any, reasons: list[str]) -> None:
-        """Take the STATUSTEXT reasons of a refusal, waiting briefly if the ACK came first."""
-        before = len(reasons)
-        _collect(texts, reasons)
-        if len(reasons) == before and self.reason_grace_s > 0:
-            try:
-                m = texts.get(self.reason_grace_s, "STATUSTEXT")
-            except LinkTimeout:
-                return
-            _add_reason(reasons, m.text)
-            _collect(texts, reasons)
-
     # --- message rates and parameters ---
 
     def request_message_intervals(
-        self, rates_hz: Mapping[str, float] | None = None, *, timeout_s: float = 2.0
-    ) -> dict[str, bool]:
-        """Ask for each message at its rate (MAV_CMD_SET_MESSAGE_INTERVAL, 511).
+        self,
+        rates_hz: Mapping[str, float] | None = None,
+        *,
+        required: Collection[str] = REQUIRED_MESSAGES,
+        min_rates_hz: Mapping[str, float] = MIN_MESSAGE_RATES_HZ,
+        window_s: float = DEFAULT_RATE_WINDOW_S,
+    ) -> RateReport:
+        """Ask for each message at its rate (MAV_CMD_SET_MESSAGE_INTERVAL, 511), adapting to what
+        the autopilot grants, then measure what it actually streams.
 
-        Returns name -> accepted. A refusal or silence for a message in :data:`REQUIRED_MESSAGES`
-        raises (:class:`CommandRejected` / :class:`LinkTimeout`); others are reported as False.
+        A refusal (DENIED, FAILED, UNSUPPORTED) is retried at half the rate, down to the
+        message's floor (``min_rates_hz``, default :data:`MIN_MESSAGE_RATES_HZ`); the
+        autopilot's STATUSTEXT about it (which ArduPilot may send just after the ACK) is kept. A
+        request without COMMAND_ACK is not retried. Then the messages received are counted for
+        ``window_s`` (ArduPilot may stream a refused message at its own default rate).
+
+        Returns a :class:`RateReport`. Raises :class:`StreamRefused` (a :class:`CommandRejected`,
+        with the autopilot's texts) when a ``required`` message is not measured at its floor
+        (within :data:`RATE_TOLERANCE`); optional messages are only reported.
         """
         rates = DEFAULT_MESSAGE_RATES_HZ if rates_hz is None else rates_hz
-        out: dict[str, bool] = {}
+        if not _finite(window_s) or window_s <= 0:
+            raise LinkConfigError(f"window_s must be > 0 s, got {window_s!r}")
+        plan: list[tuple[str, int, float, float]] = []
         for name, hz in rates.items():
             msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
             if msg_id is None:
                 raise LinkConfigError(f"unknown MAVLink message {name!r}")
             if not _finite(hz) or hz <= 0:
                 raise LinkConfigError(f"rate for {name} must be > 0 Hz, got {hz!r}")
-            interval_us = float(round(1e6 / hz))
+            floor = float(min_rates_hz.get(name, min(float(hz), 1.0)))
+            if not _finite(floor) or floor <= 0:
+                raise LinkConfigError(f"minimum rate for {name} must be > 0 Hz, got {floor!r}")
+            plan.append((name, int(msg_id), float(hz), min(floor, float(hz))))
+        negotiated = [self._negotiate_rate(name, msg_id, hz, floor)
+                      for name, msg_id, hz, floor in plan]
+        measured = self._measure_rates(window_s)
+        report = RateReport(
+            window_s=float(window_s),
+            messages=tuple(
+                MessageRate(
+                    name=name,
+                    msg_id=msg_id,
+                    required=name in required,
+                    requested_hz=hz,
+                    min_hz=floor,
+                    granted_hz=granted,
+                    measured_hz=measured.get(name, 0.0),
+                    attempts=attempts,
+                    texts=texts,
+                )
+                for (name, msg_id, hz, floor), (granted, attempts, texts) in zip(
+                    plan, negotiated, strict=True
+                )
+            ),
+        )
+        bad = report.unusable_required
+        if bad:
+            m = bad[0]
+            if m.granted_hz is not None:
+                last = "NOT_STREAMED"  # accepted, but not (or too slowly) streamed
+            else:
+                last = m.attempts[-1].result if m.attempts else "NO_ACK"
+            raise StreamRefused(
+                m.name, last, m.texts, len(m.attempts), m.describe(), report=report
+            )
+        return report
+
+    def _negotiate_rate(
+        self, name: str, msg_id: int, hz: float, floor_hz: float
+    ) -> tuple[float | None, tuple[RateAttempt, ...], tuple[str, ...]]:
+        """Ask for ``hz``, halving on refusal down to ``floor_hz``: (granted, attempts, texts)."""
+        id_text = re.compile(rf"\b{msg_id}\b")
+
+        def about_it(severity: int, line: str) -> bool:  # some refusals name the id at INFO
+            return _is_warning(severity, line) or bool(id_text.search(line))
+
+        attempts: list[RateAttempt] = []
+        texts: list[str] = []
+        for rate in _fallback_rates(hz, floor_hz):
+            self._check_cancel(f"requesting the {name} rate")
             try:
-                self.command_long(
+                out = self.command_long(
                     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                     float(msg_id),
-                    interval_us,
-                    timeout_s=timeout_s,
-                    retry_interval_s=0.2,
+                    float(round(1e6 / rate)),
+                    reason_filter=about_it,
                 )
-                out[name] = True
-            except (CommandRejected, LinkTimeout):
-                if name in REQUIRED_MESSAGES:
-                    raise
-                out[name] = False
-        return out
+            except CommandRejected as e:
+                attempts.append(RateAttempt(rate, e.result))
+                texts.extend(t for t in e.reasons if t not in texts)
+                continue
+            except LinkTimeout:
+                attempts.append(RateAttempt(rate, "NO_ACK"))
+                break
+            attempts.append(RateAttempt(rate, _RESULT_BY_VALUE[_ACCEPTED]))
+            texts.extend(t for t in out.reasons if t not in texts)
+            if rate != hz:
+                log.info("%s: %g Hz refused, %g Hz granted", name, hz, rate)
+            return rate, tuple(attempts), tuple(texts)
+        log.info("%s: no rate granted (%s)", name, "; ".join(texts) or "no reason given")
+        return None, tuple(attempts), tuple(texts)
+
+    def _measure_rates(self, window_s: float) -> dict[str, float]:
+        """Messages per second of each type received over the next ``window_s``."""
+        before = self.conn.received_counts()
+        try:
+            self.conn.wait_until(lambda _s: self._cancelled(), window_s, "the rate measurement")
+        except LinkTimeout:
+            pass  # the window ran out: the normal end
+        self._check_cancel("measuring the message rates")
+        after = self.conn.received_counts()
+        return {k: (n - before.get(k, 0)) / window_s for k, n in after.items()}
 
     def read_param(self, name: str, *, timeout_s: float = 1.0, attempts: int = 3) -> float:
         """Read one parameter with PARAM_REQUEST_READ; :class:`ParamUnavailable` if unanswered."""
@@ -400,9 +599,7 @@ class ArduPilotRover:
                     continue
                 value = float(m.param_value)
                 if not math.isfinite(value):
-                    raise ParamUnavailable(
-                        name, f"the autopilot reports a non-finite value {value}"
-                    )
+                    raise ParamUnusable(name, f"the autopilot reports a non-finite value {value}")
                 return value
         raise ParamUnavailable(
             name,
@@ -421,7 +618,7 @@ class ArduPilotRover:
         GCS system id (MAV_GCS_SYSID from 4.7, SYSID_MYGCS before)."""
         wp = self.read_param("WP_SPEED", timeout_s=timeout_s, attempts=attempts)
         if wp <= 0:
-            raise ParamUnavailable(
+            raise ParamUnusable(
                 "WP_SPEED",
                 f"is {wp}: thrust = speed / WP_SPEED needs WP_SPEED > 0; set it on the "
                 "autopilot (e.g. 2.0 m/s)",
@@ -469,14 +666,20 @@ class ArduPilotRover:
         """Change mode (MAV_CMD_DO_SET_MODE, param1 = 1, param2 = mode), retrying refusals until
         ``timeout_s``, then wait for the heartbeat to show it."""
         m = int(mode)
-        out = self.command_long(
-            mavlink.MAV_CMD_DO_SET_MODE,
-            1.0,
-            float(m),
-            timeout_s=timeout_s,
-            retry_interval_s=retry_interval_s,
-        )
-        self.wait_mode(m, confirm_timeout_s)
+        with self.conn.expect("STATUSTEXT") as texts:
+            out = self.command_long(
+                mavlink.MAV_CMD_DO_SET_MODE,
+                1.0,
+                float(m),
+                timeout_s=timeout_s,
+                retry_interval_s=retry_interval_s,
+            )
+            self._confirm(
+                lambda: self.wait_mode(m, confirm_timeout_s),
+                f"mode {_mode_name(m)}",
+                confirm_timeout_s,
+                texts,
+            )
         return out
 
     def set_guided(self, **kw: float) -> CommandOutcome:
@@ -504,14 +707,34 @@ class ArduPilotRover:
     ) -> CommandOutcome:
         """Arm (MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1), retrying while pre-arm checks fail (the
         EKF needs tens of seconds after boot); :class:`CommandRejected` lists "PreArm:" reasons."""
-        out = self.command_long(
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-            1.0,
-            timeout_s=timeout_s,
-            retry_interval_s=retry_interval_s,
-        )
-        self.wait_armed(confirm_timeout_s)
+        with self.conn.expect("STATUSTEXT") as texts:
+            out = self.command_long(
+                mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                1.0,
+                timeout_s=timeout_s,
+                retry_interval_s=retry_interval_s,
+            )
+            self._confirm(
+                lambda: self.wait_armed(confirm_timeout_s), "armed", confirm_timeout_s, texts
+            )
         return out
+
+    def _confirm(
+        self, wait: Callable[[], VehicleHeartbeat], what: str, timeout_s: float, texts: Any
+    ) -> None:
+        """Run ``wait`` (a heartbeat confirmation); a timeout while the heartbeat is fresh is the
+        autopilot's refusal (:class:`NotConfirmed`), not a lost link."""
+        try:
+            wait()
+        except LinkTimeout:
+            hb = self.conn.snapshot().heartbeat
+            if hb is None or not self.conn.link_alive():
+                raise
+            seen = (f"it reports mode {_mode_name(hb.value.custom_mode)}, "
+                    f"{'armed' if hb.value.armed else 'disarmed'}")
+            reasons = _Reasons(texts, _is_warning)
+            reasons.collect()
+            raise NotConfirmed(what, timeout_s, seen, tuple(reasons.lines)) from None
 
     def disarm(self, *, timeout_s: float = 5.0, confirm_timeout_s: float = 3.0) -> CommandOutcome:
         """Disarm (param1 = 0)."""
@@ -599,29 +822,64 @@ def _mode_name(m: int) -> str:
         return str(m)
 
 
-def _text(t: Any) -> str:
-    if isinstance(t, bytes | bytearray):
-        t = t.decode("utf-8", "replace")
-    return str(t).split("\x00", 1)[0].strip()
+def _is_warning(severity: int, _line: str) -> bool:
+    """A STATUSTEXT of severity WARNING or worse: the lines that explain a refusal."""
+    return severity <= _REASON_MAX_SEVERITY
 
 
-def _add_reason(reasons: list[str], text: Any) -> None:
-    t = _text(text)
-    if t and t not in reasons:
-        reasons.append(t)
+class _Reasons:
+    """The autopilot's STATUSTEXT lines that explain a command, from a waiter on STATUSTEXT:
+    chunks joined into lines, kept when ``accept(severity, line)``, each line once."""
+
+    def __init__(self, waiter: Any, accept: Callable[[int, str], bool]) -> None:
+        self._waiter = waiter
+        self._accept = accept
+        self._joiner = StatusTextJoiner()
+        self.lines: list[str] = []
+
+    def _take(self, m: Any) -> bool:
+        """True when ``m`` completed a new line that counts."""
+        got = self._joiner.add(m)
+        if got is None:
+            return False
+        severity, line = got[0], got[1].strip()
+        if not line or line in self.lines or not self._accept(severity, line):
+            return False
+        self.lines.append(line)
+        return True
+
+    def collect(self) -> None:
+        """Take every line already received."""
+        for m in self._waiter.drain():
+            self._take(m)
+
+    def wait(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for one more line that counts, then take what came with it."""
+        end = time.monotonic() + timeout_s
+        while timeout_s > 0:
+            try:
+                m = self._waiter.get(max(0.0, end - time.monotonic()), "STATUSTEXT")
+            except LinkTimeout:
+                return
+            if self._take(m):
+                self.collect()
+                return
 
 
-def _collect(texts: Any, reasons: list[str]) -> None:
-    for m in texts.drain():
-        _add_reason(reasons, m.text)
 
 
 __all__ = [
     "DEFAULT_MESSAGE_RATES_HZ",
+    "DEFAULT_RATE_WINDOW_S",
+    "MIN_MESSAGE_RATES_HZ",
+    "RATE_TOLERANCE",
     "REQUIRED_MESSAGES",
     "SET_ATTITUDE_TARGET_TYPE_MASK",
     "ArduPilotRover",
     "CommandOutcome",
+    "MessageRate",
+    "RateAttempt",
+    "RateReport",
     "RoverMode",
     "SteeringSetpoint",
     "VehicleParams",

@@ -39,6 +39,7 @@ from lqd_hil.link.errors import (
 )
 from lqd_hil.link.telemetry import (
     StatusText,
+    TelemetryHistory,
     TelemetrySnapshot,
     TelemetryStore,
     is_vehicle_heartbeat,
@@ -405,6 +406,7 @@ class MavlinkConnection:
         self._bad_data = 0
         self._sent = 0
         self._dropped = 0
+        self._signed_rx = 0  # vehicle messages that carried a signature
         self._last_error = ""
 
     # --- lifecycle ---
@@ -509,6 +511,16 @@ class MavlinkConnection:
         """An immutable copy of the newest telemetry (see :class:`TelemetrySnapshot`)."""
         return self.telemetry.snapshot()
 
+    @property
+    def history(self) -> TelemetryHistory:
+        """The last ~2 s of yaw and velocity by receive time (on :meth:`now_s`'s clock), e.g.
+        ``conn.history.yaw_at(t_capture_s)`` for the heading at a frame's exposure."""
+        return self.telemetry.history
+
+    def received_counts(self) -> dict[str, int]:
+        """How many messages of each type have arrived from the vehicle since the link opened."""
+        return self.telemetry.counts()
+
     def link_alive(self, now_s: float | None = None) -> bool:
         """A vehicle heartbeat arrived within ``link_timeout_s``."""
         hb = self.telemetry.snapshot().heartbeat
@@ -549,7 +561,25 @@ class MavlinkConnection:
             parts.append(f"last vehicle heartbeat {s.heartbeat_age_s:.1f} s ago")
         if s.last_error:
             parts.append(f"last error: {s.last_error}")
+        hint = self._signing_hint(s)
+        if hint:
+            parts.append(hint)
         return ", ".join(parts)
+
+    def _signing_hint(self, s: LinkStatus) -> str:
+        """Why signing may be what keeps the two sides apart, or ""."""
+        if self._signing_key is not None and s.heartbeat_age_s is None:
+            return (
+                f"this link signs and checks signatures ({s.bad_data} packet(s) rejected so far): "
+                "a wrong signing key, or an autopilot without signing set up, drops every packet; "
+                "check link.signing_key_file against the autopilot's key"
+            )
+        if self._signing_key is None and self._signed_rx > 0:
+            return (
+                "the autopilot signs its packets but this link has no signing key: an autopilot "
+                "with signing set up ignores unsigned commands (set link.signing_key_file)"
+            )
+        return ""
 
     # --- waiting ---
 
@@ -672,6 +702,8 @@ class MavlinkConnection:
             return  # another system on a shared link
         if mtype == "HEARTBEAT" and (src != self._target or not is_vehicle_heartbeat(msg)):
             return  # a companion or GCS of the same system: not the autopilot's heartbeat
+        if msg.get_signed():
+            self._signed_rx += 1
         self.telemetry.update(msg, t_rx)
         with self._waiters_lock:
             waiters = [w for w in self._waiters if mtype in w.types]

@@ -7,6 +7,10 @@ snapshot and judges staleness from the ``t_rx_s`` of each value against the same
 
 Units are converted at this edge to SI and radians: GLOBAL_POSITION_INT's degE7, mm and cm/s become
 degrees, metres and m/s. A message with a non-finite value is dropped and counted (``rejected``).
+
+:class:`TelemetryHistory` keeps the last ~2 s of ATTITUDE (yaw, yaw rate) and LOCAL_POSITION_NED
+(velocity north/east) by receive time, so that a camera bearing can be paired with the heading at
+the frame's exposure time rather than the newest one (:meth:`TelemetryHistory.yaw_at`).
 """
 
 from __future__ import annotations
@@ -169,6 +173,170 @@ class TelemetrySnapshot:
         return tuple(out)
 
 
+def _wrap(a: float) -> float:
+    """Angle in [-pi, pi) (the same convention as :func:`lqd_hil.link.frames.wrap_angle`)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class YawAt:
+    """The vehicle's yaw at ``t_s`` (receive-time clock), interpolated between ATTITUDE samples.
+
+    ``outside_s`` is 0 when ``t_s`` lies within the history; otherwise how far outside it lies
+    (negative: before the oldest sample, positive: after the newest) and the values are those of
+    the nearest sample (held, not extrapolated).
+    """
+
+    t_s: float
+    yaw_ned_rad: float
+    yaw_rate_ned_rad_s: float
+    time_boot_ms: float  # the autopilot's boot time at t_s, interpolated
+    outside_s: float
+
+    @property
+    def inside(self) -> bool:
+        return self.outside_s == 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityAt:
+    """Velocity over ground (NED, m/s) at ``t_s`` from LOCAL_POSITION_NED; ``outside_s`` as in
+    :class:`YawAt`. ``course_ned_rad`` is the direction of travel (clockwise from north)."""
+
+    t_s: float
+    v_north_m_s: float
+    v_east_m_s: float
+    outside_s: float
+
+    @property
+    def inside(self) -> bool:
+        return self.outside_s == 0.0
+
+    @property
+    def speed_m_s(self) -> float:
+        return math.hypot(self.v_north_m_s, self.v_east_m_s)
+
+    @property
+    def course_ned_rad(self) -> float:
+        """atan2(v_east, v_north); meaningless near standstill (check :attr:`speed_m_s`)."""
+        return math.atan2(self.v_east_m_s, self.v_north_m_s)
+
+
+#: How long the history keeps samples (s) and at most how many per series (a bound on memory
+#: whatever the rate: 2 s at 256 Hz).
+HISTORY_SPAN_S = 2.0
+HISTORY_MAX_SAMPLES = 512
+
+
+class _Series:
+    """Samples ``(t, *values)`` in receive order, the oldest dropped after ``span_s``; not locked
+    (the owning :class:`TelemetryHistory` locks)."""
+
+    __slots__ = ("_d", "_span")
+
+    def __init__(self, span_s: float, maxlen: int) -> None:
+        self._d: deque[tuple[float, ...]] = deque(maxlen=maxlen)
+        self._span = span_s
+
+    def add(self, sample: tuple[float, ...]) -> None:
+        d = self._d
+        t = sample[0]
+        if d and t < d[-1][0]:
+            d.clear()  # the clock went back (an injected clock reset): start over
+        d.append(sample)
+        while t - d[0][0] > self._span:
+            d.popleft()
+
+    def bracket(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...], float] | None:
+        """The samples before and after ``t`` and the fraction between them; when ``t`` is outside,
+        the nearest sample twice and the (signed) distance instead of a fraction."""
+        d = self._d
+        if not d:
+            return None
+        newest, oldest = d[-1], d[0]
+        if t >= newest[0]:
+            return newest, newest, t - newest[0]
+        if t < oldest[0]:
+            return oldest, oldest, t - oldest[0]
+        # Queries are near the newest end (a frame ~150 ms old): scan back from there.
+        i = len(d) - 2
+        while d[i][0] > t:
+            i -= 1
+        a, b = d[i], d[i + 1]
+        span = b[0] - a[0]
+        return a, b, (t - a[0]) / span if span > 0 else 0.0
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def span(self) -> tuple[float, float] | None:
+        return None if not self._d else (self._d[0][0], self._d[-1][0])
+
+
+class TelemetryHistory:
+    """A short ring buffer (``span_s``, default 2 s) of ATTITUDE and LOCAL_POSITION_NED samples by
+    receive time on the connection's clock; thread-safe (one writer, the reader thread; any
+    number of readers), O(1) to add, O(samples back) to query."""
+
+    def __init__(self, span_s: float = HISTORY_SPAN_S, max_samples: int = HISTORY_MAX_SAMPLES):
+        if not (math.isfinite(span_s) and span_s > 0):
+            raise ValueError(f"span_s must be a positive number, got {span_s!r}")
+        if max_samples < 2:
+            raise ValueError("max_samples must be >= 2")
+        self.span_s = float(span_s)
+        self._lock = threading.Lock()
+        self._att = _Series(self.span_s, max_samples)
+        self._vel = _Series(self.span_s, max_samples)
+
+    def add_attitude(
+        self, t_rx_s: float, yaw_ned_rad: float, yaw_rate_ned_rad_s: float, time_boot_ms: int
+    ) -> None:
+        with self._lock:
+            self._att.add((t_rx_s, yaw_ned_rad, yaw_rate_ned_rad_s, float(time_boot_ms)))
+
+    def add_velocity(self, t_rx_s: float, v_north_m_s: float, v_east_m_s: float) -> None:
+        with self._lock:
+            self._vel.add((t_rx_s, v_north_m_s, v_east_m_s))
+
+    def yaw_at(self, t_s: float) -> YawAt | None:
+        """Yaw (and yaw rate, boot time) at ``t_s``: linear between the two samples around it, the
+        yaw along the shorter way round (correct across +-pi); None with no ATTITUDE yet."""
+        with self._lock:
+            br = self._att.bracket(t_s)
+        if br is None:
+            return None
+        a, b, f = br
+        if a is b:  # outside: hold the nearest sample
+            return YawAt(t_s, a[1], a[2], a[3], f)
+        yaw = _wrap(a[1] + f * _wrap(b[1] - a[1]))
+        return YawAt(t_s, yaw, a[2] + f * (b[2] - a[2]), a[3] + f * (b[3] - a[3]), 0.0)
+
+    def velocity_at(self, t_s: float) -> VelocityAt | None:
+        """Velocity north/east at ``t_s`` (linear between samples); None with no samples yet."""
+        with self._lock:
+            br = self._vel.bracket(t_s)
+        if br is None:
+            return None
+        a, b, f = br
+        if a is b:
+            return VelocityAt(t_s, a[1], a[2], f)
+        return VelocityAt(t_s, a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]), 0.0)
+
+    def attitude_span(self) -> tuple[float, float] | None:
+        """Receive times of the oldest and newest ATTITUDE kept, or None."""
+        with self._lock:
+            return self._att.span()
+
+    def velocity_span(self) -> tuple[float, float] | None:
+        with self._lock:
+            return self._vel.span()
+
+    def counts(self) -> tuple[int, int]:
+        """Numbers of ATTITUDE and velocity samples kept."""
+        with self._lock:
+            return len(self._att), len(self._vel)
+
+
 def is_vehicle_heartbeat(msg: Any) -> bool:
     """A heartbeat from an autopilot (not from a GCS, companion, gimbal or ADSB receiver)."""
     return (
@@ -265,22 +433,52 @@ class _Pending:
     severity: int = 0
 
 
-class TelemetryStore:
-    """Latest value per telemetry message plus a bounded STATUSTEXT queue; thread-safe."""
+class StatusTextJoiner:
+    """Joins MAVLink 2 STATUSTEXT chunks into lines: ArduPilot sends a line longer than 50
+    characters as several messages with the same ``id`` (``chunk_seq`` 0, 1, ...), the last one
+    shorter than 50. Not thread-safe (one per reader)."""
 
-    def __init__(self, statustext_maxlen: int = 256) -> None:
+    def __init__(self) -> None:
+        self._pending: dict[tuple[int, int, int], _Pending] = {}
+
+    def add(self, msg: Any) -> tuple[int, str] | None:
+        """(severity, whole line) once ``msg`` completes a line, else None."""
+        raw = msg.text
+        text = raw if isinstance(raw, str) else bytes(raw).decode("utf-8", "replace")
+        text = text.split("\x00", 1)[0]
+        msg_id = int(getattr(msg, "id", 0) or 0)
+        if msg_id == 0:  # a single message
+            return int(msg.severity), text
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg_id)
+        pend = self._pending.setdefault(key, _Pending(severity=int(msg.severity)))
+        pend.parts[int(msg.chunk_seq)] = text
+        if len(text) >= _STATUSTEXT_LEN and len(pend.parts) < 16:
+            return None
+        del self._pending[key]
+        return pend.severity, "".join(pend.parts[k] for k in sorted(pend.parts))
+
+
+class TelemetryStore:
+    """Latest value per telemetry message, a bounded STATUSTEXT queue, the :attr:`history` of yaw
+    and velocity, and how many messages of each type arrived; thread-safe."""
+
+    def __init__(self, statustext_maxlen: int = 256, history_span_s: float = HISTORY_SPAN_S) -> None:
         if statustext_maxlen < 1:
             raise ValueError("statustext_maxlen must be >= 1")
+        self.history = TelemetryHistory(history_span_s)
+        self._counts: dict[str, int] = {}
         self._lock = threading.Lock()
         self._values: dict[str, Stamped[Any]] = {}
         self._texts: deque[StatusText] = deque(maxlen=statustext_maxlen)
         self._text_seq = 0
-        self._pending: dict[tuple[int, int, int], _Pending] = {}
+        self._joiner = StatusTextJoiner()
         self.rejected = 0
 
     def update(self, msg: Any, t_rx_s: float) -> bool:
         """Store a message received at ``t_rx_s``; False if it is not telemetry or was rejected."""
         mtype = msg.get_type()
+        with self._lock:
+            self._counts[mtype] = self._counts.get(mtype, 0) + 1
         if mtype == "STATUSTEXT":
             self._statustext(msg, t_rx_s)
             return True
@@ -294,25 +492,30 @@ class TelemetryStore:
                 self.rejected += 1
                 return False
             self._values[name] = Stamped(value, t_rx_s)
+        if isinstance(value, Attitude):
+            self.history.add_attitude(
+                t_rx_s, value.yaw_ned_rad, value.yaw_rate_ned_rad_s, value.time_boot_ms
+            )
+        elif isinstance(value, LocalPositionNed):
+            self.history.add_velocity(t_rx_s, value.v_north_m_s, value.v_east_m_s)
         return True
 
-    def _statustext(self, msg: Any, t_rx_s: float) -> None:
-        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
-        text = text.split("\x00", 1)[0]
-        msg_id = int(getattr(msg, "id", 0) or 0)
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
+    def counts(self) -> dict[str, int]:
+        """Messages received so far, by MAVLink type (every type, telemetry or not)."""
         with self._lock:
-            if msg_id != 0:  # MAVLink 2 chunked text: join until a short (terminating) chunk
-                key = (src[0], src[1], msg_id)
-                pend = self._pending.setdefault(key, _Pending(severity=int(msg.severity)))
-                pend.parts[int(msg.chunk_seq)] = text
-                if len(text) >= _STATUSTEXT_LEN and len(pend.parts) < 16:
-                    return
-                text = "".join(pend.parts[k] for k in sorted(pend.parts))
-                del self._pending[key]
+            return dict(self._counts)
+
+    def _statustext(self, msg: Any, t_rx_s: float) -> None:
+        with self._lock:
+            line = self._joiner.add(msg)
+            if line is None:
+                return
             self._text_seq += 1
             self._texts.append(
-                StatusText(self._text_seq, t_rx_s, int(msg.severity), text, src[0], src[1])
+                StatusText(
+                    self._text_seq, t_rx_s, line[0], line[1], msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                )
             )
 
     def snapshot(self) -> TelemetrySnapshot:
@@ -340,11 +543,15 @@ __all__ = [
     "LocalPositionNed",
     "Stamped",
     "StatusText",
+    "StatusTextJoiner",
     "SystemTime",
+    "TelemetryHistory",
     "TelemetrySnapshot",
     "TelemetryStore",
     "VehicleHeartbeat",
+    "VelocityAt",
     "VfrHud",
     "WheelDistance",
+    "YawAt",
     "is_vehicle_heartbeat",
 ]

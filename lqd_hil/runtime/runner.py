@@ -59,12 +59,13 @@ from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
 from lqd_hil.link.connection import MavlinkConnection
 from lqd_hil.link.errors import (
-    CommandRejected,
+    AutopilotRefused,
     InvalidSetpoint,
     LinkCancelled,
     LinkDown,
     LinkError,
     LinkTimeout,
+    StreamRefused,
 )
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
@@ -198,7 +199,15 @@ class Runtime:
         # ``cancel``, checked before each command it sends), so a stop requested meanwhile never
         # leads to GUIDED and arming.
         self.rover.wait_heartbeat(timeout_s=lc.connect_timeout_s)
-        self.rover.request_message_intervals()
+        try:
+            rates = self.rover.request_message_intervals()
+        except StreamRefused as exc:
+            if exc.report is not None:
+                self.report("error", "message_rates", exc.report.to_dict())
+            raise
+        self.report("info", "message_rates", rates.to_dict())
+        for note in rates.notes:
+            log.info("message rate: %s", note)
         params = self.rover.read_vehicle_params()
         for w in params.warnings(lc.system_id):
             warnings.append(w)
@@ -221,7 +230,7 @@ class Runtime:
         except LinkCancelled:
             return self._finish(outcome, Phase.ABORTED, Reason.INTERRUPTED, "interrupted during start-up",
                                 t0)
-        except CommandRejected as exc:
+        except AutopilotRefused as exc:  # the heartbeat is fresh: not a lost link
             return self._finish(outcome, Phase.ABORTED, Reason.AUTOPILOT_REFUSED, str(exc), t0)
         except LinkError as exc:
             return self._finish(outcome, Phase.ABORTED, Reason.LINK_LOST, str(exc), t0)

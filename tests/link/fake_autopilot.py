@@ -7,10 +7,18 @@ socket, records every message it receives with its arrival time, and answers the
 Rover does:
 COMMAND_ACK for DO_SET_MODE / ARM_DISARM / SET_MESSAGE_INTERVAL (refusals followed by a STATUSTEXT
 reason, as ArduPilot sends them), PARAM_VALUE for known parameters and silence for unknown ones.
+
+It streams telemetry (ATTITUDE, VFR_HUD, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SYSTEM_TIME) at
+the rates in ``streams`` (message id -> Hz; ``default_streams`` at start); an accepted
+SET_MESSAGE_INTERVAL sets the rate, as ArduPilot does, unless the id is in ``never_stream``.
+``interval_limits[id] = (fastest_hz, reason)`` DENIES a faster rate and sends ``reason`` (its
+``{id}`` filled in) at INFO severity ``text_delay_s`` after the ACK, as ArduPilot Rover does
+("Requested rate for message ID 30 too fast", "No ap_message for mavlink id (9000)").
 """
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import socket
@@ -31,6 +39,19 @@ ROVER_PARAMS = {
     "FS_TIMEOUT": 1.5,
     "MAV_GCS_SYSID": 255.0,
 }
+
+
+def statustext_chunks(text: str, severity: int, text_id: int) -> list[Any]:
+    """STATUSTEXT messages as ArduPilot sends a line: up to 50 characters each; a longer line in
+    chunks sharing ``text_id`` (chunk_seq 0, 1, ...), the last one shorter than 50."""
+    data = text.encode()
+    if len(data) <= 50:
+        return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
+    chunks = [data[i : i + 50] for i in range(0, len(data), 50)]
+    if len(chunks[-1]) == 50:
+        chunks.append(b"")
+    return [mavlink.MAVLink_statustext_message(severity, c, text_id, i)
+            for i, c in enumerate(chunks)]
 
 
 @dataclass(frozen=True)
@@ -54,6 +75,7 @@ class FakeAutopilot:
         heartbeat_period_s: float = 0.1,
         params: dict[str, float] | None = None,
         signing_key: bytes | None = None,
+        default_streams: dict[int, float] | None = None,
     ) -> None:
         self.transport = transport
         self.mav_type = mav_type
@@ -75,7 +97,19 @@ class FakeAutopilot:
         self.mode_refusals = 0
         self.mode_reason = "Mode change to GUIDED failed: requires position"
         self.param_drops = 0  # ignore this many PARAM_REQUEST_READs
-        self.refuse_intervals: set[int] = set()
+        self.refuse_intervals: set[int] = set()  # FAILED, without a reason
+        self.interval_limits: dict[int, tuple[float, str]] = {}
+        self.never_stream: set[int] = set()  # accepted, but never streamed
+        self.drop_intervals: set[int] = set()  # no COMMAND_ACK at all
+        self.text_delay_s = 0.05
+        self.streams: dict[int, float] = dict(default_streams or {})
+        self.yaw0_rad = 0.0  # ATTITUDE yaw = wrap(yaw0 + yaw_rate * (t - start))
+        self.yaw_rate_rad_s = 0.0
+        self.velocity_ne_m_s = (0.0, 0.0)
+        self._t_start = time.monotonic()
+        self._next_stream: dict[int, float] = {}
+        self._later: list[tuple[float, Any]] = []  # (time.monotonic() to send, message)
+        self._text_id = 0
         # records
         self.received: list[Received] = []
         self.bad: list[Any] = []
@@ -158,7 +192,12 @@ class FakeAutopilot:
         )
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_CRITICAL) -> None:
-        self.send(mavlink.MAVLink_statustext_message(severity, text.encode(), 0, 0))
+        for m in self._statustext_msgs(text, severity):
+            self.send(m)
+
+    def _statustext_msgs(self, text: str, severity: int) -> list[Any]:
+        self._text_id = self._text_id % 65535 + 1
+        return statustext_chunks(text, severity, self._text_id)
 
     # --- records ---
 
@@ -203,6 +242,53 @@ class FakeAutopilot:
             out.append(self._master)
         return out
 
+    def yaw_at(self, t: float) -> float:
+        a = self.yaw0_rad + self.yaw_rate_rad_s * (t - self._t_start)
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+    def _telemetry(self, msg_id: int, t: float) -> Any | None:
+        boot_ms = int((t - self._t_start) * 1000.0)
+        vn, ve = self.velocity_ne_m_s
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            return mavlink.MAVLink_attitude_message(
+                boot_ms, 0.0, 0.0, self.yaw_at(t), 0.0, 0.0, self.yaw_rate_rad_s
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+            hdg = round(math.degrees(self.yaw_at(t))) % 360
+            return mavlink.MAVLink_vfr_hud_message(0.0, math.hypot(vn, ve), hdg, 0, 0.0, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(boot_ms, 0.0, 0.0, 0.0, vn, ve, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return mavlink.MAVLink_global_position_int_message(
+                boot_ms, 0, 0, 0, 0, int(vn * 100), int(ve * 100), 0, 65535
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), boot_ms)
+        return None  # e.g. WHEEL_DISTANCE: no wheel encoders
+
+    def _send_due(self, now: float) -> float:
+        """Send the stream messages and late texts that are due; the next time one is."""
+        wake = now + 0.02
+        for msg_id, hz in list(self.streams.items()):
+            if hz <= 0 or msg_id in self.never_stream:
+                continue
+            due = self._next_stream.setdefault(msg_id, now)
+            if now >= due:
+                msg = self._telemetry(msg_id, now)
+                if msg is not None:
+                    self.send(msg)
+                due = max(due + 1.0 / hz, now)
+                self._next_stream[msg_id] = due
+            wake = min(wake, due)
+        with self._cond:
+            later, self._later = self._later, [x for x in self._later if x[0] > now]
+        for t, msg in later:
+            if t <= now:
+                self.send(msg)
+            else:
+                wake = min(wake, t)
+        return wake
+
     def _loop(self) -> None:
         next_hb = time.monotonic()
         while not self._stop.is_set():
@@ -211,8 +297,9 @@ class FakeAutopilot:
                 next_hb = now + self.heartbeat_period_s
                 if self.send_heartbeats:
                     self.heartbeat()
+            wake = min(self._send_due(now), next_hb)
             try:
-                ready, _, _ = select.select(self._fds(), [], [], min(0.02, next_hb - now))
+                ready, _, _ = select.select(self._fds(), [], [], max(0.0, wake - now))
             except (OSError, ValueError):
                 return
             for r in ready:
@@ -278,8 +365,22 @@ class FakeAutopilot:
     def _command(self, msg: Any) -> None:
         cmd = msg.command
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            refused = int(msg.param1) in self.refuse_intervals
-            self._ack(msg, mavlink.MAV_RESULT_FAILED if refused else mavlink.MAV_RESULT_ACCEPTED)
+            msg_id, hz = int(msg.param1), 1e6 / msg.param2
+            fastest, reason = self.interval_limits.get(msg_id, (math.inf, ""))
+            if msg_id in self.drop_intervals:
+                pass
+            elif msg_id in self.refuse_intervals:
+                self._ack(msg, mavlink.MAV_RESULT_FAILED)
+            elif hz > fastest * (1 + 1e-9):
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)  # ArduPilot: the ACK, then the reason
+                t_text = time.monotonic() + self.text_delay_s
+                texts = self._statustext_msgs(reason.format(id=msg_id), mavlink.MAV_SEVERITY_INFO)
+                with self._cond:
+                    self._later.extend((t_text, m) for m in texts)
+            else:
+                self.streams[msg_id] = hz
+                self._next_stream.pop(msg_id, None)
+                self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             if self.mode_refusals != 0:
                 self.mode_refusals -= 1

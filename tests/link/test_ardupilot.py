@@ -20,7 +20,8 @@ from lqd_hil.link import (
     WrongVehicle,
 )
 from lqd_hil.link._mav import mavlink
-from lqd_hil.link.ardupilot import DEFAULT_MESSAGE_RATES_HZ
+from lqd_hil.link.ardupilot import DEFAULT_MESSAGE_RATES_HZ, _fallback_rates
+from lqd_hil.link.errors import StreamRefused
 
 from .conftest import wait_for
 from .fake_autopilot import ROVER_PARAMS, FakeAutopilot
@@ -66,23 +67,132 @@ def test_wait_heartbeat_times_out_with_the_link_state(make_conn: MakeConn) -> No
 # --- message rates -------------------------------------------------------------------------------
 
 
-def test_request_message_intervals(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
-    fake.refuse_intervals = {mavlink.MAVLINK_MSG_ID_WHEEL_DISTANCE}  # no wheel encoders
-    out = rover.request_message_intervals(timeout_s=1.0)
-    assert out == {name: name != "WHEEL_DISTANCE" for name in DEFAULT_MESSAGE_RATES_HZ}
+RATE_TOO_FAST = "Requested rate for message ID {id} too fast. Increase SCHED_LOOP_RATE"
+NO_AP_MESSAGE = "No ap_message for mavlink id ({id})"
+ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
+VFR_HUD_ID = mavlink.MAVLINK_MSG_ID_VFR_HUD
+WHEEL_ID = mavlink.MAVLINK_MSG_ID_WHEEL_DISTANCE
+LOCAL_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+def like_a_rover(fake: FakeAutopilot) -> None:
+    """What ArduPilot Rover does: ATTITUDE faster than 40 Hz DENIED (50 Hz loop), WHEEL_DISTANCE
+    DENIED (no wheel encoders), each reason sent after the ACK."""
+    fake.interval_limits = {ATTITUDE_ID: (40.0, RATE_TOO_FAST), WHEEL_ID: (0.0, NO_AP_MESSAGE)}
+
+
+def intervals_asked(fake: FakeAutopilot, msg_id: int) -> list[float]:
+    return [c.param2 for c in fake.messages("COMMAND_LONG")
+            if c.command == 511 and int(c.param1) == msg_id]
+
+
+def test_fallback_rates_halve_down_to_the_floor() -> None:
+    assert _fallback_rates(50.0, 10.0) == [50.0, 25.0, 12.5, 10.0]
+    assert _fallback_rates(20.0, 5.0) == [20.0, 10.0, 5.0]
+    assert _fallback_rates(1.0, 1.0) == [1.0]
+
+
+def test_rates_adapt_to_what_a_rover_grants(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
+    like_a_rover(fake)
+    report = rover.request_message_intervals(window_s=1.0)
+    assert [m.name for m in report.messages] == list(DEFAULT_MESSAGE_RATES_HZ)
     cmds = fake.messages("COMMAND_LONG")
     assert all(c.command == 511 and (c.target_system, c.target_component) == (1, 1) for c in cmds)
-    asked = {int(c.param1): c.param2 for c in cmds}
-    assert asked[mavlink.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(1e6 / 50.0)
-    assert asked[mavlink.MAVLINK_MSG_ID_VFR_HUD] == pytest.approx(1e6 / 20.0)
-    assert asked[mavlink.MAVLINK_MSG_ID_SYSTEM_TIME] == pytest.approx(1e6)
-    assert set(asked) == {getattr(mavlink, f"MAVLINK_MSG_ID_{n}") for n in DEFAULT_MESSAGE_RATES_HZ}
+    # ATTITUDE: 50 Hz DENIED with the reason that came after the ACK, then 25 Hz granted
+    att = report["ATTITUDE"]
+    assert intervals_asked(fake, ATTITUDE_ID) == [pytest.approx(1e6 / 50), pytest.approx(1e6 / 25)]
+    assert [(a.hz, a.result) for a in att.attempts] == [
+        (50.0, "MAV_RESULT_DENIED"), (25.0, "MAV_RESULT_ACCEPTED")]
+    assert att.granted_hz == 25.0 and att.required
+    assert att.texts == ("Requested rate for message ID 30 too fast. Increase SCHED_LOOP_RATE",)
+    assert 15.0 <= att.measured_hz <= 30.0 and att.usable
+    # WHEEL_DISTANCE: refused at every rate down to its floor, noted, not an error
+    wheel = report["WHEEL_DISTANCE"]
+    assert [a.hz for a in wheel.attempts] == [20.0, 10.0, 5.0]
+    assert {a.result for a in wheel.attempts} == {"MAV_RESULT_DENIED"}
+    assert wheel.granted_hz is None and wheel.measured_hz == 0.0 and not wheel.required
+    assert wheel.texts == ("No ap_message for mavlink id (9000)",)
+    assert any(n.startswith("WHEEL_DISTANCE: asked 20/10/5 Hz (DENIED)") for n in report.notes)
+    # the rest granted as asked, each at once, and streamed
+    for name in ("VFR_HUD", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYSTEM_TIME"):
+        m = report[name]
+        assert m.granted_hz == DEFAULT_MESSAGE_RATES_HZ[name] and len(m.attempts) == 1, m
+    assert 10.0 <= report["VFR_HUD"].measured_hz <= 24.0
+    assert report["LOCAL_POSITION_NED"].measured_hz >= 10.0
+    assert not any(n.startswith(("VFR_HUD", "LOCAL_POSITION_NED")) for n in report.notes)
+    d = report.to_dict()
+    assert d["window_s"] == 1.0 and d["messages"][0]["attempts"][0] == {
+        "hz": 50.0, "result": "MAV_RESULT_DENIED"}
 
 
-def test_a_refused_required_rate_is_an_error(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
-    fake.refuse_intervals = {mavlink.MAVLINK_MSG_ID_ATTITUDE}
-    with pytest.raises(CommandRejected, match=r"SET_MESSAGE_INTERVAL.*MAV_RESULT_FAILED"):
-        rover.request_message_intervals({"ATTITUDE": 50.0}, timeout_s=0.3)
+def test_a_required_message_refused_at_every_rate_is_an_error_with_the_texts(
+    fake: FakeAutopilot, rover: ArduPilotRover
+) -> None:
+    fake.interval_limits = {ATTITUDE_ID: (0.0, RATE_TOO_FAST)}
+    with pytest.raises(StreamRefused) as info:
+        rover.request_message_intervals({"ATTITUDE": 50.0, "VFR_HUD": 20.0}, window_s=0.3)
+    e = info.value
+    assert isinstance(e, CommandRejected) and e.result == "MAV_RESULT_DENIED"
+    assert e.reasons == ("Requested rate for message ID 30 too fast. Increase SCHED_LOOP_RATE",)
+    assert e.attempts == 4  # 50, 25, 12.5, 10 Hz
+    assert str(e).startswith("MAV_CMD_SET_MESSAGE_INTERVAL for ATTITUDE refused after 4")
+    assert "measured 0.0 Hz (needs >= 10 Hz)" in str(e)
+    assert e.report is not None and e.report["VFR_HUD"].usable  # the whole negotiation is kept
+
+
+def test_a_refused_required_message_streamed_at_the_autopilots_default_is_usable(
+    make_conn: MakeConn,
+) -> None:
+    with FakeAutopilot("tcp", default_streams={ATTITUDE_ID: 20.0}) as fake:
+        fake.interval_limits = {ATTITUDE_ID: (0.0, RATE_TOO_FAST)}
+        r = ArduPilotRover(make_conn(f"tcp:127.0.0.1:{fake.port}"), ack_timeout_s=0.5)
+        r.wait_heartbeat(5.0)
+        report = r.request_message_intervals({"ATTITUDE": 50.0}, window_s=1.0)
+        att = report["ATTITUDE"]
+        assert att.granted_hz is None and att.usable and 12.0 <= att.measured_hz <= 24.0
+
+
+def test_a_required_message_accepted_but_never_streamed_is_an_error(
+    fake: FakeAutopilot, rover: ArduPilotRover
+) -> None:
+    fake.never_stream = {VFR_HUD_ID}
+    with pytest.raises(StreamRefused, match=r"VFR_HUD refused after 1 attempt\(s\): NOT_STREAMED"):
+        rover.request_message_intervals({"VFR_HUD": 20.0}, window_s=0.3)
+
+
+def test_an_optional_message_never_streamed_is_only_noted(
+    fake: FakeAutopilot, rover: ArduPilotRover
+) -> None:
+    fake.never_stream = {LOCAL_ID}
+    report = rover.request_message_intervals(
+        {"ATTITUDE": 20.0, "LOCAL_POSITION_NED": 20.0}, window_s=0.5)
+    local = report["LOCAL_POSITION_NED"]
+    assert local.granted_hz == 20.0 and local.measured_hz == 0.0 and not local.usable
+    assert [n.split(":")[0] for n in report.notes] == ["LOCAL_POSITION_NED"]
+
+
+def test_a_rate_request_without_ack_is_not_retried_and_the_stream_decides(
+    make_conn: MakeConn,
+) -> None:
+    with FakeAutopilot("tcp", default_streams={ATTITUDE_ID: 20.0}) as fake:
+        fake.drop_intervals = {ATTITUDE_ID, WHEEL_ID}
+        r = ArduPilotRover(make_conn(f"tcp:127.0.0.1:{fake.port}"), ack_timeout_s=0.2)
+        r.wait_heartbeat(5.0)
+        report = r.request_message_intervals({"ATTITUDE": 50.0, "WHEEL_DISTANCE": 20.0},
+                                             window_s=1.0)
+        for name in ("ATTITUDE", "WHEEL_DISTANCE"):
+            assert [(a.hz, a.result) for a in report[name].attempts] == [
+                (DEFAULT_MESSAGE_RATES_HZ[name], "NO_ACK")]
+            assert report[name].granted_hz is None
+        assert report["ATTITUDE"].usable  # streamed at the autopilot's own rate
+
+
+def test_bad_rate_settings_send_nothing(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
+    for kw in ({"rates_hz": {"NOT_A_MESSAGE": 1.0}}, {"rates_hz": {"ATTITUDE": 0.0}},
+               {"window_s": 0.0}, {"min_rates_hz": {"ATTITUDE": -1.0}}):
+        with pytest.raises(ValueError):
+            rover.request_message_intervals(**kw)  # type: ignore[arg-type]
+    assert fake.messages("COMMAND_LONG") == []
 
 
 # --- parameters ----------------------------------------------------------------------------------
@@ -271,7 +381,8 @@ def test_startup_sequence_over_the_serial_pseudo_terminal(make_conn: MakeConn) -
         conn = make_conn(f"serial:{fake.device}:921600")
         r = ArduPilotRover(conn, ack_timeout_s=0.5)
         r.wait_heartbeat(timeout_s=5.0)
-        assert all(r.request_message_intervals(timeout_s=1.0).values())
+        report = r.request_message_intervals({"ATTITUDE": 20.0, "VFR_HUD": 10.0}, window_s=0.5)
+        assert all(m.granted_hz == m.requested_hz and m.usable for m in report.messages)
         assert r.read_vehicle_params(timeout_s=0.5).wp_speed_m_s == 2.0
         r.set_guided(timeout_s=2.0)
         r.arm(timeout_s=2.0)

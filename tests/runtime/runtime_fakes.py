@@ -36,14 +36,23 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, cast
 
-from link.fake_autopilot import ROVER_PARAMS  # the parameters the link tests' fake rover answers
+# the parameters the link tests' fake rover answers, and STATUSTEXT split as ArduPilot does
+from link.fake_autopilot import ROVER_PARAMS, statustext_chunks
 
 from lqd_hil.config import Config
 from lqd_hil.flightlog.record import TickRecord
 from lqd_hil.flightlog.writer import FlightLogWriter
 from lqd_hil.link.connection import LinkStatus, MavlinkConnection
 from lqd_hil.link.errors import LinkDown, LinkTimeout
-from lqd_hil.link.telemetry import Attitude, Stamped, TelemetrySnapshot, VehicleHeartbeat, VfrHud
+from lqd_hil.link.telemetry import (
+    Attitude,
+    LocalPositionNed,
+    Stamped,
+    TelemetryHistory,
+    TelemetrySnapshot,
+    VehicleHeartbeat,
+    VfrHud,
+)
 from lqd_hil.runtime.runner import RunOutcome, Runtime
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.vision.segmentation import Detection
@@ -54,9 +63,10 @@ from pymavlink.dialects.v20 import all as mavlink
 INF = math.inf
 #: Start of the simulated clock (the world's t0; not 0, so that run time and clock time differ).
 T0_S = 100.0
-#: When the tests inject their fault: start-up takes ~2.3 s, acquisition ~0.1 s, so this is about
-#: 3.5 s into the approach (the rover ~1 m on its way, 4 m from the pylon).
-T_FAULT_S = T0_S + 6.0
+#: When the tests inject their fault: start-up takes ~3.3 s (1 s of it counts the streamed
+#: messages), acquisition ~0.1 s, so this is about 3.5 s into the approach (the rover ~1 m on its
+#: way, 4 m from the pylon).
+T_FAULT_S = T0_S + 7.0
 Window = tuple[float, float]
 
 # ArduPilot Rover identities and numbers (DESIGN.md), spelled out here rather than imported from
@@ -76,9 +86,16 @@ CUSTOM_MODE_ENABLED = 1
 CAM_CX_PX = 319.5
 CAM_FX_PX = 320.0 / math.tan(math.radians(30.0))
 CAM_HALF_VIEW_RAD = math.radians(30.0)
-#: What the companion receives, and how often: the rates the runtime asks for, the 1 Hz
-#: heartbeat, a 30 fps camera.
-STREAM_PERIODS_S = {"attitude": 1 / 50, "vfr_hud": 1 / 20, "heartbeat": 1.0, "frame": 1 / 30}
+#: What the companion receives, and how often (until a request changes a rate): the rates the
+#: runtime asks for, the 1 Hz heartbeat, a 30 fps camera.
+STREAM_PERIODS_S = {"attitude": 1 / 50, "vfr_hud": 1 / 20, "local_position": 1 / 20,
+                    "heartbeat": 1.0, "frame": 1 / 30}
+#: The world's streams by MAVLink message name (what MAV_CMD_SET_MESSAGE_INTERVAL can change).
+STREAM_OF_MESSAGE = {"ATTITUDE": "attitude", "VFR_HUD": "vfr_hud",
+                     "LOCAL_POSITION_NED": "local_position", "HEARTBEAT": "heartbeat"}
+MESSAGE_OF_STREAM = {v: k for k, v in STREAM_OF_MESSAGE.items()}
+#: ArduPilot's refusal of a rate faster than its loop allows (Rover: 50 Hz loop, so about 40 Hz).
+TOO_FAST = "Requested rate for message ID {id} too fast. Increase SCHED_LOOP_RATE"
 
 
 class SimulationOverrun(AssertionError):
@@ -149,8 +166,14 @@ class World:
     Vehicle: front-axle point moving along its heading; the turn rate is the commanded
     body_yaw_rate, the speed follows ``thrust * WP_SPEED`` with time constant ``speed_tau_s``.
     Streams (received by the companion unless a fault window says otherwise): ATTITUDE at 50 Hz,
-    VFR_HUD at 20 Hz, HEARTBEAT at 1 Hz (first at ``t0_s + heartbeat_offset_s``); camera frames at
-    30 Hz, each available ``vision_latency_s`` after its capture.
+    VFR_HUD and LOCAL_POSITION_NED at 20 Hz (``stream_hz`` overrides these defaults; 0: not
+    streamed), HEARTBEAT at 1 Hz (first at ``t0_s + heartbeat_offset_s``); camera frames at 30 Hz,
+    each available ``vision_latency_s`` after its capture.
+
+    MAV_CMD_SET_MESSAGE_INTERVAL: accepted, and the stream follows the new rate, unless
+    ``interval_limits[name] = (fastest_hz, reason)`` refuses a faster rate (DENIED, then the
+    reason as a STATUSTEXT ``refusal_text_delay_s`` after the ACK, as ArduPilot does; fastest 0:
+    every rate refused); a name in ``ignore_intervals`` is accepted without changing its stream.
     """
 
     t0_s: float = T0_S
@@ -177,6 +200,13 @@ class World:
     open_failures: int = 0  # the first open() calls that fail
     refuse_modes: dict[int, str] = field(default_factory=dict)  # mode -> STATUSTEXT reason
     refuse_arm: str | None = None  # STATUSTEXT reason of an arming refusal
+    ignore_modes: set[int] = field(default_factory=set)  # modes accepted but never entered
+    ignore_arm: bool = False  # arming accepted but never done
+    stream_hz: dict[str, float] = field(default_factory=dict)  # stream name -> default rate
+    interval_limits: dict[str, tuple[float, str]] = field(default_factory=dict)
+    ignore_intervals: set[str] = field(default_factory=set)
+    refusal_text_delay_s: float = 0.05
+    params: dict[str, float] = field(default_factory=lambda: dict(ROVER_PARAMS))
     # --- link and autopilot state ---
     link_opened: bool = False  # the companion has opened its end (nothing is received before)
     mode: int = MODE_MANUAL
@@ -186,26 +216,59 @@ class World:
     # --- what the companion has received ---
     attitude: Stamped[Attitude] | None = None
     vfr_hud: Stamped[VfrHud] | None = None
+    local_position: Stamped[LocalPositionNed] | None = None
     heartbeat: Stamped[VehicleHeartbeat] | None = None
+    received: dict[str, int] = field(default_factory=dict)  # MAVLink name -> count received
+    history: TelemetryHistory = field(default_factory=TelemetryHistory)
+    interval_requests: list[tuple[float, str, float]] = field(default_factory=list)  # (t, name, Hz)
+    deliver: Callable[[Any], None] | None = None  # hands a late message to the companion
+    pending: list[tuple[float, Any]] = field(default_factory=list)  # (t, message) not yet sent
     heartbeat_times: list[float] = field(default_factory=list)
     track: list[tuple[float, float, int]] = field(default_factory=list)  # (t, speed, mode), 20 Hz
     clock: SimClock = field(init=False)
     frames: deque[_Frame] = field(init=False)
     _next_n: dict[str, int] = field(init=False)
+    _period: dict[str, float] = field(init=False)
+    _anchor: dict[str, float] = field(init=False)
     _frame_id: int = 0
 
     def __post_init__(self) -> None:
         self.clock = SimClock(self.t0_s)
         self.frames = deque(maxlen=16)
         self._next_n = dict.fromkeys(STREAM_PERIODS_S, 0)
+        self._period = dict(STREAM_PERIODS_S)
+        for name, hz in self.stream_hz.items():
+            self._period[name] = 1.0 / hz if hz > 0 else INF
+        self._anchor = {k: self.t0_s + (self.heartbeat_offset_s if k == "heartbeat" else 0.0)
+                        for k in STREAM_PERIODS_S}
 
     # ---- time ----------------------------------------------------------------------------------
     def _stream_time(self, name: str, n: int) -> float:
-        offset = self.heartbeat_offset_s if name == "heartbeat" else 0.0
-        return self.t0_s + offset + n * STREAM_PERIODS_S[name]
+        period = self._period[name]
+        return INF if period == INF else self._anchor[name] + n * period
+
+    def set_stream_rate(self, name: str, hz: float, t_s: float) -> None:
+        """The stream ``name`` from ``t_s`` on at ``hz`` (its next message one period later)."""
+        period = 1.0 / hz
+        if period != self._period[name]:
+            self._period[name], self._anchor[name], self._next_n[name] = period, t_s, 1
 
     def next_event_s(self) -> float:
-        return min(self._stream_time(k, n) for k, n in self._next_n.items())
+        t_pending = min((t for t, _ in self.pending), default=INF)
+        return min(t_pending, *(self._stream_time(k, n) for k, n in self._next_n.items()))
+
+    def _deliver_pending(self, t_s: float) -> None:
+        due = [p for p in self.pending if p[0] <= t_s]
+        if not due:
+            return
+        self.pending = [p for p in self.pending if p[0] > t_s]
+        for t, msg in sorted(due, key=lambda p: p[0]):
+            if self.passes(t) and self.deliver is not None:
+                self._count(msg.get_type())
+                self.deliver(msg)
+
+    def _count(self, mavlink_name: str) -> None:
+        self.received[mavlink_name] = self.received.get(mavlink_name, 0) + 1
 
     def advance_to(self, t_end_s: float) -> None:
         """Run the world up to ``t_end_s`` (emitting every stream message due on the way)."""
@@ -214,6 +277,7 @@ class World:
                 f"still running after {self.max_duration_s:.0f} s of simulated time (a hang?)")
         while (t_next := self.next_event_s()) <= t_end_s:
             self._integrate(t_next)
+            self._deliver_pending(t_next)
             for name, n in self._next_n.items():
                 if self._stream_time(name, n) <= t_next:
                     self._next_n[name] = n + 1
@@ -227,7 +291,7 @@ class World:
         h = t_s - self.clock.t
         if h > 0:
             rate, thrust = self._drive(self.clock.t)
-            v_target = thrust * ROVER_PARAMS["WP_SPEED"]
+            v_target = thrust * self.params["WP_SPEED"]
             self.speed_m_s += (v_target - self.speed_m_s) * (1.0 - math.exp(-h / self.speed_tau_s))
             if abs(self.speed_m_s) < 1e-9:
                 rate = 0.0  # a car-like vehicle at rest does not turn
@@ -266,14 +330,25 @@ class World:
             rate, _ = self._drive(t)
             self.attitude = Stamped(Attitude(0.0, 0.0, self.yaw_ned_rad, 0.0, 0.0,
                                              rate if abs(self.speed_m_s) >= 1e-9 else 0.0, boot_ms), t)
+            att = self.attitude.value
+            self.history.add_attitude(t, att.yaw_ned_rad, att.yaw_rate_ned_rad_s, boot_ms)
         elif name == "vfr_hud" and not _in(self.telemetry_gap, t):
             heading = round(math.degrees(self.yaw_ned_rad)) % 360
             self.vfr_hud = Stamped(VfrHud(abs(self.speed_m_s), 0, heading), t)
+        elif name == "local_position" and not _in(self.telemetry_gap, t):
+            vn = self.speed_m_s * math.cos(self.yaw_ned_rad)
+            ve = self.speed_m_s * math.sin(self.yaw_ned_rad)
+            self.local_position = Stamped(LocalPositionNed(self.north_m, self.east_m, 0.0, vn, ve,
+                                                           0.0, boot_ms), t)
+            self.history.add_velocity(t, vn, ve)
         elif name == "heartbeat" and not _in(self.heartbeat_gap, t):
             base = CUSTOM_MODE_ENABLED | (SAFETY_ARMED if self.armed else 0)
             hb = VehicleHeartbeat(VEHICLE_SYSID, VEHICLE_COMPID, 10, 3, base, self.mode, 4)
             self.heartbeat = Stamped(hb, t)
             self.heartbeat_times.append(t)
+        else:
+            return
+        self._count(MESSAGE_OF_STREAM[name])
 
     def bearing_left_rad(self) -> float:
         """Camera bearing of the pylon, positive left: wrap(yaw - azimuth of the pylon)."""
@@ -311,11 +386,11 @@ class World:
             return []
         if mtype == "PARAM_REQUEST_READ":
             name = _text(msg.param_id)
-            if name not in ROVER_PARAMS:
+            if name not in self.params:
                 return []  # ArduPilot ignores an unknown name
-            index = list(ROVER_PARAMS).index(name)
-            return [mavlink.MAVLink_param_value_message(name.encode(), ROVER_PARAMS[name], 9,
-                                                        len(ROVER_PARAMS), index)]
+            index = list(self.params).index(name)
+            return [mavlink.MAVLink_param_value_message(name.encode(), self.params[name], 9,
+                                                        len(self.params), index)]
         if mtype != "COMMAND_LONG":
             return []
         cmd = int(msg.command)
@@ -323,13 +398,15 @@ class World:
         if cmd == MAV_CMD_DO_SET_MODE:
             mode = round(msg.param2)
             refusal = self.refuse_modes.get(mode)
-            if refusal is None:
+            if refusal is None and mode not in self.ignore_modes:
                 self.mode = mode
         elif cmd == MAV_CMD_COMPONENT_ARM_DISARM:
             refusal = self.refuse_arm if msg.param1 == 1.0 else None
-            if refusal is None:
+            if refusal is None and not (self.ignore_arm and msg.param1 == 1.0):
                 self.armed = msg.param1 == 1.0
-        elif cmd != MAV_CMD_SET_MESSAGE_INTERVAL:
+        elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._message_interval(msg, t, reply_to)
+        else:
             return [mavlink.MAVLink_command_ack_message(cmd, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
                                                         reply_to, 0)]
         if refusal is not None:  # ArduPilot: FAILED, then the reason as a STATUSTEXT
@@ -339,6 +416,26 @@ class World:
                                                        refusal.encode())]
         return [mavlink.MAVLink_command_ack_message(cmd, mavlink.MAV_RESULT_ACCEPTED, 0, 0,
                                                     reply_to, 0)]
+
+    def _message_interval(self, msg: Any, t: float, reply_to: int) -> list[Any]:
+        msg_id, interval_us = round(msg.param1), float(msg.param2)
+        name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else str(msg_id)
+        hz = 1e6 / interval_us
+        self.interval_requests.append((t, name, hz))
+        fastest, reason = self.interval_limits.get(name, (INF, ""))
+        if hz > fastest * (1 + 1e-9):
+            t_text = t + self.refusal_text_delay_s
+            self.pending.extend(
+                (t_text, m) for m in statustext_chunks(reason.format(id=msg_id),
+                                                       mavlink.MAV_SEVERITY_INFO, len(self.pending) + 1))
+            return [mavlink.MAVLink_command_ack_message(MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                        mavlink.MAV_RESULT_DENIED, 0, 0,
+                                                        reply_to, 0)]
+        stream = STREAM_OF_MESSAGE.get(name)
+        if stream is not None and name not in self.ignore_intervals:
+            self.set_stream_rate(stream, hz, t)
+        return [mavlink.MAVLink_command_ack_message(MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                    mavlink.MAV_RESULT_ACCEPTED, 0, 0, reply_to, 0)]
 
     def speed_at(self, t_s: float) -> float:
         """The rover's speed at the last 20 Hz track sample at or before ``t_s``."""
@@ -442,6 +539,7 @@ class FakeConnection:
 
     def __init__(self, world: World, link_timeout_s: float) -> None:
         self.world = world
+        world.deliver = self._offer
         self.clock = world.clock
         self.link_timeout_s = link_timeout_s
         self.sent: list[Sent] = []
@@ -490,10 +588,14 @@ class FakeConnection:
             return
         self._record(t, msg, "delivered")
         for reply in w.receive(msg, t, self.source_system):
-            rtype = reply.get_type()
-            for waiter in list(self.waiters):
-                if rtype in waiter.types:
-                    waiter.offer(reply)
+            w._count(reply.get_type())
+            self._offer(reply)
+
+    def _offer(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        for waiter in list(self.waiters):
+            if mtype in waiter.types:
+                waiter.offer(msg)
 
     def _record(self, t: float, msg: Any, outcome: str) -> None:
         mtype = msg.get_type()
@@ -511,7 +613,15 @@ class FakeConnection:
     # ---- state ----
     def _snap(self) -> TelemetrySnapshot:
         w = self.world
-        return TelemetrySnapshot(attitude=w.attitude, vfr_hud=w.vfr_hud, heartbeat=w.heartbeat)
+        return TelemetrySnapshot(attitude=w.attitude, vfr_hud=w.vfr_hud,
+                                 local_position=w.local_position, heartbeat=w.heartbeat)
+
+    @property
+    def history(self) -> TelemetryHistory:
+        return self.world.history
+
+    def received_counts(self) -> dict[str, int]:
+        return dict(self.world.received)
 
     def stall(self, t_from_s: float, count: int, stall_s: float) -> None:
         self._stalls.append([t_from_s, float(count), stall_s])

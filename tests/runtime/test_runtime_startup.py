@@ -107,7 +107,7 @@ def test_acquisition_needs_acquire_frames_consecutive_sightings():
 
 
 def test_stop_event_during_start_up_ends_interrupted_before_arming():
-    rig = make_rig(stop_at_s=T0_S + 1.0)  # while waiting for GUIDED to show in the heartbeat
+    rig = make_rig(stop_at_s=T0_S + 2.0)  # while waiting for GUIDED to show in the heartbeat
     out = rig.run()
     assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
     assert out.exit_code == 9
@@ -115,7 +115,7 @@ def test_stop_event_during_start_up_ends_interrupted_before_arming():
     assert [s.mode_requested for s in rig.conn.mode_requests()] == [MODE_GUIDED, MODE_HOLD]
     assert not any(s.command == MAV_CMD_COMPONENT_ARM_DISARM for s in rig.conn.sent)
     assert not rig.world.armed
-    assert rig.runtime.clock() < T0_S + 2.0  # the GUIDED confirmation (next heartbeat) ended
+    assert rig.runtime.clock() < T0_S + 2.3  # the GUIDED confirmation (next heartbeat) ended
     assert all(s.is_stop for s in rig.conn.setpoints())
     assert_ends_with_stop_and_hold(rig.conn)
     assert rig.world.mode == MODE_HOLD
