@@ -7,7 +7,7 @@ import datetime
 import json
 import sys
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .errors import FlightLogError
@@ -49,8 +49,8 @@ def log_summary(log: FlightLog) -> dict[str, Any]:
             for e in log.events if e.kind == "error"
         ],
         "message_rates": next(
-            (e.detail for e in reversed(log.events)
-             if e.reason == RATES_EVENT and isinstance(e.detail, dict)), None),
+            (_plain(e.detail) for e in reversed(log.events)
+             if e.reason == RATES_EVENT and isinstance(e.detail, Mapping)), None),
         "frames": log.frame_count,
         "mavlink_packets": len(log.mavlink),
         "versions": {k: log.meta[k] for k in _VERSION_KEYS if k in log.meta},
@@ -64,6 +64,15 @@ def log_summary(log: FlightLog) -> dict[str, Any]:
         "damage": [{"offset": d.offset, "length": d.length, "kind": d.kind, "message": d.message}
                    for d in log.damage],
     }
+
+
+def _plain(v: Any) -> Any:
+    """A record's frozen JSON value (mappings, tuples) as plain dicts and lists."""
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    return v
 
 
 def _utc(wall_s: str | None) -> str | None:

@@ -702,7 +702,7 @@ class MavlinkConnection:
             return  # another system on a shared link
         if mtype == "HEARTBEAT" and (src != self._target or not is_vehicle_heartbeat(msg)):
             return  # a companion or GCS of the same system: not the autopilot's heartbeat
-        if msg.get_signed():
+        if self._signing_key is None and _carries_signature(msg):
             self._signed_rx += 1
         self.telemetry.update(msg, t_rx)
         with self._waiters_lock:
@@ -729,6 +729,12 @@ class MavlinkConnection:
                 next_t = max(next_t + self.heartbeat_period_s, now)
                 continue
             self._hb_wake.wait(next_t - now)
+
+
+def _carries_signature(msg: Any) -> bool:
+    """A MAVLink 2 packet with the signed flag (whether or not its signature was checked)."""
+    buf = msg.get_msgbuf()
+    return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
 
 
 def _describe(e: BaseException) -> str:

@@ -22,6 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
+from lqd_hil.model import wrap_angle as _wrap
+
 T = TypeVar("T")
 
 #: ArduPilot Rover's heartbeat identity (DESIGN.md).
@@ -171,11 +173,6 @@ class TelemetrySnapshot:
             if item is None or not item.is_fresh(max_age_s, now_s):
                 out.append(name)
         return tuple(out)
-
-
-def _wrap(a: float) -> float:
-    """Angle in [-pi, pi) (the same convention as :func:`lqd_hil.link.frames.wrap_angle`)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from lqd_hil.link import (
+    ArduPilotRover,
     LinkDown,
     LinkTimeout,
     LinkUrlError,
@@ -337,6 +338,34 @@ def test_wrong_key_is_rejected_both_ways() -> None:
             assert fake.messages("HEARTBEAT") == []
             wait_for(lambda: c.status().bad_data >= 2, 5.0, "we reject the fake's packets")
             assert not c.link_alive()
+
+
+def test_no_heartbeat_on_a_signed_link_says_signing_may_be_the_cause() -> None:
+    with FakeAutopilot("tcp", signing_key=KEY) as fake:
+        with MavlinkConnection(f"tcp:127.0.0.1:{fake.port}", signing_key=bytes(31) + b"\x01") as c:
+            wait_for(lambda: c.status().bad_data >= 1, 5.0, "we reject the fake's packets")
+            with pytest.raises(LinkTimeout) as info:
+                ArduPilotRover(c).wait_heartbeat(timeout_s=0.3)
+            text = str(info.value)
+            assert "no vehicle heartbeat yet" in text
+            assert "this link signs and checks signatures" in text
+            assert "a wrong signing key, or an autopilot without signing set up" in text
+
+
+def test_a_signing_autopilot_and_no_key_here_is_named() -> None:
+    with FakeAutopilot("tcp", signing_key=KEY) as fake:
+        with MavlinkConnection(f"tcp:127.0.0.1:{fake.port}") as c:
+            wait_for(c.link_alive, 5.0, "the signed heartbeat (not checked without a key)")
+            assert "the autopilot signs its packets but this link has no signing key" in (
+                c.describe_state())
+
+
+def test_no_signing_hint_on_an_unsigned_link(conn: MavlinkConnection) -> None:
+    assert "sign" not in conn.describe_state()
+    with FakeAutopilot("tcp") as silent:
+        silent.send_heartbeats = False
+        with MavlinkConnection(f"tcp:127.0.0.1:{silent.port}") as c:
+            assert "sign" not in c.describe_state()
 
 
 def test_unsigned_peer_rejected_unless_allowed() -> None:

@@ -291,7 +291,7 @@ class World:
         h = t_s - self.clock.t
         if h > 0:
             rate, thrust = self._drive(self.clock.t)
-            v_target = thrust * self.params["WP_SPEED"]
+            v_target = thrust * ROVER_PARAMS["WP_SPEED"]  # the physics, not what it reports
             self.speed_m_s += (v_target - self.speed_m_s) * (1.0 - math.exp(-h / self.speed_tau_s))
             if abs(self.speed_m_s) < 1e-9:
                 rate = 0.0  # a car-like vehicle at rest does not turn

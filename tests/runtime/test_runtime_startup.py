@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from runtime_fakes import (
     INF,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MODE_GUIDED,
     MODE_HOLD,
+    ROVER_PARAMS,
     T0_S,
+    TOO_FAST,
     assert_ends_with_stop_and_hold,
     make_rig,
 )
@@ -140,3 +144,122 @@ def test_stop_event_during_arming_retries_ends_them():
     assert rig.runtime.clock() < T0_S + 4.5
     assert not rig.world.armed
     assert_ends_with_stop_and_hold(rig.conn)
+
+
+# ---- message rates and start-up verdicts -------------------------------------------------------
+
+NO_AP_MESSAGE = "No ap_message for mavlink id ({id})"
+
+
+def _rates_event(rig):
+    return rig.log.first("message_rates")
+
+
+def test_rates_adapt_like_a_rover_and_the_report_goes_to_the_log():
+    """ArduPilot Rover DENIES ATTITUDE above 40 Hz and WHEEL_DISTANCE at any rate, the reason
+    after the ACK: the runtime asks again slower, notes the refusal and runs on."""
+    rig = make_rig(stop_at_s=T0_S + 5.0,
+                   interval_limits={"ATTITUDE": (40.0, TOO_FAST),
+                                    "WHEEL_DISTANCE": (0.0, NO_AP_MESSAGE)})
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
+    assert "acquired" in [e.reason for e in rig.log.events]  # started and drove
+    asked = [(name, hz) for _, name, hz in rig.world.interval_requests]
+    assert [hz for name, hz in asked if name == "ATTITUDE"] == [50.0, 25.0]
+    assert [hz for name, hz in asked if name == "WHEEL_DISTANCE"] == [20.0, 10.0, 5.0]
+    ev = _rates_event(rig)
+    assert ev.kind == "info" and ev.phase == "WAIT_LINK"
+    rates = {m["name"]: m for m in ev.detail["messages"]}
+    att = rates["ATTITUDE"]
+    assert (att["requested_hz"], att["granted_hz"], att["usable"]) == (50.0, 25.0, True)
+    assert 24.0 <= att["measured_hz"] <= 26.0  # the world now streams it at 25 Hz
+    assert att["texts"] == ["Requested rate for message ID 30 too fast. Increase SCHED_LOOP_RATE"]
+    wheel = rates["WHEEL_DISTANCE"]
+    assert wheel["granted_hz"] is None and wheel["measured_hz"] == 0.0
+    assert wheel["texts"] == ["No ap_message for mavlink id (9000)"]
+    assert 19.0 <= rates["VFR_HUD"]["measured_hz"] <= 21.0
+    assert 19.0 <= rates["LOCAL_POSITION_NED"]["measured_hz"] <= 21.0
+    # the ATTITUDE stream really went to 25 Hz and the history holds it
+    span = rig.conn.history.attitude_span()
+    assert span is not None and span[1] - span[0] == pytest.approx(2.0, abs=0.05)
+    assert rig.conn.history.counts()[0] in (50, 51)
+
+
+def test_a_required_message_not_streamed_at_any_usable_rate_aborts_autopilot_refused():
+    rig = make_rig(interval_limits={"VFR_HUD": (0.0, "Message ID {id} refused for the test")},
+                   stream_hz={"vfr_hud": 0.0})
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.AUTOPILOT_REFUSED), out.summary()
+    assert out.exit_code == 11
+    assert "MAV_CMD_SET_MESSAGE_INTERVAL for VFR_HUD refused after 3 attempt(s)" in out.message
+    assert "Message ID 74 refused for the test" in out.message
+    assert "measured 0.0 Hz (needs >= 5 Hz)" in out.message
+    assert rig.conn.mode_requests()[0].mode_requested == MODE_HOLD  # never asked for GUIDED
+    ev = _rates_event(rig)
+    assert ev.kind == "error"
+    assert {m["name"]: m["usable"] for m in ev.detail["messages"]}["VFR_HUD"] is False
+
+
+def test_a_required_message_at_the_autopilots_own_rate_is_enough():
+    """VFR_HUD refused at every rate but streamed at 10 Hz anyway (the autopilot's default)."""
+    rig = make_rig(stop_at_s=T0_S + 4.0, interval_limits={"VFR_HUD": (0.0, "no")},
+                   stream_hz={"vfr_hud": 10.0})
+    out = rig.run()
+    assert out.reason == Reason.INTERRUPTED, out.summary()
+    vfr = {m["name"]: m for m in _rates_event(rig).detail["messages"]}["VFR_HUD"]
+    assert vfr["granted_hz"] is None and 9.0 <= vfr["measured_hz"] <= 11.0 and vfr["usable"]
+
+
+def test_stop_event_during_the_rate_measurement_ends_interrupted_before_guided():
+    rig = make_rig(stop_at_s=T0_S + 0.8)  # the heartbeat at 0.3 s, then 1 s of counting
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.INTERRUPTED), out.summary()
+    assert rig.runtime.clock() == pytest.approx(T0_S + 0.8)
+    assert [s.mode_requested for s in rig.conn.mode_requests()] == [MODE_HOLD]
+
+
+def test_guided_accepted_but_never_entered_is_autopilot_refused_not_link_lost():
+    rig = make_rig(ignore_modes={MODE_GUIDED})
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.AUTOPILOT_REFUSED), out.summary()
+    assert out.exit_code == 11
+    assert "did not show mode GUIDED within 3.0 s" in out.message
+    assert "it reports mode MANUAL, disarmed; the heartbeat is fresh" in out.message
+    assert not any(s.command == MAV_CMD_COMPONENT_ARM_DISARM for s in rig.conn.sent)
+
+
+def test_arming_accepted_but_never_reported_is_autopilot_refused():
+    rig = make_rig(ignore_arm=True)
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.AUTOPILOT_REFUSED), out.summary()
+    assert "did not show armed within 3.0 s" in out.message
+    assert "it reports mode GUIDED, disarmed" in out.message
+    assert_ends_with_stop_and_hold(rig.conn)
+
+
+@pytest.mark.parametrize("wp_speed, why", [(math.nan, "non-finite value nan"),
+                                            (0.0, "WP_SPEED > 0")])
+def test_an_unusable_wp_speed_is_autopilot_refused(wp_speed, why):
+    rig = make_rig(params=dict(ROVER_PARAMS, WP_SPEED=wp_speed))
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.AUTOPILOT_REFUSED), out.summary()
+    assert "parameter WP_SPEED" in out.message and why in out.message
+    assert rig.conn.mode_requests()[0].mode_requested == MODE_HOLD  # never asked for GUIDED
+
+
+def test_a_missing_wp_speed_with_a_fresh_heartbeat_is_still_a_link_problem():
+    """No PARAM_VALUE at all is what a lossy link looks like too: not called a refusal."""
+    params = dict(ROVER_PARAMS)
+    del params["WP_SPEED"]
+    out = make_rig(params=params).run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.LINK_LOST), out.summary()
+    assert "no PARAM_VALUE" in out.message
+
+
+def test_heartbeat_lost_while_confirming_guided_stays_link_lost():
+    # GUIDED is asked for at 1.3 s; the heartbeats stop after the one at 0.3 s, so the 3 s
+    # confirmation ends (4.3 s) with the last heartbeat 4 s old: the link, not a refusal.
+    rig = make_rig(heartbeat_gap=[(T0_S + 1.0, INF)], ignore_modes={MODE_GUIDED})
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.LINK_LOST), out.summary()
+    assert "mode GUIDED in the HEARTBEAT" in out.message
