@@ -139,7 +139,10 @@ def _format_rates(rates: dict[str, Any] | None) -> list[str]:
         if m.get("required"):
             flags.append("required")
         if not m.get("usable", True):
-            flags.append("NOT USABLE" if m.get("required") else "not usable")
+            if m.get("required"):
+                flags.append("NOT USABLE")
+            else:
+                flags.append("not streamed" if not m.get("measured_hz") else "slow")
         texts = m.get("texts") or []
         lines.append(
             f"          {m.get('name', '?'):<20} {_hz(m.get('requested_hz')):>6} "

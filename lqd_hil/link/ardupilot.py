@@ -396,6 +396,7 @@ class ArduPilotRover:
         timeout_s: float | None = None,
         retry_interval_s: float = 1.0,
         reason_filter: Callable[[int, str], bool] | None = None,
+        reason_grace_s: float | None = None,
     ) -> CommandOutcome:
         """Send a COMMAND_LONG and wait for its COMMAND_ACK, retrying refusals until ``timeout_s``.
 
@@ -404,7 +405,8 @@ class ArduPilotRover:
         once. Raises
         :class:`CommandRejected` (with the autopilot's STATUSTEXT reasons) or :class:`LinkTimeout`
         (no COMMAND_ACK at all). ``reason_filter(severity, line)`` picks the STATUSTEXT lines that
-        count as reasons (default: severity WARNING or worse).
+        count as reasons (default: severity WARNING or worse); ``reason_grace_s`` (default: the
+        adapter's) is how long a refusal waits for its reason.
         """
         name = _command_name(command)
         my_sys = self.conn.source_system
@@ -433,7 +435,9 @@ class ArduPilotRover:
                     before = len(reasons.lines)
                     reasons.collect()
                     if len(reasons.lines) == before:
-                        reasons.wait(self.reason_grace_s)
+                        reasons.wait(
+                            self.reason_grace_s if reason_grace_s is None else reason_grace_s
+                        )
                 final = result is not None and result not in _RETRYABLE
                 if final or deadline is None or time.monotonic() + retry_interval_s > deadline:
                     break
@@ -547,6 +551,7 @@ class ArduPilotRover:
 
         attempts: list[RateAttempt] = []
         texts: list[str] = []
+        grace = self.reason_grace_s  # an autopilot that gave no reason once will not the next time
         for rate in _fallback_rates(hz, floor_hz):
             self._check_cancel(f"requesting the {name} rate")
             try:
@@ -555,10 +560,13 @@ class ArduPilotRover:
                     float(msg_id),
                     float(round(1e6 / rate)),
                     reason_filter=about_it,
+                    reason_grace_s=grace,
                 )
             except CommandRejected as e:
                 attempts.append(RateAttempt(rate, e.result))
                 texts.extend(t for t in e.reasons if t not in texts)
+                if not e.reasons:
+                    grace = 0.0
                 continue
             except LinkTimeout:
                 attempts.append(RateAttempt(rate, "NO_ACK"))

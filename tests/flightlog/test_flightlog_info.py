@@ -90,7 +90,7 @@ def test_info_prints_the_achieved_message_rates(tmp_path: Path,
     assert att[:5] == ["ATTITUDE", "50.0", "25.0", "24.9", "required"]
     assert "Requested rate for message ID 30 too fast." in lines[head + 1]
     assert vfr == ["VFR_HUD", "20.0", "20.0", "20.0", "required"]
-    assert wheel[:6] == ["WHEEL_DISTANCE", "20.0", "-", "0.0", "not", "usable"]
+    assert wheel[:6] == ["WHEEL_DISTANCE", "20.0", "-", "0.0", "not", "streamed"]
     assert lines[head + 3].endswith("No ap_message for mavlink id (9000)")
 
     assert info_main([str(path), "--json"]) == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import pytest
@@ -185,6 +186,17 @@ def test_a_rate_request_without_ack_is_not_retried_and_the_stream_decides(
                 (DEFAULT_MESSAGE_RATES_HZ[name], "NO_ACK")]
             assert report[name].granted_hz is None
         assert report["ATTITUDE"].usable  # streamed at the autopilot's own rate
+
+
+def test_a_refusal_without_reason_waits_for_one_only_once(conn: MavlinkConnection,
+                                                          fake: FakeAutopilot) -> None:
+    fake.refuse_intervals = {WHEEL_ID}  # FAILED, and no STATUSTEXT at all
+    r = ArduPilotRover(conn, ack_timeout_s=0.5, reason_grace_s=0.5)
+    t0 = time.monotonic()
+    report = r.request_message_intervals({"WHEEL_DISTANCE": 20.0}, window_s=0.2)
+    elapsed = time.monotonic() - t0
+    assert len(report["WHEEL_DISTANCE"].attempts) == 3 and report["WHEEL_DISTANCE"].texts == ()
+    assert elapsed < 1.3  # one 0.5 s wait for a reason, not three
 
 
 def test_bad_rate_settings_send_nothing(fake: FakeAutopilot, rover: ArduPilotRover) -> None:
