@@ -580,15 +580,28 @@ class ArduPilotRover:
         return None, tuple(attempts), tuple(texts)
 
     def _measure_rates(self, window_s: float) -> dict[str, float]:
-        """Messages per second of each type received over the next ``window_s``."""
-        before = self.conn.received_counts()
+        """Messages per second of each type received over the next ``window_s``.
+
+        n messages in the window over the time from the last one before it to the last one in it
+        (whole periods, so a 1 Hz stream reads 1 Hz, not 1 or 2), but over at least the window (a
+        stream that stops early reads slow, not fast).
+        """
+        t0 = self.conn.now_s()
+        before = self.conn.arrivals()
         try:
             self.conn.wait_until(lambda _s: self._cancelled(), window_s, "the rate measurement")
         except LinkTimeout:
             pass  # the window ran out: the normal end
         self._check_cancel("measuring the message rates")
-        after = self.conn.received_counts()
-        return {k: (n - before.get(k, 0)) / window_s for k, n in after.items()}
+        elapsed = self.conn.now_s() - t0
+        if elapsed <= 0:  # a clock that does not move (an injected test clock)
+            elapsed = window_s
+        out = {}
+        for name, (n, t_last) in self.conn.arrivals().items():
+            n0, t0_last = before.get(name, (0, t0))
+            span = t_last - t0_last if n0 > 0 else 0.0
+            out[name] = (n - n0) / max(span, elapsed)
+        return out
 
     def read_param(self, name: str, *, timeout_s: float = 1.0, attempts: int = 3) -> float:
         """Read one parameter with PARAM_REQUEST_READ; :class:`ParamUnavailable` if unanswered."""

@@ -517,9 +517,10 @@ class MavlinkConnection:
         ``conn.history.yaw_at(t_capture_s)`` for the heading at a frame's exposure."""
         return self.telemetry.history
 
-    def received_counts(self) -> dict[str, int]:
-        """How many messages of each type have arrived from the vehicle since the link opened."""
-        return self.telemetry.counts()
+    def arrivals(self) -> dict[str, tuple[int, float]]:
+        """By message type: how many have arrived from the vehicle since the link opened, and the
+        receive time (on :meth:`now_s`'s clock) of the last one."""
+        return self.telemetry.arrivals()
 
     def link_alive(self, now_s: float | None = None) -> bool:
         """A vehicle heartbeat arrived within ``link_timeout_s``."""

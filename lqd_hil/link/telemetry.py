@@ -463,7 +463,7 @@ class TelemetryStore:
         if statustext_maxlen < 1:
             raise ValueError("statustext_maxlen must be >= 1")
         self.history = TelemetryHistory(history_span_s)
-        self._counts: dict[str, int] = {}
+        self._arrivals: dict[str, tuple[int, float]] = {}  # type -> (count, last receive time)
         self._lock = threading.Lock()
         self._values: dict[str, Stamped[Any]] = {}
         self._texts: deque[StatusText] = deque(maxlen=statustext_maxlen)
@@ -475,7 +475,8 @@ class TelemetryStore:
         """Store a message received at ``t_rx_s``; False if it is not telemetry or was rejected."""
         mtype = msg.get_type()
         with self._lock:
-            self._counts[mtype] = self._counts.get(mtype, 0) + 1
+            n = self._arrivals.get(mtype, (0, 0.0))[0]
+            self._arrivals[mtype] = (n + 1, t_rx_s)
         if mtype == "STATUSTEXT":
             self._statustext(msg, t_rx_s)
             return True
@@ -497,10 +498,11 @@ class TelemetryStore:
             self.history.add_velocity(t_rx_s, value.v_north_m_s, value.v_east_m_s)
         return True
 
-    def counts(self) -> dict[str, int]:
-        """Messages received so far, by MAVLink type (every type, telemetry or not)."""
+    def arrivals(self) -> dict[str, tuple[int, float]]:
+        """By MAVLink type (every type, telemetry or not): how many messages were received so far
+        and when the last one was."""
         with self._lock:
-            return dict(self._counts)
+            return dict(self._arrivals)
 
     def _statustext(self, msg: Any, t_rx_s: float) -> None:
         with self._lock:

@@ -120,6 +120,8 @@ def test_rates_adapt_to_what_a_rover_grants(fake: FakeAutopilot, rover: ArduPilo
         assert m.granted_hz == DEFAULT_MESSAGE_RATES_HZ[name] and len(m.attempts) == 1, m
     assert 10.0 <= report["VFR_HUD"].measured_hz <= 24.0
     assert report["LOCAL_POSITION_NED"].measured_hz >= 10.0
+    # whole periods: a 1 Hz stream reads about 1 Hz in a 1 s window, not 1 or 2
+    assert report["SYSTEM_TIME"].measured_hz == pytest.approx(1.0, abs=0.25)
     assert not any(n.startswith(("VFR_HUD", "LOCAL_POSITION_NED")) for n in report.notes)
     d = report.to_dict()
     assert d["window_s"] == 1.0 and d["messages"][0]["attempts"][0] == {
@@ -197,6 +199,39 @@ def test_a_refusal_without_reason_waits_for_one_only_once(conn: MavlinkConnectio
     elapsed = time.monotonic() - t0
     assert len(report["WHEEL_DISTANCE"].attempts) == 3 and report["WHEEL_DISTANCE"].texts == ()
     assert elapsed < 1.3  # one 0.5 s wait for a reason, not three
+
+
+class _ScriptedArrivals:
+    """Just what the rate measurement reads of a connection: two arrival tables, 1 s apart."""
+
+    def __init__(self, before: dict[str, tuple[int, float]],
+                 after: dict[str, tuple[int, float]]) -> None:
+        self.tables = [before, after]
+        self.t = 10.0
+
+    def now_s(self) -> float:
+        return self.t
+
+    def arrivals(self) -> dict[str, tuple[int, float]]:
+        return self.tables.pop(0)
+
+    def wait_until(self, cond: object, timeout_s: float, reason: str) -> None:
+        self.t += timeout_s
+        raise LinkTimeout(reason, timeout_s)
+
+
+def test_measured_rates_count_whole_periods_and_never_read_fast() -> None:
+    conn = _ScriptedArrivals(
+        before={"SYSTEM_TIME": (3, 9.8), "ATTITUDE": (100, 9.99), "VFR_HUD": (50, 9.99)},
+        after={"SYSTEM_TIME": (5, 11.0),  # 2 in the window, 1.2 s after the one before it
+               "ATTITUDE": (102, 10.03),  # stopped 30 ms into the window
+               "VFR_HUD": (50, 9.99),  # nothing since
+               "LOCAL_POSITION_NED": (4, 10.9)})  # started during the window
+    rates = ArduPilotRover(conn)._measure_rates(1.0)  # type: ignore[arg-type]
+    assert rates["SYSTEM_TIME"] == pytest.approx(2 / 1.2)
+    assert rates["ATTITUDE"] == pytest.approx(2.0)  # 2 messages over the 1 s window, not 50 Hz
+    assert rates["VFR_HUD"] == 0.0
+    assert rates["LOCAL_POSITION_NED"] == pytest.approx(4.0)
 
 
 def test_bad_rate_settings_send_nothing(fake: FakeAutopilot, rover: ArduPilotRover) -> None:

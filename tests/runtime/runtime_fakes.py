@@ -218,7 +218,7 @@ class World:
     vfr_hud: Stamped[VfrHud] | None = None
     local_position: Stamped[LocalPositionNed] | None = None
     heartbeat: Stamped[VehicleHeartbeat] | None = None
-    received: dict[str, int] = field(default_factory=dict)  # MAVLink name -> count received
+    received: dict[str, tuple[int, float]] = field(default_factory=dict)  # name -> (count, last t)
     history: TelemetryHistory = field(default_factory=TelemetryHistory)
     interval_requests: list[tuple[float, str, float]] = field(default_factory=list)  # (t, name, Hz)
     deliver: Callable[[Any], None] | None = None  # hands a late message to the companion
@@ -268,7 +268,8 @@ class World:
                 self.deliver(msg)
 
     def _count(self, mavlink_name: str) -> None:
-        self.received[mavlink_name] = self.received.get(mavlink_name, 0) + 1
+        n = self.received.get(mavlink_name, (0, 0.0))[0]
+        self.received[mavlink_name] = (n + 1, self.clock.t)
 
     def advance_to(self, t_end_s: float) -> None:
         """Run the world up to ``t_end_s`` (emitting every stream message due on the way)."""
@@ -620,7 +621,10 @@ class FakeConnection:
     def history(self) -> TelemetryHistory:
         return self.world.history
 
-    def received_counts(self) -> dict[str, int]:
+    def now_s(self) -> float:
+        return self.clock()
+
+    def arrivals(self) -> dict[str, tuple[int, float]]:
         return dict(self.world.received)
 
     def stall(self, t_from_s: float, count: int, stall_s: float) -> None:

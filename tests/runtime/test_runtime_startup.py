@@ -172,13 +172,13 @@ def test_rates_adapt_like_a_rover_and_the_report_goes_to_the_log():
     rates = {m["name"]: m for m in ev.detail["messages"]}
     att = rates["ATTITUDE"]
     assert (att["requested_hz"], att["granted_hz"], att["usable"]) == (50.0, 25.0, True)
-    assert 24.0 <= att["measured_hz"] <= 26.0  # the world now streams it at 25 Hz
+    assert att["measured_hz"] == pytest.approx(25.0)  # the world now streams it at 25 Hz
     assert att["texts"] == ["Requested rate for message ID 30 too fast. Increase SCHED_LOOP_RATE"]
     wheel = rates["WHEEL_DISTANCE"]
     assert wheel["granted_hz"] is None and wheel["measured_hz"] == 0.0
     assert wheel["texts"] == ["No ap_message for mavlink id (9000)"]
-    assert 19.0 <= rates["VFR_HUD"]["measured_hz"] <= 21.0
-    assert 19.0 <= rates["LOCAL_POSITION_NED"]["measured_hz"] <= 21.0
+    assert rates["VFR_HUD"]["measured_hz"] == pytest.approx(20.0)
+    assert rates["LOCAL_POSITION_NED"]["measured_hz"] == pytest.approx(20.0)
     # the ATTITUDE stream really went to 25 Hz and the history holds it
     span = rig.conn.history.attitude_span()
     assert span is not None and span[1] - span[0] == pytest.approx(2.0, abs=0.05)
@@ -207,7 +207,8 @@ def test_a_required_message_at_the_autopilots_own_rate_is_enough():
     out = rig.run()
     assert out.reason == Reason.INTERRUPTED, out.summary()
     vfr = {m["name"]: m for m in _rates_event(rig).detail["messages"]}["VFR_HUD"]
-    assert vfr["granted_hz"] is None and 9.0 <= vfr["measured_hz"] <= 11.0 and vfr["usable"]
+    assert vfr["granted_hz"] is None and vfr["measured_hz"] == pytest.approx(10.0)
+    assert vfr["usable"]
 
 
 def test_stop_event_during_the_rate_measurement_ends_interrupted_before_guided():
