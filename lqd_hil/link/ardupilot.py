@@ -508,6 +508,7 @@ class ArduPilotRover:
             plan.append((name, int(msg_id), float(hz), min(floor, float(hz))))
         negotiated = [self._negotiate_rate(name, msg_id, hz, floor)
                       for name, msg_id, hz, floor in plan]
+        t_window = self.conn.now_s()
         measured = self._measure_rates(window_s)
         report = RateReport(
             window_s=float(window_s),
@@ -531,6 +532,13 @@ class ArduPilotRover:
         bad = report.unusable_required
         if bad:
             m = bad[0]
+            if not self._heard_since(t_window):
+                raise LinkTimeout(
+                    f"{m.name} at a usable rate",
+                    window_s,
+                    f"{m.describe()}; and no vehicle heartbeat since: "
+                    f"{self.conn.describe_state()}",
+                )
             if m.granted_hz is not None:
                 last = "NOT_STREAMED"  # accepted, but not (or too slowly) streamed
             else:
@@ -578,6 +586,25 @@ class ArduPilotRover:
             return rate, tuple(attempts), tuple(texts)
         log.info("%s: no rate granted (%s)", name, "; ".join(texts) or "no reason given")
         return None, tuple(attempts), tuple(texts)
+
+    def _heard_since(self, t_s: float) -> bool:
+        """Whether a vehicle heartbeat received after ``t_s`` (the connection's clock) is there or
+        comes within the link timeout: the autopilot is talking, so what it does not do is its
+        refusal, not a lost link."""
+
+        def heard(s: TelemetrySnapshot) -> bool:
+            return s.heartbeat is not None and s.heartbeat.t_rx_s > t_s
+
+        try:
+            self.conn.wait_until(
+                lambda s: heard(s) or self._cancelled(),
+                self.conn.link_timeout_s,
+                "a vehicle HEARTBEAT",
+            )
+        except LinkTimeout:
+            return False
+        self._check_cancel("waiting for a vehicle HEARTBEAT")
+        return True
 
     def _measure_rates(self, window_s: float) -> dict[str, float]:
         """Messages per second of each type received over the next ``window_s``.
@@ -743,13 +770,14 @@ class ArduPilotRover:
     def _confirm(
         self, wait: Callable[[], VehicleHeartbeat], what: str, timeout_s: float, texts: Any
     ) -> None:
-        """Run ``wait`` (a heartbeat confirmation); a timeout while the heartbeat is fresh is the
+        """Run ``wait`` (a heartbeat confirmation); a timeout while heartbeats keep coming is the
         autopilot's refusal (:class:`NotConfirmed`), not a lost link."""
+        t_start = self.conn.now_s()
         try:
             wait()
         except LinkTimeout:
             hb = self.conn.snapshot().heartbeat
-            if hb is None or not self.conn.link_alive():
+            if hb is None or hb.t_rx_s <= t_start:  # not one heartbeat during the wait
                 raise
             seen = (f"it reports mode {_mode_name(hb.value.custom_mode)}, "
                     f"{'armed' if hb.value.armed else 'disarmed'}")

@@ -264,3 +264,23 @@ def test_heartbeat_lost_while_confirming_guided_stays_link_lost():
     out = rig.run()
     assert (out.phase, out.reason) == (Phase.ABORTED, Reason.LINK_LOST), out.summary()
     assert "mode GUIDED in the HEARTBEAT" in out.message
+
+
+def test_telemetry_gone_with_the_heartbeats_during_the_rate_measurement_is_link_lost():
+    """Nothing arrives after the rate requests: the next heartbeat (awaited up to
+    link.link_timeout_s) decides whether the autopilot refuses or the link is gone."""
+    rig = make_rig(heartbeat_offset_s=0.0, blackout=[(T0_S + 0.1, INF)],
+                   cfg=Config().replace(link={"connect_timeout_s": 2.0}))
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.LINK_LOST), out.summary()
+    assert "ATTITUDE at a usable rate" in out.message and "no vehicle heartbeat since" in out.message
+    # the 1 s window, then at most link_timeout_s (3 s) for a heartbeat
+    assert rig.runtime.clock() == pytest.approx(T0_S + 1.0 + 3.0)
+    assert [s.mode_requested for s in rig.conn.mode_requests()] == [MODE_HOLD]
+
+
+def test_telemetry_gone_but_heartbeats_still_coming_is_autopilot_refused():
+    rig = make_rig(telemetry_gap=[(T0_S + 0.35, INF)])  # the window is 0.3 .. 1.3 s
+    out = rig.run()
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.AUTOPILOT_REFUSED), out.summary()
+    assert "ATTITUDE refused after 1 attempt(s): NOT_STREAMED" in out.message
