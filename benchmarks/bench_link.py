@@ -1,4 +1,5 @@
-"""Cost of the link's per-tick calls on this machine: send_steering() and snapshot().
+"""Cost of the link's per-tick calls on this machine: send_steering(), snapshot() and the heading
+history's yaw_at() (2 s of 25 Hz ATTITUDE, a time 150 ms back: a frame's exposure).
 
 Run: PYTHONPATH=. python benchmarks/bench_link.py [--n 5000]
 A loopback TCP peer (raw pymavlink dialect) sends one rover heartbeat and drains everything sent.
@@ -58,9 +59,14 @@ def main() -> None:
         rover = ArduPilotRover(conn)
         rover.wait_heartbeat(5.0)
         rover.set_wp_speed(2.0)
+        history = conn.history
+        t_now = conn.now_s()
+        for i in range(50):  # what the reader thread keeps of a 25 Hz stream
+            history.add_attitude(t_now - 2.0 + 0.04 * i, 0.01 * i, 0.1, 40 * i)
         for name, fn in [
             ("send_steering", lambda: rover.send_steering(0.1, 0.3, 0.3)),
             ("snapshot", conn.snapshot),
+            ("yaw_at", lambda: history.yaw_at(t_now - 0.15)),
         ]:
             us = timed(fn, args.n)
             print(f"{name:14s} n={args.n}  median {np.median(us):7.1f} us  "
