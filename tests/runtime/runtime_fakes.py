@@ -12,7 +12,8 @@ the code under test waits:
 The seam is the connection: :class:`FakeConnection` implements what ``Runtime`` and the real
 :class:`~lqd_hil.link.ardupilot.ArduPilotRover` use of
 :class:`~lqd_hil.link.connection.MavlinkConnection` (open, send, expect, wait_until, snapshot,
-link_alive, status, describe_state, time_boot_ms, identities). The real ArduPilotRover builds the
+link_alive, status, describe_state, time_boot_ms, identities, now_s, arrivals, history). The real
+ArduPilotRover builds the
 real MAVLink messages; :class:`World` plays the ArduPilot Rover behind the link (it answers
 COMMAND_LONG with COMMAND_ACK and a STATUSTEXT reason on refusals, PARAM_REQUEST_READ with
 PARAM_VALUE, obeys SET_ATTITUDE_TARGET only in GUIDED while armed, stops 3 s after the last
