@@ -68,7 +68,8 @@ def run_docking(
     camera = (load_camera_yaml(cfg.vision.camera_file) if cfg.vision.camera_file
               else CameraModel.default())
     spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
-    source = open_source(spec, (camera.width, camera.height))
+    source = open_source(spec, (camera.width, camera.height),
+                         frame_latency_s=cfg.vision.frame_latency_s)
     runtime_ref: list[Runtime] = []
 
     def camera_event(ev: SourceEvent) -> None:
@@ -127,7 +128,8 @@ def _report_inputs(runtime: Runtime, outcome: RunOutcome, conn: MavlinkConnectio
     gs = grabber.stats()
     detail = {"link_bad_data": ls.bad_data, "link_rejected_telemetry": ls.rejected_telemetry,
               "link_losses": ls.transport_losses, "link_reconnects": ls.reconnects,
-              "frames_read": gs.frames_read, "frames_invalid": gs.invalid_frames, "camera_lost": gs.losses,
+              "frames_read": gs.frames_read, "frames_repeated": gs.frames_repeated,
+              "frames_invalid": gs.invalid_frames, "camera_lost": gs.losses,
               "camera_reconnects": gs.reconnects, "frames_unsegmentable": worker.bad_frames}
     runtime.report("info", "input_stats", detail)
     if ls.bad_data:

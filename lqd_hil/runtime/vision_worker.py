@@ -2,7 +2,9 @@
 
 OpenCV releases the GIL while it works, so segmenting in this thread costs the tick nothing but a
 lock to read the latest result. A frame that cannot be segmented (corrupted, wrong size) is counted
-and reported, never raised into the tick.
+and reported, never raised into the tick. Repeated frames (a stream re-sending its last image) never
+get here: the grabber counts them (``GrabberStats.frames_repeated``) and does not publish them, so a
+repeat makes no new Sighting.
 """
 
 from __future__ import annotations
@@ -22,10 +24,13 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class Sighting:
-    """One segmented frame: its id, capture time (monotonic s) and the detection."""
+    """One segmented frame: its id, its receive time ``t_capture_s`` and estimated exposure time
+    ``t_exposure_s`` (both ``time.monotonic()`` s; :attr:`Frame.t_exposure_s`), and the
+    detection. The bearing is the pylon's at ``t_exposure_s``."""
 
     frame_id: int
     t_capture_s: float
+    t_exposure_s: float
     detection: Detection
 
 
@@ -76,6 +81,6 @@ class DetectionWorker:
                 continue
             self.frames += 1
             with self._lock:
-                self._latest = Sighting(frame.frame_id, frame.t_capture_s, det)
+                self._latest = Sighting(frame.frame_id, frame.t_capture_s, frame.t_exposure_s, det)
             if self.on_frame is not None:
                 self.on_frame(frame)  # the flight recorder (decimates and encodes off this thread)

@@ -12,7 +12,8 @@ from lqd_hil.vision.errors import (
     VisionConfigError,
     VisionError,
 )
-from lqd_hil.vision.frames import Frame, validate_frame
+from lqd_hil.vision.frames import Frame, estimate_exposure, same_image, validate_frame
+from lqd_hil.vision.latency import LatencyEstimate, estimate_latency
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 from lqd_hil.vision.sources import (
     CaptureSource,
@@ -37,6 +38,7 @@ __all__ = [
     "GrabberStats",
     "ImageFolderSource",
     "InvalidFrameError",
+    "LatencyEstimate",
     "PylonDetector",
     "SourceEvent",
     "SourceLostError",
@@ -44,8 +46,11 @@ __all__ = [
     "VisionConfig",
     "VisionConfigError",
     "VisionError",
+    "estimate_exposure",
+    "estimate_latency",
     "load_camera_yaml",
     "load_vision_config",
     "open_source",
+    "same_image",
     "validate_frame",
 ]

@@ -12,7 +12,10 @@ from typing import Any
 
 from lqd_hil.vision.errors import VisionConfigError
 
-__all__ = ["VisionConfig", "load_vision_config"]
+__all__ = ["DEFAULT_FRAME_LATENCY_S", "VisionConfig", "load_vision_config"]
+
+#: default of ``vision.frame_latency_s`` (mid-range of USB webcams' 50-200 ms)
+DEFAULT_FRAME_LATENCY_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +55,11 @@ class VisionConfig:
     """Vertical closing kernel (mask pixels) that bridges thin gaps such as a reflective band."""
     max_candidates: int = 4
     """How many of the largest blobs are refined and checked."""
+    frame_latency_s: float = DEFAULT_FRAME_LATENCY_S
+    """Exposure-to-receive delay (s) assumed for frames whose source gives no usable capture
+    timestamp (streams, files, cameras outside V4L2): t_exposure = receive time - this. USB
+    webcams are 50-200 ms late; measure yours with :func:`lqd_hil.vision.latency.estimate_latency`.
+    0..1 s."""
 
     def __post_init__(self) -> None:
         def need(cond: bool, key: str, what: str) -> None:
@@ -89,6 +97,8 @@ class VisionConfig:
                  "must be an integer 0..31")
         need(_is_int(self.max_candidates) and 1 <= self.max_candidates <= 50, "max_candidates",
              "must be an integer 1..50")
+        need(_is_real(self.frame_latency_s) and math.isfinite(self.frame_latency_s)
+             and 0.0 <= self.frame_latency_s <= 1.0, "frame_latency_s", "must be 0..1 s")
 
     @property
     def hue_wraps(self) -> bool:

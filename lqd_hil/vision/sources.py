@@ -3,14 +3,26 @@
 Every source has ``open()``, ``read() -> Frame`` and ``close()``. ``read`` raises
 InvalidFrameError for one bad frame (the source stays usable), SourceLostError when a live source
 stops delivering, EndOfSourceError at the end of a file or folder. Frames carry
-``time.monotonic()`` taken right after the read and an increasing id.
+``time.monotonic()`` taken right after the read (the receive time), an estimate of the exposure
+time on the same clock and an increasing id.
+
+Exposure time: OpenCV's ``CAP_PROP_POS_MSEC`` is a real capture time only for the V4L2 backend
+(a USB camera on Linux): there it is the driver's buffer timestamp, on CLOCK_MONOTONIC (the clock
+of ``time.monotonic()``), which the UVC driver takes at the start of the exposure. For FFmpeg
+(stream URLs, video files) it is the frame's presentation time from the start of the stream, not
+a time on our clock; the others have none. So V4L2 frames use their timestamp (when plausible,
+:func:`~lqd_hil.vision.frames.estimate_exposure`), every other frame ``receive time -
+frame_latency_s``.
 
 :class:`FrameGrabber` reads a source in a thread and keeps only the newest frame; ``latest()``
-never blocks on I/O. A lost source is reported (``events``) and reopened with back-off.
+never blocks on I/O. A frame whose image is identical to the previous one (a stream re-sending
+its last image) is a repeat: counted, not published. A lost source is reported (``events``) and
+reopened with back-off.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -22,6 +34,7 @@ from typing import Protocol
 
 import cv2
 
+from lqd_hil.vision.config import DEFAULT_FRAME_LATENCY_S
 from lqd_hil.vision.errors import (
     EndOfSourceError,
     FrameSourceError,
@@ -29,7 +42,7 @@ from lqd_hil.vision.errors import (
     SourceLostError,
     SourceOpenError,
 )
-from lqd_hil.vision.frames import Frame, validate_frame
+from lqd_hil.vision.frames import Frame, estimate_exposure, same_image, validate_frame
 
 __all__ = [
     "CaptureSource",
@@ -79,13 +92,19 @@ class CaptureSource:
         max_failed_reads: a live source whose read fails this many times in a row is lost;
             a single failed read is an undecodable frame (FFmpeg skips a corrupted JPEG of an
             MJPEG stream and the next read succeeds).
+        frame_latency_s: exposure-to-receive delay assumed where the backend gives no capture
+            time (``vision.frame_latency_s``).
     """
 
     def __init__(self, spec: int | str, expected_size: tuple[int, int] | None = None,
                  timeout_s: float = 3.0, fps: float | None = None,
-                 max_failed_reads: int = 5) -> None:
+                 max_failed_reads: int = 5,
+                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> None:
         if max_failed_reads < 1:
             raise ValueError("max_failed_reads must be >= 1")
+        self.frame_latency_s = float(frame_latency_s)
+        self.backend_timestamps = False
+        """True while the open capture is V4L2, whose CAP_PROP_POS_MSEC is the capture time."""
         self.max_failed_reads = max_failed_reads
         self._failed = 0
         self._spec = spec
@@ -123,6 +142,7 @@ class CaptureSource:
         self._cap = cap
         self._failed = 0
         self._next_t = time.monotonic()
+        self.backend_timestamps = self.kind == "camera" and _backend_name(cap) == "V4L2"
 
     def read(self) -> Frame:
         if self._cap is None:
@@ -144,12 +164,23 @@ class CaptureSource:
             raise InvalidFrameError(f"{self.description}: frame could not be read or decoded")
         self._failed = 0
         image = validate_frame(img, self.expected_size)
-        return Frame(image, t, self._ids.take(), self.description)
+        t_backend = (self._cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3 if self.backend_timestamps
+                     else None)
+        t_exp, basis = estimate_exposure(t, self.frame_latency_s, t_backend)
+        return Frame(image, t, self._ids.take(), self.description, t_exp, basis)
 
     def close(self) -> None:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+        self.backend_timestamps = False
+
+
+def _backend_name(cap: cv2.VideoCapture) -> str:
+    try:
+        return str(cap.getBackendName())
+    except cv2.error:
+        return ""
 
 
 class ImageFolderSource:
@@ -162,8 +193,10 @@ class ImageFolderSource:
     live = False
 
     def __init__(self, folder: str | Path, expected_size: tuple[int, int] | None = None,
-                 loop: bool = False, fps: float | None = None) -> None:
+                 loop: bool = False, fps: float | None = None,
+                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> None:
         self.folder = Path(folder)
+        self.frame_latency_s = float(frame_latency_s)
         self.expected_size = expected_size
         self.loop = loop
         self.description = f"folder:{self.folder}"
@@ -207,26 +240,30 @@ class ImageFolderSource:
             image = validate_frame(img, self.expected_size)
         except InvalidFrameError as exc:
             raise InvalidFrameError(f"{path.name}: {exc}") from exc
-        return Frame(image, t, self._ids.take(), str(path))
+        t_exp, basis = estimate_exposure(t, self.frame_latency_s)
+        return Frame(image, t, self._ids.take(), str(path), t_exp, basis)
 
     def close(self) -> None:
         self._files = []
 
 
 def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
-                fps: float | None = None, loop: bool = False) -> FrameSource:
+                fps: float | None = None, loop: bool = False,
+                frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> FrameSource:
     """The source for a ``--camera`` argument: an index ("0"), a URL, a video file or a folder.
 
-    The source is returned unopened. ``fps`` paces files and folders; ``loop`` repeats a folder.
+    The source is returned unopened. ``fps`` paces files and folders; ``loop`` repeats a folder;
+    ``frame_latency_s`` (``vision.frame_latency_s``) dates frames without a backend timestamp.
     """
     if isinstance(spec, str) and not spec.isdigit() and not spec.lower().startswith(_URL_SCHEMES):
         p = Path(spec)
         if p.is_dir():
-            return ImageFolderSource(p, expected_size, loop=loop, fps=fps)
+            return ImageFolderSource(p, expected_size, loop=loop, fps=fps,
+                                     frame_latency_s=frame_latency_s)
         if not p.exists():
             raise SourceOpenError(f"camera source {spec!r} is neither a camera index, a URL, "
                                   "an existing video file nor an image folder")
-    return CaptureSource(spec, expected_size, fps=fps)
+    return CaptureSource(spec, expected_size, fps=fps, frame_latency_s=frame_latency_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,6 +281,8 @@ class GrabberStats:
     frames_read: int
     frames_dropped: int
     """Frames replaced by a newer one before anybody took them."""
+    frames_repeated: int
+    """Frames identical to the one before (a stream re-sending its last image): not published."""
     invalid_frames: int
     losses: int
     reconnects: int
@@ -255,8 +294,10 @@ class FrameGrabber:
     """Reads ``source`` in a background thread, keeping only the newest frame.
 
     ``latest()`` returns the newest valid frame (or None) at once. Bad frames are counted and
-    reported, not published. A live source that is lost (or cannot be opened) is retried with
-    back-off from ``retry_s`` up to ``max_retry_s``; a finite source ends with an "ended" event.
+    reported, not published; so are repeats (an image identical to the previous one read, checked
+    with :func:`~lqd_hil.vision.frames.same_image`: the first copy stays, with its times). A live
+    source that is lost (or cannot be opened) is retried with back-off from ``retry_s`` up to
+    ``max_retry_s``; a finite source ends with an "ended" event.
     ``on_event`` (optional) is called from the grabber thread for every event; the last 100
     events are kept in :attr:`events`.
     """
@@ -277,6 +318,8 @@ class FrameGrabber:
         self._taken_id = -1
         self._ids = _Counter()
         self._n_read = self._n_dropped = self._n_invalid = self._n_lost = self._n_reconnect = 0
+        self._n_repeated = 0
+        self._previous: Frame | None = None  # last frame read (grabber thread only)
         self._connected = False
         self._ended = False
         self._thread: threading.Thread | None = None
@@ -304,8 +347,11 @@ class FrameGrabber:
 
     def stats(self) -> GrabberStats:
         with self._lock:
-            return GrabberStats(self._n_read, self._n_dropped, self._n_invalid, self._n_lost,
-                                self._n_reconnect, self._connected, self._ended)
+            return GrabberStats(
+                frames_read=self._n_read, frames_dropped=self._n_dropped,
+                frames_repeated=self._n_repeated, invalid_frames=self._n_invalid,
+                losses=self._n_lost, reconnects=self._n_reconnect, connected=self._connected,
+                ended=self._ended)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -347,7 +393,7 @@ class FrameGrabber:
     def _publish(self, frame: Frame) -> None:
         # Renumber across reconnects so ids keep increasing for the consumer.
         frame.image.setflags(write=False)  # shared with every consumer: read-only
-        frame = Frame(frame.image, frame.t_capture_s, self._ids.take(), frame.source)
+        frame = dataclasses.replace(frame, frame_id=self._ids.take())
         with self._new_frame:
             if self._latest is not None and self._latest.frame_id != self._taken_id:
                 self._n_dropped += 1
@@ -392,6 +438,7 @@ class FrameGrabber:
     def _read_until_lost(self) -> bool:
         """Read frames; True when finished (stop or end of a finite source), False when lost."""
         src = self.source
+        self._previous = None  # a new connection: its first frame is new
         while not self._stop.is_set():
             try:
                 frame = src.read()
@@ -413,6 +460,11 @@ class FrameGrabber:
                     self._n_lost += 1
                 self._event("lost", f"{src.description}: {exc!r}")
                 return False
+            if self._previous is not None and same_image(self._previous.image, frame.image):
+                with self._lock:  # a repeat: the first copy, with its times, stays published
+                    self._n_repeated += 1
+                continue
+            self._previous = frame
             self._publish(frame)
         return True
 

@@ -293,7 +293,7 @@ class World:
                             u_px=CAM_CX_PX - CAM_FX_PX * math.tan(bearing), range_m=self.range_m(),
                             confidence=0.9, touches_border=clip, edges_clipped=clip)
         latency = next((lat for a, b, lat in self.slow_frames if a <= t < b), self.vision_latency_s)
-        self.frames.append(_Frame(Sighting(self._frame_id, t, det), t + latency))
+        self.frames.append(_Frame(Sighting(self._frame_id, t, t, det), t + latency))
         self._frame_id += 1
 
     def latest_sighting(self) -> Sighting | None:

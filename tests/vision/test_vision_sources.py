@@ -143,7 +143,9 @@ class _BlockingSource:
             self.release.wait(10.0)
             self.release.clear()
         self.n += 1
-        return Frame(np.zeros((480, 640, 3), np.uint8), time.monotonic(), self.n, self.description)
+        t = time.monotonic()
+        img = np.full((480, 640, 3), self.n % 256, np.uint8)  # distinct frames, no repeats
+        return Frame(img, t, self.n, self.description, t)
 
     def close(self) -> None:
         self.closed.set()
@@ -218,7 +220,9 @@ def test_corrupted_and_wrong_size_frames_in_stream_are_reported(renderer: Render
     grabber = FrameGrabber(open_source(server.url + "/stream.mjpg", SIZE))
     try:
         grabber.start()
-        _wait(lambda: grabber.stats().invalid_frames >= 2 and grabber.stats().frames_read >= 4,
+        # The good frames are all the same image: one is published, the rest count as repeats.
+        _wait(lambda: grabber.stats().invalid_frames >= 2
+              and grabber.stats().frames_read + grabber.stats().frames_repeated >= 4,
               what="bad frames reported and good ones delivered")
         assert grabber.stats().losses == 0
         latest = grabber.latest()
