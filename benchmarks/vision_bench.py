@@ -3,7 +3,9 @@
 Frames are drawn here with plain OpenCV (textured ground and sky, clutter rectangles of other
 colours, an orange cone of random size and position, noise, JPEG round trip) so that the benchmark
 depends on lqd_hil only. Prints the median and p90 time per frame for each mask downscale, the
-frames/s, and the ratio to the full-resolution mask (downscale 1) measured in the same run.
+frames/s, and the ratio to the full-resolution mask (downscale 1) measured in the same run; then
+the cost of the grabber's repeated-frame check (``same_image``) on a repeat (every byte compared)
+and on a new frame.
 
     PYTHONPATH=. python benchmarks/vision_bench.py [--frames 120] [--repeat 5]
 """
@@ -20,7 +22,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from lqd_hil.vision import PylonDetector, VisionConfig
+from lqd_hil.vision import PylonDetector, VisionConfig, same_image
 
 
 def make_frames(n: int, seed: int) -> list[np.ndarray]:
@@ -86,6 +88,16 @@ def main() -> None:
     for d in (2, 4):
         print(f"  speed-up of downscale {d} over the full-resolution mask: "
               f"{results[1] / results[d]:.2f}x")
+    for label, pairs in (("repeat", [(f, f.copy()) for f in frames]),
+                         ("new frame", list(zip(frames, frames[1:], strict=False)))):
+        us = []
+        for _ in range(args.repeat):
+            for a, b in pairs:
+                t0 = time.perf_counter()
+                same_image(a, b)
+                us.append((time.perf_counter() - t0) * 1e6)
+        print(f"  repeated-frame check, {label}: median {np.median(us):.1f} us  "
+              f"p99 {np.percentile(us, 99):.1f} us")
 
 
 if __name__ == "__main__":
