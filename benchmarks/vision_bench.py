@@ -13,6 +13,7 @@ and on a new frame.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import time
 
@@ -89,7 +90,7 @@ def main() -> None:
         print(f"  speed-up of downscale {d} over the full-resolution mask: "
               f"{results[1] / results[d]:.2f}x")
     for label, pairs in (("repeat", [(f, f.copy()) for f in frames]),
-                         ("new frame", list(zip(frames, frames[1:], strict=False)))):
+                         ("new frame", list(itertools.pairwise(frames)))):
         us = []
         for _ in range(args.repeat):
             for a, b in pairs:

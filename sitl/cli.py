@@ -156,6 +156,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pylon-height-m", type=float, default=0.46)
     g.add_argument("--pylon-diameter-m", type=float, default=0.28, help="base diameter")
     g.add_argument("--pylon-color", default="orange", help="pylon colour name or R,G,B")
+    g = ap.add_argument_group(
+        "follow an external autopilot (sitl/follow.py, docs/sitl_camera.md): the camera renders "
+        "from a MAVLink vehicle's own pose; no vehicle of its own, so the MAVLink, time, "
+        "autopilot and scene options above do not apply; --record writes the truth track")
+    g.add_argument("--follow", default=None, metavar="URL",
+                   help="the vehicle's MAVLink connection, e.g. tcp:127.0.0.1:5762 (ArduPilot "
+                        "SITL's second serial port) or udpin:0.0.0.0:14551")
+    g.add_argument("--pylon-ahead", type=float, default=6.0,
+                   help="m: the pylon this far ahead of the vehicle's first pose")
+    g.add_argument("--pylon-left", type=float, default=0.0,
+                   help="m: ...and this far to its left (negative: right)")
+    g.add_argument("--camera-forward", type=float, default=0.0,
+                   help="m: the camera this far ahead of the point LOCAL_POSITION_NED reports")
+    g.add_argument("--follow-rate-hz", type=float, default=20.0,
+                   help="rate requested for LOCAL_POSITION_NED and ATTITUDE")
+    g.add_argument("--follow-fps", type=float, default=30.0,
+                   help="MJPEG parts per second per client (renders only on a new pose)")
     g = ap.add_argument_group("output")
     g.add_argument("--record", default=None, metavar="PATH",
                    help="write the run record (JSON) here at exit")
@@ -173,8 +190,9 @@ def _config_kwargs(cls: Any, wanted: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in wanted.items() if k in names}
 
 
-def make_renderer(args: argparse.Namespace) -> Any | None:
-    """The camera renderer, or None (with a warning) when sitl.camera is not available."""
+def make_renderer(args: argparse.Namespace, scene: Any | None = None) -> Any | None:
+    """The camera renderer, or None (with a warning) when sitl.camera is not available.
+    ``scene``: a ``sitl.camera.SceneConfig`` (default: its defaults)."""
     if args.no_camera:
         return None
     try:
@@ -193,7 +211,7 @@ def make_renderer(args: argparse.Namespace) -> Any | None:
         "height_m": args.pylon_height_m, "base_diameter_m": args.pylon_diameter_m,
         "diameter_m": args.pylon_diameter_m, "color": args.pylon_color,
         "colour": args.pylon_color}))
-    scene = camera.SceneConfig()
+    scene = scene if scene is not None else camera.SceneConfig()
     return camera.Renderer(camera=cam, pylon=pylon, scene=scene, seed=args.seed)
 
 
@@ -273,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="lqd-sitl %(levelname)s %(message)s",
                         stream=sys.stderr)
+    if args.follow is not None:
+        return _follow(parser, args)
     emu: Emulator | FirmwareLoop
     try:
         if args.firmware is not None:
@@ -316,6 +336,27 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(emu, FirmwareLoop) and emu.failure is not None:
         return 1
     return 0
+
+
+def _follow(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``--follow URL``: only the camera, on an external vehicle's pose (sitl/follow.py)."""
+    from . import follow
+
+    try:
+        cfg = follow.follow_config(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.no_camera:
+        parser.error("--follow serves the camera: --no-camera does not go with it")
+    try:
+        renderer = make_renderer(args, scene=follow.scene_for(cfg))
+    except (TypeError, ValueError) as exc:
+        log.error("camera configuration rejected: %s", exc)
+        return 2
+    if renderer is None:
+        log.error("--follow needs the camera (sitl.camera, sitl.http)")
+        return 2
+    return follow.run_follow(cfg, renderer, args.camera_host, args.camera_port)
 
 
 if __name__ == "__main__":
