@@ -162,3 +162,11 @@ def test_follow_usage_errors(argv: list[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         cli.main(["--follow", "tcp:127.0.0.1:9", *argv])
     assert exc.value.code == 2
+
+
+def test_follow_mode_does_not_import_lqd_hil() -> None:
+    code = ("import sys, sitl.follow, sitl.cli; "
+            "bad = [m for m in sys.modules if m.split('.')[0] == 'lqd_hil']; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60,
+                   env=dict(os.environ, PYTHONPATH=str(REPO)))

@@ -321,3 +321,35 @@ def test_latency_refused_with_too_few_frames_or_out_of_range() -> None:
     assert not est.ok and est.reason == "at_search_bound" and est.latency_s == pytest.approx(0.3)
     with pytest.raises(ValueError):
         estimate_latency([0.0], [0.0, 1.0], [0.0], [0.0])
+
+
+SITL_LOGS = Path(__file__).resolve().parents[3] / "shared" / "data" / "ardupilot-rover-sitl"
+
+
+@pytest.mark.skipif(not (SITL_LOGS / "lqd-2-frames.mcap").exists(),
+                    reason="recorded ArduPilot SITL logs not present (development machine only)")
+def test_latency_of_recorded_runs_on_ardupilot_sitl() -> None:
+    """Runs of lqd-hil on ArduPilot's Rover SITL with an MJPEG bridge camera whose bearings were
+    measured (by a fit) 150-160 ms older than the ticks, the frames' receive times 21-22 ms."""
+    from lqd_hil.flightlog.reader import FlightLog
+
+    for name in ("lqd-1", "lqd-2-frames"):
+        log = FlightLog.open(SITL_LOGS / f"{name}.mcap", warn=False)
+        t_yaw, yaw, t_frame, bearing, k = [], [], [], [], []
+        for tick in log.ticks:
+            tel, det = tick.telemetry, tick.detection
+            if tel is None:
+                continue
+            t_yaw.append(tick.t_s - tel["age_s"])
+            yaw.append(tel["yaw_ned_rad"])
+            if (det is None or not det.get("detected") or tick.frame_t_s is None
+                    or (bearing and bearing[-1] == det["bearing_rad"])):
+                continue  # no pylon, or the same frame (or a repeat of it) again
+            t_frame.append(tick.frame_t_s)
+            bearing.append(det["bearing_rad"])
+            k.append(tel["speed_m_s"] / max(tick.x_hat[0], 0.5) if tick.x_hat else 0.0)
+        ty, first = np.unique(t_yaw, return_index=True)
+        est = estimate_latency(t_frame, bearing, ty, np.asarray(yaw)[first], yaw_clockwise=True,
+                               speed_over_range_per_s=k)
+        assert est.ok, (name, est)
+        assert 0.09 < est.latency_s < 0.16, (name, est)
