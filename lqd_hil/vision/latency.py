@@ -82,7 +82,7 @@ def estimate_latency(
     step_s: float = 0.005,
     window_s: float = 2.0,
     min_frames: int = 30,
-    min_turning_rad_s: float = math.radians(0.5),
+    min_turning_rad_s: float = math.radians(0.25),
     max_sd_s: float = 0.02,
 ) -> LatencyEstimate:
     """The latency L (s) that makes ``bearing(t) + yaw(t - L)`` smoothest.
@@ -127,8 +127,8 @@ def estimate_latency(
         y = -y
     if ty.size < 2:
         return empty
-    keep = (np.isfinite(t) & np.isfinite(b) & np.isfinite(k)
-            & (t - max_latency_s >= ty[0]) & (t - min_latency_s <= ty[-1]))
+    keep = (np.isfinite(t) & np.isfinite(b) & np.isfinite(k)  # heading known at every probe
+            & (t - max_latency_s - PROBE_S >= ty[0]) & (t - min_latency_s + PROBE_S <= ty[-1]))
     t, b, k = t[keep], b[keep], k[keep]
     order = np.argsort(t, kind="stable")
     t, b, k = t[order], np.unwrap(b[order]), k[order]
@@ -178,7 +178,6 @@ def estimate_latency(
     else:
         reason = "ok"
     return LatencyEstimate(reason == "ok", float(best), sd, reason, n, turning, resid, grid, cost)
-
 
 
 def _sample_noise_var(y: Array) -> float:
