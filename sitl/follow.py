@@ -323,13 +323,14 @@ class FollowCamera:
 
         sn, se = scene(cam_n, cam_e)
         pn, pe = scene(*self.pylon_ne)
-        t_render = time.monotonic()
+        t_render, t_unix = time.monotonic(), time.time()
         jpeg = self.renderer.render_jpeg(sn, se, pose.yaw_ned_rad - f.yaw_ned_rad, pn, pe,
                                          self.occluded, t_render - self._t0)
         self.stats["renders"] += 1
         sample = {
             "render_id": self.stats["renders"], "pose_received": True,
-            "t_unix_s": time.time(), "t_mono_s": t_render,
+            "t_unix_s": t_unix, "t_mono_s": t_render,
+            "render_ms": (time.monotonic() - t_render) * 1e3,
             "pose_rx_mono_s": pose.t_rx_mono_s,
             "pos_time_boot_ms": pose.pos_time_boot_ms, "att_time_boot_ms": pose.att_time_boot_ms,
             "north_m": pose.north_m, "east_m": pose.east_m, "yaw_ned_rad": pose.yaw_ned_rad,

@@ -152,6 +152,7 @@ def test_follow_camera_renders_the_external_vehicles_pose(
     span_s = (track[-1]["t_mono_s"] - track[0]["t_mono_s"])
     assert doc["positions"] >= 15 * span_s and doc["attitudes"] >= 15 * span_s
     assert [t["render_id"] for t in track] == list(range(1, len(track) + 1))
+    assert all(t["render_ms"] > 0 for t in track)
 
 
 @pytest.mark.parametrize("argv", [["--no-camera"], ["--pylon-ahead", "0.1", "--pylon-left", "0"],
