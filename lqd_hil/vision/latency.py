@@ -38,7 +38,7 @@ __all__ = ["LatencyEstimate", "estimate_latency"]
 Array = NDArray[np.float64]
 
 #: half-width (s) of the central difference that measures the turning
-PROBE_S = 0.05
+PROBE_S = 0.2
 
 
 @dataclass(frozen=True, slots=True)
