@@ -36,14 +36,88 @@ class ConfigError(ValueError):
         super().__init__(f"{key}: {message}")
 
 
-def _positive(key: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0.0):
-        raise ConfigError(key, f"must be a finite number > 0, got {value!r}")
+class StartupError(ConfigError):
+    """Something a run needs cannot be used: a file, device, URL or output path that does not
+    exist, cannot be opened or is malformed. ``key`` names the setting (``link.url``, ``--log``);
+    raised before anything is written or sent."""
 
 
-def _nonnegative(key: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0.0):
-        raise ConfigError(key, f"must be a finite number >= 0, got {value!r}")
+@dataclass(frozen=True, slots=True)
+class Range:
+    """The accepted interval of a numeric key: ``lo < v`` (``lo_open``) or ``lo <= v``, and
+    ``v <= hi``; NaN and infinities never fit. ``str()`` is the interval as the README lists it."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        if not math.isfinite(value) or value > self.hi:
+            return False
+        return value > self.lo if self.lo_open else value >= self.lo
+
+    def __str__(self) -> str:
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]"
+
+    def describe(self) -> str:
+        return f"{'>' if self.lo_open else '>='} {self.lo:g} and <= {self.hi:g}"
+
+
+_TIMEOUT = Range(0.0, 3600.0, lo_open=True)
+
+#: The accepted range of every bounded numeric key (for a list: of each entry). Values outside
+#: are accepted by nothing downstream: a rate of 1e-300 Hz or a timeout of 1e300 s only fails
+#: later, in the middle of a run. The README's "Value ranges" table lists exactly these.
+RANGES: dict[str, Range] = {
+    "vehicle.wheelbase_m": Range(0.05, 5.0),
+    "vehicle.design_speed_m_s": Range(0.0, 5.0, lo_open=True),
+    "vehicle.speed_time_constant_s": Range(0.01, 10.0),
+    "estimator.process_noise": Range(0.0, 1e4),
+    "estimator.measurement_noise": Range(1e-10, 1e4),
+    "estimator.initial_covariance": Range(1e-10, 1e4),
+    "estimator.initial_range_m": Range(0.0, 1000.0, lo_open=True),
+    "estimator.range_floor_m": Range(0.0, 10.0, lo_open=True),
+    "estimator.hybrid_switch_range_m": Range(0.0, 1000.0, lo_open=True),
+    "estimator.hybrid_max_relative_sd": Range(0.0, 10.0, lo_open=True),
+    "controller.state_weight": Range(0.0, 1e6),
+    "controller.control_weight": Range(1e-6, 1e6),
+    "controller.rate_hz": Range(1.0, 200.0),
+    "controller.min_linearisation_range_m": Range(0.0, 100.0, lo_open=True),
+    "controller.care_shift": Range(0.0, 1.0),
+    "controller.pn_gain": Range(0.0, 20.0),
+    "controller.pn_range_m": Range(0.0, 100.0),
+    "docking.stopping_zone_m": Range(0.0, 100.0, lo_open=True),
+    "docking.stop_range_m": Range(0.0, 100.0),
+    "docking.terminal_range_m": Range(0.0, 100.0, lo_open=True),
+    "docking.heading_time_constant_s": Range(0.0, 60.0, lo_open=True),
+    "docking.max_duration_s": _TIMEOUT,
+    "docking.target_lost_timeout_s": _TIMEOUT,
+    "docking.telemetry_timeout_s": _TIMEOUT,
+    "link.connect_timeout_s": _TIMEOUT,
+    "link.link_timeout_s": _TIMEOUT,
+    "link.mode_timeout_s": _TIMEOUT,
+    "link.arm_timeout_s": _TIMEOUT,
+    "runtime.wait_target_timeout_s": _TIMEOUT,
+    "runtime.frame_max_age_s": _TIMEOUT,
+    "runtime.acquire_frames": Range(1, 1000),
+    "runtime.max_consecutive_late": Range(1, 10000),
+    "runtime.late_factor": Range(1.0, 100.0),
+}
+
+
+def _check_ranges(section: str, obj: Any) -> None:
+    """Check every field of ``obj`` that :data:`RANGES` bounds (lists entry by entry)."""
+    for f in dataclasses.fields(obj):
+        key = f"{section}.{f.name}"
+        rng = RANGES.get(key)
+        if rng is None:
+            continue
+        value = getattr(obj, f.name)
+        for i, v in enumerate(value) if isinstance(value, tuple) else [(None, value)]:
+            if not rng.contains(v):
+                where = "" if i is None else f" entry {i}"
+                raise ConfigError(key, f"must be a finite number {rng.describe()}{where and ' (each entry)'}, "
+                                       f"got{where} {v!r}")
 
 
 def _diag_pd(key: str, values: tuple[float, ...], n: int, *, semi: bool = False) -> None:
@@ -67,9 +141,7 @@ class VehicleConfig:
     speed_time_constant_s: float = 0.2
 
     def __post_init__(self) -> None:
-        _positive("vehicle.wheelbase_m", self.wheelbase_m)
-        _positive("vehicle.design_speed_m_s", self.design_speed_m_s)
-        _positive("vehicle.speed_time_constant_s", self.speed_time_constant_s)
+        _check_ranges("vehicle", self)
         if not (0.0 < self.max_steer_deg < 89.0):
             raise ConfigError("vehicle.max_steer_deg", f"must be in (0, 89) deg, got {self.max_steer_deg!r}")
 
@@ -131,10 +203,7 @@ class EstimatorConfig:
         _diag_pd("estimator.process_noise", self.process_noise, 4, semi=True)
         _diag_pd("estimator.measurement_noise", self.measurement_noise, 3)
         _diag_pd("estimator.initial_covariance", self.initial_covariance, 4)
-        _positive("estimator.initial_range_m", self.initial_range_m)
-        _positive("estimator.range_floor_m", self.range_floor_m)
-        _positive("estimator.hybrid_switch_range_m", self.hybrid_switch_range_m)
-        _positive("estimator.hybrid_max_relative_sd", self.hybrid_max_relative_sd)
+        _check_ranges("estimator", self)
         if not (math.isfinite(self.size_range_relative_sd) and 0.0 < self.size_range_relative_sd <= 1.0):
             raise ConfigError("estimator.size_range_relative_sd",
                               f"must be in (0, 1], got {self.size_range_relative_sd!r}")
@@ -180,13 +249,9 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _diag_pd("controller.state_weight", self.state_weight, 4, semi=True)
         _diag_pd("controller.control_weight", self.control_weight, 2)
-        _positive("controller.rate_hz", self.rate_hz)
+        _check_ranges("controller", self)
         if not (math.isfinite(self.final_heading_deg) and abs(self.final_heading_deg) <= 180.0):
             raise ConfigError("controller.final_heading_deg", "must be in [-180, 180] deg")
-        _positive("controller.min_linearisation_range_m", self.min_linearisation_range_m)
-        _nonnegative("controller.care_shift", self.care_shift)
-        _nonnegative("controller.pn_gain", self.pn_gain)
-        _nonnegative("controller.pn_range_m", self.pn_range_m)
 
     @property
     def dt_s(self) -> float:
@@ -216,15 +281,9 @@ class DockingConfig:
     telemetry_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
-        _positive("docking.stopping_zone_m", self.stopping_zone_m)
-        _nonnegative("docking.stop_range_m", self.stop_range_m)
+        _check_ranges("docking", self)
         if self.stop_range_m >= self.stopping_zone_m:
             raise ConfigError("docking.stop_range_m", "must be smaller than docking.stopping_zone_m")
-        _positive("docking.terminal_range_m", self.terminal_range_m)
-        _positive("docking.heading_time_constant_s", self.heading_time_constant_s)
-        _positive("docking.max_duration_s", self.max_duration_s)
-        _positive("docking.target_lost_timeout_s", self.target_lost_timeout_s)
-        _positive("docking.telemetry_timeout_s", self.telemetry_timeout_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,8 +309,7 @@ class LinkConfig:
             raise ConfigError("link.url", "must not be empty")
         if not (1 <= self.system_id <= 255):
             raise ConfigError("link.system_id", f"must be 1..255, got {self.system_id!r}")
-        for key in ("connect_timeout_s", "link_timeout_s", "mode_timeout_s", "arm_timeout_s"):
-            _positive(f"link.{key}", getattr(self, key))
+        _check_ranges("link", self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -275,19 +333,12 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         if not self.camera:
             raise ConfigError("runtime.camera", "must not be empty")
-        _positive("runtime.wait_target_timeout_s", self.wait_target_timeout_s)
-        if self.acquire_frames < 1:
-            raise ConfigError("runtime.acquire_frames", "must be >= 1")
+        _check_ranges("runtime", self)
         if not (0.0 <= self.min_confidence <= 1.0):
             raise ConfigError("runtime.min_confidence", "must be in [0, 1]")
         if self.dock_axis_deg is not None and not (math.isfinite(self.dock_axis_deg)
                                                    and abs(self.dock_axis_deg) <= 360.0):
             raise ConfigError("runtime.dock_axis_deg", "must be in [-360, 360] deg")
-        _positive("runtime.frame_max_age_s", self.frame_max_age_s)
-        if self.max_consecutive_late < 1:
-            raise ConfigError("runtime.max_consecutive_late", "must be >= 1")
-        if not (self.late_factor >= 1.0 and math.isfinite(self.late_factor)):
-            raise ConfigError("runtime.late_factor", "must be a finite number >= 1")
         if not (0 <= self.realtime_priority <= 99):
             raise ConfigError("runtime.realtime_priority", "must be 0 (off) or a SCHED_FIFO priority 1..99")
 
@@ -405,15 +456,20 @@ def to_dict(cfg: Config) -> dict[str, dict[str, Any]]:
 def load_config(path: str | Path | None) -> Config:
     """Read a TOML config file; ``None`` gives the defaults.
 
-    Raises :class:`ConfigError` (key ``<file>`` for unreadable or malformed files).
+    Raises :class:`ConfigError` (key ``<file>`` for unreadable, non-UTF-8 or malformed files). A
+    UTF-8 byte-order mark at the start is accepted.
     """
     if path is None:
         return Config()
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        # utf-8-sig: the byte-order mark that editors on Windows put first is dropped.
+        text = p.read_text(encoding="utf-8-sig")
     except OSError as exc:
-        raise ConfigError(str(p), f"cannot read config file: {exc.strerror}") from None
+        raise ConfigError(str(p), f"cannot read config file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), f"not a UTF-8 text file (byte 0x{exc.object[exc.start]:02x} at "
+                          f"offset {exc.start}); TOML files are UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

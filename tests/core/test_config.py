@@ -1,6 +1,8 @@
 """Config: Table 1 defaults, TOML loading, and one clear error per kind of bad input."""
 
 import dataclasses
+import math
+from pathlib import Path
 
 import pytest
 
@@ -43,7 +45,7 @@ def test_frozen():
         ("[controller]\nkind = 'pid'\n", "controller.kind", "must be one of"),
         ("[vehicle]\nwheelbase_m = 'long'\n", "vehicle.wheelbase_m", "must be a number"),
         ("[vehicle]\nwheelbase_m = true\n", "vehicle.wheelbase_m", "must be a number"),
-        ("[vehicle]\nspeed_time_constant_s = -0.2\n", "vehicle.speed_time_constant_s", "> 0"),
+        ("[vehicle]\nspeed_time_constant_s = -0.2\n", "vehicle.speed_time_constant_s", ">= 0.01"),
         ("[vehicle]\nmax_steer_deg = 0.28\n", "", ""),  # accepted: a small angle is valid
         ("[vehicle]\nmax_steer_deg = 120\n", "vehicle.max_steer_deg", "deg"),
         ("[estimator]\ninitial_covariance = [2.25, -0.1, 0.0003, 0.01]\n",
@@ -86,3 +88,84 @@ def test_config_errors_name_the_key(tmp_path, text, key, words):
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_config(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ("[controller]\nrate_hz = 1e-300\n", "controller.rate_hz"),  # used to crash later
+        ("[controller]\nrate_hz = 1e9\n", "controller.rate_hz"),
+        ("[controller]\nrate_hz = nan\n", "controller.rate_hz"),
+        ("[controller]\nrate_hz = 0.5\n", "controller.rate_hz"),
+        ("[vehicle]\ndesign_speed_m_s = 50\n", "vehicle.design_speed_m_s"),
+        ("[vehicle]\nwheelbase_m = 1e300\n", "vehicle.wheelbase_m"),
+        ("[vehicle]\nspeed_time_constant_s = 1e-300\n", "vehicle.speed_time_constant_s"),
+        ("[estimator]\nmeasurement_noise = [1e-300, 1e-300, 1e-300]\n", "estimator.measurement_noise"),
+        ("[estimator]\ninitial_covariance = [1e300, 0.0076, 0.0003, 0.01]\n",
+         "estimator.initial_covariance"),
+        ("[estimator]\ninitial_range_m = inf\n", "estimator.initial_range_m"),
+        ("[controller]\ncontrol_weight = [1e-300, 100]\n", "controller.control_weight"),
+        ("[controller]\npn_gain = 1e300\n", "controller.pn_gain"),
+        ("[docking]\nmax_duration_s = 1e300\n", "docking.max_duration_s"),
+        ("[link]\nlink_timeout_s = 1e300\n", "link.link_timeout_s"),
+        ("[runtime]\nwait_target_timeout_s = -inf\n", "runtime.wait_target_timeout_s"),
+        ("[runtime]\nacquire_frames = 0\n", "runtime.acquire_frames"),
+        ("[runtime]\nlate_factor = 1e300\n", "runtime.late_factor"),
+    ],
+)
+def test_absurd_numbers_are_rejected_with_the_range(tmp_path, text, key):
+    from lqd_hil.config import RANGES
+
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    assert err.value.key == key
+    assert RANGES[key].describe() in str(err.value)
+
+
+def test_the_ends_of_each_range_are_accepted():
+    from lqd_hil.config import RANGES
+
+    c = Config().replace(controller={"rate_hz": 1}, vehicle={"design_speed_m_s": 5.0})
+    assert c.controller.rate_hz == 1.0
+    assert Config().replace(controller={"rate_hz": 200}).controller.dt_s == 0.005
+    for key, rng in RANGES.items():
+        assert rng.contains(rng.hi) and rng.contains(rng.lo) is not rng.lo_open, key
+        assert not rng.contains(math.nan) and not rng.contains(math.inf)
+
+
+def test_every_default_is_inside_its_range():
+    from lqd_hil.config import RANGES
+
+    d = to_dict(Config())
+    for key, rng in RANGES.items():
+        section, name = key.split(".")
+        values = d[section][name]
+        for v in values if isinstance(values, list) else [values]:
+            assert rng.contains(v), key
+
+
+def test_readme_lists_every_range():
+    from lqd_hil.config import RANGES
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    for key, rng in RANGES.items():
+        assert f"| `{key}` | {rng} |" in readme, f"README's value ranges lack {key} {rng}"
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    f = tmp_path / "windows.toml"
+    f.write_bytes(b"\xef\xbb\xbf[controller]\r\nkind = \"ce\"\r\n")
+    assert load_config(f).controller.kind == "ce"
+
+
+@pytest.mark.parametrize("data", [bytes(range(256)) * 4, "[controller]\nkind = 'cé'\n".encode("latin-1"),
+                                  "\ufeff[vehicle]\n".encode("utf-16")])
+def test_a_binary_or_non_utf8_file_is_one_clear_error(tmp_path, data):
+    f = tmp_path / "binary.toml"
+    f.write_bytes(data)
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    msg = str(err.value)
+    assert msg.startswith(f"{f}: not a UTF-8 text file") and "\n" not in msg
