@@ -115,9 +115,8 @@ def _check_ranges(section: str, obj: Any) -> None:
         value = getattr(obj, f.name)
         for i, v in enumerate(value) if isinstance(value, tuple) else [(None, value)]:
             if not rng.contains(v):
-                where = "" if i is None else f" entry {i}"
-                raise ConfigError(key, f"must be a finite number {rng.describe()}{where and ' (each entry)'}, "
-                                       f"got{where} {v!r}")
+                each, where = ("", "") if i is None else (" (each entry)", f" entry {i}")
+                raise ConfigError(key, f"must be a finite number {rng.describe()}{each}, got{where} {v!r}")
 
 
 def _diag_pd(key: str, values: tuple[float, ...], n: int, *, semi: bool = False) -> None:
