@@ -10,30 +10,35 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from lqd_hil.config import Config, to_dict
+from lqd_hil.config import Config, StartupError, to_dict
+from lqd_hil.flightlog.channels import tlog_path_for
+from lqd_hil.flightlog.errors import FlightLogError
 from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions, software_versions
-from lqd_hil.link.connection import MavlinkConnection, load_signing_key
+from lqd_hil.link.connection import MavlinkConnection, load_signing_key, parse_url
+from lqd_hil.link.errors import LinkConfigError
 from lqd_hil.runtime.realtime import realtime_python
 from lqd_hil.runtime.runner import RunOutcome, Runtime
 from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.sim.montecarlo import pin_blas_threads
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
+from lqd_hil.vision.errors import VisionError
 from lqd_hil.vision.frames import Frame
 from lqd_hil.vision.segmentation import PylonDetector
 from lqd_hil.vision.sources import FrameGrabber, SourceEvent, open_source
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 @contextlib.contextmanager
@@ -55,6 +60,34 @@ def _signals_set(event: threading.Event) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def _startup(key: str, what: Callable[[], T]) -> T:
+    """``what()``, with a bad file, device, URL or path turned into a :class:`StartupError` that
+    names ``key``: one line for the user instead of a traceback."""
+    try:
+        return what()
+    except (VisionError, LinkConfigError, FlightLogError, OSError) as exc:
+        raise StartupError(key, str(exc)) from None
+
+
+def _open_log(cfg: Config, log_path: Path, meta: dict[str, str] | None, t0: float) -> FlightLogWriter:
+    """The flight log writer; when it cannot be created, no partial file is left behind."""
+    paths = [log_path, *([Path(tlog_path_for(str(log_path)))] if cfg.link.tlog else [])]
+    existed = {p: p.exists() for p in paths}
+    try:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StartupError("--log", f"cannot create the folder {log_path.parent} for the flight log: "
+                           f"{exc.strerror or exc}") from None
+    try:
+        return FlightLogWriter(log_path, to_dict(cfg), {"mode": "run", **(meta or {})}, t0_s=t0,
+                               options=WriterOptions(tlog=cfg.link.tlog))
+    except (FlightLogError, OSError) as exc:
+        for p in paths:
+            if not existed[p] and p.is_file():
+                p.unlink()
+        raise StartupError("--log", str(exc)) from None
+
+
 def run_docking(
     cfg: Config,
     log_path: Path | None,
@@ -62,13 +95,20 @@ def run_docking(
     meta: dict[str, str] | None = None,
 ) -> RunOutcome:
     """One live docking with ``cfg.link.url`` and ``cfg.runtime.camera``; the flight log (MCAP,
-    with a .tlog beside it) goes to ``log_path`` when given."""
+    with a .tlog beside it) goes to ``log_path`` when given.
+
+    Raises :class:`StartupError` (nothing written or sent) when the camera calibration, the camera
+    source, the signing key, the link URL or the log path cannot be used."""
     pin_blas_threads()
     stop_event = stop_event or threading.Event()
-    camera = (load_camera_yaml(cfg.vision.camera_file) if cfg.vision.camera_file
-              else CameraModel.default())
+    camera_file = cfg.vision.camera_file
+    camera = _startup("vision.camera_file",
+                      lambda: load_camera_yaml(camera_file) if camera_file else CameraModel.default())
     spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
-    source = open_source(spec, (camera.width, camera.height))
+    source = _startup("runtime.camera", lambda: open_source(spec, (camera.width, camera.height)))
+    key_file = cfg.link.signing_key_file
+    key = _startup("link.signing_key_file", lambda: load_signing_key(key_file) if key_file else None)
+    endpoint = _startup("link.url", lambda: parse_url(cfg.link.url))
     runtime_ref: list[Runtime] = []
 
     def camera_event(ev: SourceEvent) -> None:
@@ -78,13 +118,8 @@ def run_docking(
             kind = "info" if ev.kind == "opened" else "error"
             runtime_ref[0].report(kind, f"camera_{ev.kind}", {"message": ev.message})
 
-    key = load_signing_key(cfg.link.signing_key_file) if cfg.link.signing_key_file else None
-    writer = None
     t0 = time.monotonic()
-    if log_path is not None:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        writer = FlightLogWriter(log_path, to_dict(cfg), {"mode": "run", **(meta or {})}, t0_s=t0,
-                                 options=WriterOptions(tlog=cfg.link.tlog))
+    writer = _open_log(cfg, log_path, meta, t0) if log_path is not None else None
     hook = None
     on_frame = None
     if writer is not None:
@@ -96,23 +131,26 @@ def run_docking(
         def on_frame(frame: Frame) -> None:
             w.write_frame(max(frame.t_capture_s - t0, 0.0), frame.frame_id, frame.image)
 
-    grabber = FrameGrabber(source, on_event=camera_event)
-    worker = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
-
-    conn = MavlinkConnection(cfg.link.url, source_system=cfg.link.system_id, signing_key=key,
-                             link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
     outcome: RunOutcome | None = None
-    runtime = Runtime(cfg, conn, worker, writer, stop_event, t0_s=t0)
-    runtime_ref.append(runtime)
-    worker.start()
+    worker: DetectionWorker | None = None
+    conn: MavlinkConnection | None = None
     try:
+        grabber = FrameGrabber(source, on_event=camera_event)
+        worker = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
+        conn = MavlinkConnection(endpoint, source_system=cfg.link.system_id, signing_key=key,
+                                 link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
+        runtime = Runtime(cfg, conn, worker, writer, stop_event, t0_s=t0)
+        runtime_ref.append(runtime)
+        worker.start()
         with _signals_set(stop_event), realtime_python():
             outcome = runtime.run()
         _report_inputs(runtime, outcome, conn, grabber, worker)
         return outcome
     finally:
-        worker.stop()
-        conn.close()
+        if worker is not None:
+            worker.stop()
+        if conn is not None:
+            conn.close()
         if writer is not None:
             result = outcome.phase if outcome is not None else "crashed"
             reason = outcome.reason if outcome is not None else "exception"
@@ -165,12 +203,18 @@ class Emulator:
 
 @contextlib.contextmanager
 def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> Iterator[Emulator]:
-    """Start the emulator on free ports with ``args``; stop it (SIGTERM, then kill) at exit."""
+    """Start the emulator on free ports with ``args``; stop it (SIGTERM, then kill) at exit.
+
+    ``workdir`` receives its ready file, its record (``sitl-record.json``) and its log
+    (``sitl.log``). The emulator ends by itself when this process dies, even by SIGKILL
+    (:mod:`lqd_hil.runtime.parent_watch`), so enter this from a thread that outlives it.
+    """
     workdir.mkdir(parents=True, exist_ok=True)
     ready = workdir / "sitl-ready.json"
     record = workdir / "sitl-record.json"
     ready.unlink(missing_ok=True)
-    cmd = [sys.executable, "-m", "sitl", "--tcp-port", "0", "--camera-port", "0",
+    cmd = [sys.executable, "-m", "lqd_hil.runtime.parent_watch", str(os.getpid()), "sitl",
+           "--tcp-port", "0", "--camera-port", "0",
            "--ready-file", str(ready), "--record", str(record), "--log-level", "WARNING", *args]
     stderr = (workdir / "sitl.log").open("wb")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
@@ -200,15 +244,18 @@ def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> I
 def demo(
     cfg: Config, out: Path, sitl_args: list[str] | None = None
 ) -> tuple[RunOutcome, Path, list[Path]]:
-    """Dock the emulated rover on loopback; returns the outcome, the flight log and the plots."""
+    """Dock the emulated rover on loopback; returns the outcome, the flight log and the plots.
+
+    Everything goes into ``out``: the flight log, the plots, and the emulator's files in
+    ``out/emulator/`` (no temporary directory, so a killed demo leaves nothing elsewhere)."""
     from lqd_hil.flightlog.plots import plot_log
 
-    out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="lqd-demo-") as tmp, emulator(
+    _startup("--out", lambda: out.mkdir(parents=True, exist_ok=True))
+    with emulator(
         # The emulated autopilot set up as firmware/ardupilot/ recommends for a real rover: its
         # GCS failsafe (HOLD when the companion's heartbeat stops) enabled.
-        Path(tmp), ["--prearm-delay", "1", "--ekf-delay", "0.5", "--param", "FS_GCS_ENABLE=1",
-                    *(sitl_args or [])]
+        out / "emulator", ["--prearm-delay", "1", "--ekf-delay", "0.5", "--param", "FS_GCS_ENABLE=1",
+                           *(sitl_args or [])]
     ) as emu:
         run_cfg = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         log_path = out / "flight.mcap"
@@ -218,4 +265,3 @@ def demo(
         record = json.loads(emu.record.read_text()) if emu.record.exists() else None
         pngs = list(plot_log(log_path, out, record))
     return outcome, log_path, pngs
-
