@@ -1,7 +1,8 @@
 """The ``lqd-hil`` command.
 
-Exit codes: 0 success (docked, for a docking run), 2 usage or configuration error, others per
-:data:`lqd_hil.docking.EXIT_CODES`.
+Exit codes: 0 success (docked, for a docking run), 2 usage or configuration error (also an input
+that cannot be used at start-up: a missing camera or calibration file, a bad link URL, an
+unwritable log), others per :data:`lqd_hil.docking.EXIT_CODES`.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from lqd_hil import __version__
-from lqd_hil.config import Config, ConfigError, load_config
+from lqd_hil.config import Config, ConfigError, StartupError, load_config
 
 
 def _load(args: argparse.Namespace, **overrides: dict[str, Any]) -> Config:
@@ -186,33 +187,56 @@ def cmd_run(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
-def cmd_detect(args: argparse.Namespace) -> int:
+def detect(argv: list[str]) -> int:
     from lqd_hil.vision.detect_cli import detect_main
 
-    return detect_main(args.rest)
+    return detect_main(argv)
 
 
-def cmd_log(args: argparse.Namespace) -> int:
+LOG_USAGE = "usage: lqd-hil log info LOG [--json]"
+
+
+def log_tools(argv: list[str]) -> int:
     from lqd_hil.flightlog.info import info_main
 
-    if not args.rest or args.rest[0] != "info":
-        print("usage: lqd-hil log info LOG [--json]", file=sys.stderr)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(LOG_USAGE)
+        return 0
+    if argv[:1] != ["info"]:
+        print(LOG_USAGE, file=sys.stderr)
         return 2
-    return info_main(args.rest[1:])
+    return info_main(argv[1:])
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
+def replay(argv: list[str]) -> int:
     from lqd_hil.flightlog.replay import replay_main
 
-    return replay_main(args.rest)
+    return replay_main(argv)
+
+
+#: Commands with their own argument parser: ``lqd-hil NAME ARGS...`` hands ARGS over unparsed
+#: (an argparse REMAINDER would refuse ``-h`` and any option before the first positional).
+PASS_THROUGH: dict[str, Callable[[list[str]], int]] = {
+    "detect": detect, "log": log_tools, "replay": replay,
+}
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    from lqd_hil.flightlog.errors import FlightLogReadError
     from lqd_hil.flightlog.plots import plot_log
 
-    record = json.loads(Path(args.sitl_record).read_text()) if args.sitl_record else None
-    for p in plot_log(Path(args.log), Path(args.out), record):
-        print(f"wrote {p}")
+    try:
+        record = json.loads(Path(args.sitl_record).read_text()) if args.sitl_record else None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        print(f"lqd-hil plot: --sitl-record {args.sitl_record}: cannot read an emulator record: "
+              f"{exc}", file=sys.stderr)
+        return 2
+    try:
+        for p in plot_log(Path(args.log), Path(args.out), record):
+            print(f"wrote {p}")
+    except (FlightLogReadError, OSError) as exc:
+        print(f"lqd-hil plot: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -283,16 +307,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
 
-    for name, fn, help_ in (
-        ("detect", cmd_detect, "Segment the pylon in images: lqd-hil detect IMAGE... [--json] "
-         "[--overlay DIR]"),
-        ("log", cmd_log, "Flight-log tools: lqd-hil log info LOG [--json]"),
-        ("replay", cmd_replay, "Replay a flight log through the estimator and controller: "
+    # Listed for `lqd-hil -h`; main() hands their arguments to their own parsers (PASS_THROUGH).
+    for name, help_ in (
+        ("detect", "Segment the pylon in images: lqd-hil detect IMAGE... [--json] [--overlay DIR] "
+         "[--config FILE] [--camera FILE]"),
+        ("log", "Flight-log tools: lqd-hil log info LOG [--json]"),
+        ("replay", "Replay a flight log through the estimator and controller: "
          "lqd-hil replay LOG [--config FILE] [--json] [--plot FILE] [--frames]"),
     ):
-        sp = sub.add_parser(name, help=help_, description=help_, add_help=False)
-        sp.set_defaults(func=fn)
-        sp.add_argument("rest", nargs=argparse.REMAINDER)
+        sub.add_parser(name, help=help_, description=help_, add_help=False)
 
     pl = sub.add_parser("plot", help="Plot a flight log (trajectory, range, Tr P, commands, timing).")
     pl.set_defaults(func=cmd_plot)
@@ -303,10 +326,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        if argv and argv[0] in PASS_THROUGH:
+            try:
+                return PASS_THROUGH[argv[0]](argv[1:])
+            except SystemExit as exc:  # their parsers' -h (0) and usage errors (2)
+                return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
+        args = build_parser().parse_args(argv)
         return int(args.func(args))
+    except StartupError as exc:
+        print(f"lqd-hil: cannot start: {exc}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"lqd-hil: config error: {exc}", file=sys.stderr)
         return 2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -12,8 +13,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from lqd_hil.config import ConfigError, load_config
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
-from lqd_hil.vision.config import VisionConfig, load_vision_config
+from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.errors import InvalidFrameError, VisionError
 from lqd_hil.vision.frames import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
@@ -38,7 +40,7 @@ def build_parser(prog: str = "lqd-hil detect") -> argparse.ArgumentParser:
     p.add_argument("--overlay", metavar="DIR", type=Path,
                    help="write <name>.overlay.png per image: colour mask outline, centroid, axis")
     p.add_argument("--config", metavar="FILE", type=Path,
-                   help="TOML file with a [vision] table (keys in docs/vision.md)")
+                   help="lqd-hil TOML config: its [vision] table is used (keys in docs/vision.md)")
     p.add_argument("--camera", metavar="FILE", type=Path,
                    help="OpenCV calibration YAML (overrides vision.camera_file); without one, "
                    "a distortion-free camera with 60 deg horizontal field of view at each "
@@ -72,16 +74,43 @@ def draw_overlay(
     return out
 
 
+def side_of(bearing_rad: float) -> str:
+    """"left", "right", or "centre" for a bearing that prints as 0.00 deg."""
+    deg = round(math.degrees(bearing_rad), 2)
+    return "centre" if deg == 0.0 else "left" if deg > 0 else "right"
+
+
 def _format(path: str, det: Detection) -> str:
     if not det.detected:
         return f"{path}: no pylon"
-    side = "left" if det.bearing_rad > 0 else "right"
+    side = side_of(det.bearing_rad)
     border = "  [touches border]" if det.touches_border else ""
     deg = math.degrees(det.bearing_rad)
+    if side == "centre":
+        deg = 0.0  # not "-0.00"
     return (f"{path}: detected  bearing={det.bearing_rad:+.5f} rad ({deg:+.2f} deg, {side})"
             f"  centroid=({det.u_px:.1f}, {det.v_px:.1f}) px  "
             f"height={det.height_px:.0f} px  range~{det.range_m:.2f} m  "
             f"confidence={det.confidence:.2f}{border}")
+
+
+def _describe(exc: BaseException) -> str:
+    """One line for the user: OpenCV's own errors span several lines and name its source files."""
+    if isinstance(exc, cv2.error):
+        return f"cannot be decoded by OpenCV ({getattr(exc, 'err', '') or 'error'})"
+    if isinstance(exc, MemoryError):
+        return "too large to decode in memory"
+    return " ".join(str(exc).split())
+
+
+def _vision_config(path: Path) -> VisionConfig:
+    """The ``[vision]`` section of a full ``lqd-hil`` config (its other sections are checked and
+    ignored), or of a file with only that section. A relative ``camera_file`` is resolved
+    against the file's folder."""
+    cfg = load_config(path).vision
+    if cfg.camera_file is not None and not Path(cfg.camera_file).is_absolute():
+        cfg = dataclasses.replace(cfg, camera_file=str(path.parent / cfg.camera_file))
+    return cfg
 
 
 def detect_main(argv: list[str]) -> int:
@@ -94,12 +123,12 @@ def detect_main(argv: list[str]) -> int:
     except SystemExit as exc:
         return EXIT_OK if exc.code == 0 else EXIT_USAGE
     try:
-        config = load_vision_config(args.config) if args.config else VisionConfig()
+        config = _vision_config(args.config) if args.config else VisionConfig()
         cam_file = args.camera if args.camera else config.camera_file
         fixed_camera = load_camera_yaml(cam_file) if cam_file else None
         if args.overlay:
             args.overlay.mkdir(parents=True, exist_ok=True)
-    except (VisionError, OSError) as exc:
+    except (VisionError, ConfigError, OSError) as exc:
         print(f"lqd-hil detect: {exc}", file=sys.stderr)
         return EXIT_USAGE
 
@@ -118,12 +147,15 @@ def detect_main(argv: list[str]) -> int:
                 cam = fixed_camera if fixed_camera is not None else CameraModel.default(*size)
                 detectors[size] = PylonDetector(config, cam)
             det = detectors[size].detect(img)
-        except InvalidFrameError as exc:
+        except (VisionError, cv2.error, OSError, MemoryError) as exc:
+            # One bad image (unreadable, too small or too large to decode, wrong size for the
+            # calibration) is reported on its line; the batch goes on and the exit code is 1.
             rc = EXIT_BAD_IMAGE
+            error = _describe(exc)
             if args.json:
-                print(json.dumps({"image": path, "ok": False, "error": str(exc)}))
+                print(json.dumps({"image": path, "ok": False, "error": error}))
             else:
-                print(f"{path}: error: {exc}")
+                print(f"{path}: error: {error}")
             continue
         if args.json:
             print(json.dumps({"image": path, "ok": True, **det.to_dict()}))

@@ -86,3 +86,100 @@ def test_readme_documents_every_config_key():
     for section, values in to_dict(Config()).items():
         for key in values:
             assert f"`{section}.{key}`" in readme, f"README lacks config key {section}.{key}"
+
+
+@pytest.fixture
+def camera_folder(tmp_path: Path) -> Path:
+    """An image folder: a camera source that opens without hardware."""
+    import cv2
+    import numpy as np
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    cv2.imwrite(str(d / "000.png"), np.zeros((480, 640, 3), np.uint8))
+    return d
+
+
+@pytest.mark.parametrize(
+    ("case", "key"),
+    [
+        ("url_scheme", "link.url"),
+        ("url_port", "link.url"),
+        ("camera_missing", "runtime.camera"),
+        ("log_under_a_file", "--log"),
+        ("log_is_a_folder", "--log"),
+        ("signing_key_missing", "link.signing_key_file"),
+        ("calibration_missing", "vision.camera_file"),
+    ],
+)
+def test_run_start_up_errors_are_one_line_exit_2_and_write_nothing(
+    tmp_path: Path, camera_folder: Path, capsys: pytest.CaptureFixture[str], case: str, key: str
+) -> None:
+    log = tmp_path / "out" / "run.mcap"
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text("[link]\nconnect_timeout_s = 1\n")  # bounds the test if a check were missing
+    args = ["run", "--config", str(cfg), "--connect", "tcp:127.0.0.1:9", "--camera", str(camera_folder)]
+    if case == "url_scheme":
+        args[4] = "bogus:foo"
+    elif case == "url_port":
+        args[4] = "tcp:127.0.0.1:99999"
+    elif case == "camera_missing":
+        args[6] = str(tmp_path / "no-such-camera.mp4")
+    elif case == "log_under_a_file":
+        (tmp_path / "plain").write_text("x")
+        log = tmp_path / "plain" / "run.mcap"
+    elif case == "log_is_a_folder":
+        log = tmp_path / "out"
+        log.mkdir()
+    elif case == "signing_key_missing":
+        cfg.write_text(f'[link]\nconnect_timeout_s = 1\nsigning_key_file = "{tmp_path / "no.key"}"\n')
+    elif case == "calibration_missing":
+        cfg.write_text(f'[link]\nconnect_timeout_s = 1\n[vision]\ncamera_file = "{tmp_path / "no.yaml"}"\n')
+    before = {p for p in tmp_path.rglob("*")}
+    assert main([*args, "--log", str(log)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"lqd-hil: cannot start: {key}: "), err
+    assert "Traceback" not in err[0]
+    assert {p for p in tmp_path.rglob("*")} == before  # no half-written log, no folders made
+
+
+def test_an_unwritable_log_beside_a_blocked_tlog_leaves_no_flight_log(
+    tmp_path: Path, camera_folder: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "run.tlog").mkdir()  # the .tlog beside the log cannot be created
+    rc = main(["run", "--connect", "tcp:127.0.0.1:9", "--camera", str(camera_folder),
+               "--log", str(tmp_path / "run.mcap")])
+    assert rc == 2 and "--log" in capsys.readouterr().err
+    assert not (tmp_path / "run.mcap").exists()
+
+
+def test_demo_with_an_unusable_out_folder_is_exit_2(tmp_path: Path, capsys) -> None:
+    (tmp_path / "plain").write_text("x")
+    assert main(["demo", "--out", str(tmp_path / "plain" / "demo")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lqd-hil: cannot start: --out: ")
+
+
+def test_help_of_the_pass_through_commands(capsys) -> None:
+    for cmd in ("detect", "replay", "log"):
+        assert main([cmd, "-h"]) == 0, cmd
+        assert "usage" in capsys.readouterr().out, cmd
+    assert main(["log"]) == 2 and "usage" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", [b"garbage, not a flight log", b""])
+def test_plot_of_a_bad_log_is_a_clean_error(tmp_path: Path, capsys, content: bytes) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(content)
+    assert main(["plot", str(bad), "--out", str(tmp_path / "plots")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lqd-hil plot: ") and "bad.mcap" in err[0]
+    assert main(["plot", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "plots")]) == 2
+    capsys.readouterr()
+
+
+def test_a_windows_config_with_a_byte_order_mark_runs(tmp_path: Path, capsys) -> None:
+    cfg = tmp_path / "bom.toml"
+    cfg.write_bytes(b"\xef\xbb\xbf[controller]\r\nkind = \"ce\"\r\n")
+    assert main(["bench", "--runs", "1", "--config", str(cfg), "--json"]) == 0
+    assert "CE" in capsys.readouterr().out

@@ -81,3 +81,63 @@ def test_config_and_camera_errors(images, tmp_path: Path, capsys) -> None:
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert rc == 1 and lines[0]["detected"] and not lines[1]["ok"]
     assert "1280x720" in lines[1]["error"]
+
+
+def _png_claiming(width: int, height: int) -> bytes:
+    """A PNG header claiming a size OpenCV refuses to decode (more pixels than it allows)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b""))
+
+
+def test_help_and_options_before_the_images_through_lqd_hil(images, capsys) -> None:
+    from lqd_hil.cli import main
+
+    assert main(["detect", "-h"]) == 0
+    assert "IMAGE" in capsys.readouterr().out
+    assert main(["detect", "--json", str(images["left"])]) == 0
+    assert json.loads(capsys.readouterr().out)["detected"] is True
+    assert main(["detect", "--overlay", str(images["left"].parent / "ov"), str(images["left"])]) == 0
+    assert "left" in capsys.readouterr().out
+
+
+def test_a_batch_goes_on_past_an_image_opencv_cannot_decode(images, tmp_path: Path, capsys) -> None:
+    bomb = tmp_path / "huge.png"
+    bomb.write_bytes(_png_claiming(100_000, 100_000))
+    rc = detect_main([str(images["left"]), str(bomb), str(images["empty"]), "--json"])
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert rc == 1 and len(lines) == 3
+    assert lines[0]["detected"] and not lines[1]["ok"] and lines[2]["ok"]
+    assert "\n" not in lines[1]["error"] and "decode" in lines[1]["error"]
+
+
+def test_config_reads_the_vision_section_of_a_full_config(images, tmp_path: Path, capsys) -> None:
+    full = tmp_path / "full.toml"
+    full.write_text('[controller]\nkind = "ce"\n[estimator]\ninitial_range_m = 6.0\n')
+    assert detect_main([str(images["left"]), "--config", str(full), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["detected"] is True
+    # Its [vision] section is what counts: a hue range that excludes the orange pylon.
+    full.write_text('[controller]\nkind = "ce"\n[vision]\nhue_min = 100\nhue_max = 120\n')
+    assert detect_main([str(images["left"]), "--config", str(full), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["detected"] is False
+    # The other sections are checked like everywhere else.
+    full.write_text("[controller]\nrate_hz = 1e9\n")
+    assert detect_main([str(images["left"]), "--config", str(full)]) == 2
+    assert "controller.rate_hz" in capsys.readouterr().err
+
+
+def test_a_bearing_of_zero_is_centre() -> None:
+    from lqd_hil.vision.detect_cli import _format, side_of
+    from lqd_hil.vision.segmentation import Detection
+
+    assert side_of(0.0) == "centre" and side_of(-0.0) == "centre"
+    assert side_of(0.01) == "left" and side_of(-0.01) == "right"
+    line = _format("x.png", Detection(True, 0.0, 319.5, 300.0, 80.0, 4.0, 0.9))
+    assert "(+0.00 deg, centre)" in line
+    assert "centre" in _format("x.png", Detection(True, -1e-7, 319.5, 300.0, 80.0, 4.0, 0.9))
