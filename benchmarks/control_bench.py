@@ -9,7 +9,7 @@ integrated by 10 Euler sub-steps of eq. 34 per tick, the estimate by a plain dis
 lqd_hil.estimation). The recorded estimates are then replayed through fresh LQD and CE controllers
 (the gain's warm start follows the trajectory as it would live) and each ``step`` is timed with
 ``time.perf_counter_ns``. scipy's ``solve_continuous_are`` on the same 14x14 problems is timed for
-comparison. BLAS is limited to one thread with threadpoolctl (NOTES item 8). Prints a table and
+comparison. BLAS is limited to one thread with threadpoolctl (docs/paper.md, pitfall 8). Prints a table and
 one JSON line.
 """
 

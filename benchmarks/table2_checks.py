@@ -68,7 +68,7 @@ def main() -> None:
     for kind in ("lqd", "ce"):
         j = predicted_closed_loop(cfg, kind, x0, p0)
         print(f"  {kind.upper():4s} predicted closed loop: J = {j:.1f}")
-    # On the centreline LQD's probing starts when rounding breaks the symmetry (NOTES item 4), so its
+    # On the centreline LQD probes once rounding breaks the symmetry (docs/paper.md, pitfall 4), so its
     # noiseless predicted cost depends on tiny heading offsets: show the spread.
     offsets = (1e-9, -1e-9, 1e-6, -1e-6, 1e-3, -1e-3)
     js = [predicted_closed_loop(cfg, "lqd", x0 + np.array([0.0, 0.0, d, 0.0]), p0) for d in offsets]

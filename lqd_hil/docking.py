@@ -6,7 +6,7 @@ and returns the next state, whose :class:`Phase` tells the tick what to do:
 
 ``APPROACH``       estimator and controller as designed (LQD or CE).
 ``STOPPING_ZONE``  entered when the estimated range falls below ``docking.stopping_zone_m``: the
-                   gain is frozen and the probing term K_lambda dropped (NOTES item 7); the camera is
+                   gain frozen and the probing term K_lambda dropped (docs/paper.md pitfall 7); the camera is
                    used only if ``docking.camera_in_zone`` (otherwise dead reckoning on compass and
                    speed, as in the paper).
 ``DOCKED``         the estimated range fell below ``docking.stop_range_m``: the command is stop.

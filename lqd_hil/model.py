@@ -54,7 +54,7 @@ def sinc(e: float) -> float:
 class DockingModel:
     """Eq. 34 with its parameters: wheelbase ``l_a`` (m), speed time constant ``T_v`` (s).
 
-    ``rho_floor`` (m) bounds 1/rho in the Jacobians (NOTES: the 1/rho^2 term near the dock blows
+    ``rho_floor`` (m) bounds 1/rho in the Jacobians (docs/paper.md pitfall 6: 1/rho^2 near the dock blows
     up the covariance prediction otherwise); f itself uses the true rho.
     """
 
@@ -147,8 +147,8 @@ class DockingModel:
     def sdc(self, x: np.ndarray, rho_min_m: float, v_min_m_s: float) -> tuple[np.ndarray, np.ndarray]:
         """State-dependent-coefficient factorisation f(x, u) = A(x) x + B(x) u.
 
-        Used for the x rows of the controller's linear model (NOTES, "raw Jacobians make the gain
-        chatter"): ``sin(e) = sinc(e) e`` removes the range-to-steering coupling that flips sign with
+        Used for the x rows of the controller's linear model (docs/paper.md pitfall 1, "raw Jacobians make
+        the gain chatter"): ``sin(e) = sinc(e) e`` removes the range-to-steering coupling that flips sign with
         the bearing; ``tan(delta) ~ delta`` about the straight-ahead input. Linearised at
         ``rho >= rho_min_m`` and ``V >= v_min_m_s`` (CARE has no solution at V = 0). The heading is
         taken relative to the desired final heading by the caller. Shapes (4, 4), (4, 2).

@@ -11,7 +11,7 @@ with f the model of eq. 34 and g the lower-triangular square-root covariance der
     S_dot = S Phi(M)                                                             (eq. 27)
     M = S^-1 F S + S^T F^T S^-T - S^T H_m^T R_c^-1 H_m S + S^-1 Q S^-T          (eq. 28)
 
-``Phi`` is the *corrected* ``[.]^{+/2}`` of NOTES.md: strict LOWER part plus half the diagonal (the
+``Phi`` is the *corrected* ``[.]^{+/2}`` of docs/paper.md: strict LOWER part plus half the diagonal (the
 paper prints the strict upper part, which breaks the triangularity of S). M is symmetric, so
 ``Phi(M) + Phi(M)^T = M`` and ``S_dot S^T + S S_dot^T = F P + P F^T + Q - P H_m^T R_c^-1 H_m P``
 (eq. 23). ``F = df/dx`` with rho floored (model.jac_x), ``Q = Q_e`` the continuous process noise
@@ -20,8 +20,8 @@ density (one sample per control tick of ``dt`` s), ``H_m`` the measured rows of 
 row is dropped while the target is outside the camera's view.
 
 The controller's linear model (eq. 31): ``A`` (14, 14) and ``B`` (14, 2). Its x rows are the
-state-dependent-coefficient factorisation of f (model.sdc, NOTES "raw Jacobians make the gain
-chatter"); its lambda rows are the exact analytic Jacobians of g with respect to x, lambda and u,
+state-dependent-coefficient factorisation of f (model.sdc; docs/paper.md, pitfall 1: "raw Jacobians make the
+gain chatter"); its lambda rows are the exact analytic Jacobians of g with respect to x, lambda and u,
 computed as directional derivatives through ``S^-1`` (``d(S^-1) = -S^-1 dS S^-1``) with the linear
 operator Phi; F's derivatives come from model.jac_x_derivatives.
 
@@ -60,7 +60,7 @@ _PHI_M_IDX = (TRIL_COLS[None, :].repeat(N_LAM, 0), TRIL_COLS[:, None].repeat(N_L
 
 
 def phi_lower(u: np.ndarray) -> np.ndarray:
-    """The corrected ``[U]^{+/2}`` (NOTES.md): strict lower part of U plus half its diagonal, (4, 4)."""
+    """The corrected ``[U]^{+/2}`` (docs/paper.md): strict lower part of U plus half its diagonal, (4, 4)."""
     return u * PHI_LOWER
 
 
@@ -203,7 +203,7 @@ class AugmentedSystem:
 
         x rows: ``model.sdc`` at rho >= rho_min_m, V >= v_min_m_s (f doesn't depend on lambda).
         lambda rows: :meth:`g_jacobians` at the same clamped state and input u. Not shifted: the
-        caller applies ``A - care_shift * I`` (NOTES item 3).
+        caller applies ``A - care_shift * I`` (docs/paper.md, pitfall 3).
         """
         x_lin = np.array([max(x[0], rho_min_m), x[1], x[2], max(x[3], v_min_m_s)])
         a_x, b_x = self.model.sdc(x_lin, rho_min_m, v_min_m_s)

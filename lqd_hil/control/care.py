@@ -22,7 +22,7 @@ without convergence in ``max_iter`` iterations, :func:`scipy.linalg.solve_contin
 Every returned solution is checked: relative residual (computed explicitly, not by the identity)
 below ``check_tol`` and all closed-loop eigenvalues with negative real part. A failed check raises
 :class:`CareError`; the caller decides the fallback (the controller holds its last good gain).
-The stabilising shift ``A -> A - care_shift * I`` of NOTES item 3 is NOT applied here: the caller
+The stabilising shift ``A -> A - care_shift * I`` of docs/paper.md pitfall 3 is NOT applied here: the caller
 passes the shifted A (see lqd_hil.control.controllers).
 """
 

@@ -9,11 +9,11 @@ return a frozen :class:`ControlOutput`::
 
 LQD, per tick (eqs. 31-33):
 
-1. Linearisation point x_lin = x_hat with rho >= ``min_linearisation_range_m`` and V >= V_s (NOTES
-   item 2: no CARE solution at V = 0), angles relative to psi_f with beta - psi wrapped, steering
+1. Linearisation point x_lin = x_hat with rho >= ``min_linearisation_range_m`` and V >= V_s (paper.md
+   pitfall 2: no CARE solution at V = 0), angles relative to psi_f with beta - psi wrapped, steering
    delta = 0 (the SDC's straight-ahead input).
 2. A (14, 14), B (14, 2) from :meth:`AugmentedSystem.linear_model` (x rows SDC, lambda rows exact
-   Jacobians of g), shifted ``A - care_shift * I`` (NOTES item 3: the near-uncontrollable s11 mode on
+   Jacobians of g), shifted ``A - care_shift * I`` (paper.md pitfall 3: the near-uncontrollable s11 mode on
    the centreline makes P_c ill-conditioned; the shift bounds it; the closed loop is then guaranteed
    to have eigenvalues below ``+care_shift``, not below 0).
 3. CARE (eq. 31) on (A, B, Q_a, R_c) by :func:`solve_care`, warm-started from the last good gain.
@@ -25,9 +25,9 @@ LQD, per tick (eqs. 31-33):
    problem (F^T, H_m^T, Q_e, R_c), and takes lambda of its Cholesky factor; it is accepted where it
    exists: camera in view (without the camera row beta is undetectable), |dF(beta)/d rho| above
    :data:`DETECTABILITY_FLOOR` (exactly on the centreline the range is undetectable) and a checked
-   solve. Elsewhere the last accepted value is held, or zero before the first (NOTES item 5), and
+   solve. Elsewhere the last accepted value is held, or zero before the first (paper.md pitfall 5), and
    the tick is counted in ``lam_ss_fallbacks``. ``"zero"`` always uses lambda_ss = 0.
-6. Proportional-navigation feedforward (paper Fig. 6; NOTES): below ``pn_range_m``, when enabled,
+6. Proportional-navigation feedforward (paper Fig. 6; docs/paper.md): below ``pn_range_m``, when enabled,
    ``delta_ff = atan(-l_a N sin(beta_hat - psi_hat) / max(rho_hat, range_floor_m))``: turn rate N
    times the estimated line-of-sight rate. Added before saturation.
 7. Saturation |delta| <= delta_max, 0 <= V_c <= V_s.
@@ -41,7 +41,7 @@ Fallbacks (every one counted in the output):
   scipy gave a solution with relative residual <= 1e-8 and a stable closed loop): hold the last good
   gain (``status="held"``); with no good gain yet command a stop, u = [0, 0] (``status="stop"``).
   ``solver_failures`` counts these ticks since the last :meth:`reset`.
-- ``frozen=True`` (the supervisor's stopping zone, NOTES item 7): no solve, the last good gain is
+- ``frozen=True`` (the supervisor's stopping zone, paper.md pitfall 7): no solve, the last good gain is
   held and the K_lambda term dropped (``status="frozen"``); if there is no gain yet one is solved.
 
 Internal state, cleared by ``reset()``: the last good CARE solution (warm start and hold), the filter

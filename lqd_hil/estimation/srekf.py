@@ -4,7 +4,7 @@ The covariance is carried as its lower-triangular square root S (P = S S^T, posi
 form whose entries are the LQD uncertainty state lambda (eq. 17). Between samples the filter
 predicts with the discretised eq. 23 without its measurement term, ``P' = Phi P Phi^T + Q_e dt``,
 in square-root form by one QR factorisation of ``[Phi S, sqrt(Q_e dt)]``; each sample then updates
-with a square-root (QR) measurement update. NOTES.md explains why: turning the per-sample R_e into
+with a square-root (QR) measurement update. docs/paper.md explains why: turning the per-sample R_e into
 a continuous density makes eqs. 23/27 stiff (explicit integration at dt = 0.05 s loses positive
 definiteness), while the discrete update at each camera sample is exact for the linear measurement
 z = H x of eq. 36 and stays positive definite by construction.

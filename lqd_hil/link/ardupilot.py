@@ -1,7 +1,7 @@
 """ArduPilot Rover adapter: vehicle check, message rates, parameters, GUIDED, arming, the command.
 
 What ArduPilot Rover does (checked in its source, ``Rover/GCS_Mavlink.cpp`` and
-``GCS_MAVLink/GCS_Common.cpp``, and on a real Rover SITL, DESIGN.md):
+``GCS_MAVLink/GCS_Common.cpp``, and on a real Rover SITL, docs/ardupilot.md):
 
 * MAV_CMD_DO_SET_MODE with param1 = 1 (CUSTOM_MODE_ENABLED) and param2 = the mode number
   answers MAV_RESULT_ACCEPTED or MAV_RESULT_FAILED (e.g. GUIDED before the EKF has a position).

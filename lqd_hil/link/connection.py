@@ -1,6 +1,6 @@
 """The companion computer's MAVLink connection: transport, identity, heartbeat, one reader thread.
 
-Threads (DESIGN.md):
+Threads (docs/link.md, docs/ardupilot.md):
 
 * **reader** (one): reads every message, stamps it with the monotonic clock, writes it to the .tlog,
   updates the :class:`~lqd_hil.link.telemetry.TelemetryStore`, hands it to any registered

@@ -195,7 +195,7 @@ def line_of_sight_azimuth_ned(yaw_ned_rad: float, bearing_left_rad: float) -> fl
     """NED azimuth of the line of sight to the pylon: ``wrap(yaw_ned - bearing_left)``.
 
     Taken at acquisition, this is the dock axis ``alpha`` the runtime uses when the config does not
-    fix one (DESIGN.md: the line of sight, not the start heading).
+    fix one (docs/ardupilot.md: the line of sight, not the start heading).
     """
     return wrap_angle(
         _finite("yaw_ned_rad", yaw_ned_rad) - _finite("bearing_left_rad", bearing_left_rad)

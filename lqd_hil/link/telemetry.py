@@ -20,7 +20,7 @@ from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 
-#: ArduPilot Rover's heartbeat identity (DESIGN.md).
+#: ArduPilot Rover's heartbeat identity (docs/ardupilot.md).
 MAV_TYPE_GROUND_ROVER = 10
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 _NOT_A_VEHICLE_TYPES = frozenset({6, 18, 26, 27})  # GCS, onboard controller, gimbal, ADSB

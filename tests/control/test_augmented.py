@@ -95,7 +95,7 @@ def test_s_dot_is_lower_triangular_and_solves_riccati(x, s, u, cam):
 
 
 def test_printed_upper_operator_breaks_triangularity():
-    """NOTES.md: eq. 27 as printed (strict UPPER part + half diagonal) keeps S S^T on the Riccati
+    """docs/paper.md: eq. 27 as printed (strict UPPER part + half diagonal) keeps S S^T on the Riccati
     solution but S_dot gets upper entries, so S stops being triangular and lambda (eq. 17, lower
     entries only) no longer represents P. The corrected lower operator keeps S triangular."""
     x = np.array([4.0, 0.15, 0.05, 0.3])

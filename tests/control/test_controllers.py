@@ -91,7 +91,7 @@ def test_steering_turns_towards_the_centreline():
 
 
 def test_no_probing_exactly_on_the_centreline():
-    """NOTES item 4: by symmetry K_lambda's steering row vanishes on the centreline; probing
+    """docs/paper.md pitfall 4: by symmetry K_lambda's steering row vanishes on the centreline; probing
     appears as soon as the symmetry is broken."""
     on = _no_pn().step(_est([5.0, 0.0, 0.0, 0.0]))
     off = _no_pn().step(_est([5.0, 0.05, 0.0, 0.3], np.linalg.cholesky(CFG.estimator.P0 * 0.5)))

@@ -59,7 +59,7 @@ T0_S = 100.0
 T_FAULT_S = T0_S + 6.0
 Window = tuple[float, float]
 
-# ArduPilot Rover identities and numbers (DESIGN.md), spelled out here rather than imported from
+# ArduPilot Rover identities and numbers (docs/ardupilot.md), spelled out here rather than imported from
 # lqd_hil so that the fake autopilot checks what the runtime puts on the wire.
 VEHICLE_SYSID = 1
 VEHICLE_COMPID = 1

@@ -1,4 +1,4 @@
-"""pymavlink client suite, written from ArduPilot Rover's documented behaviour (DESIGN.md).
+"""pymavlink client suite, written from ArduPilot Rover's documented behaviour (docs/ardupilot.md).
 
 Each test starts ``python -m sitl`` on free ports. Times are checked against the vehicle's
 ``time_boot_ms`` (simulation time) so that ``--speedup`` keeps the suite short.

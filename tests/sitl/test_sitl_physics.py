@@ -64,7 +64,7 @@ def weave(period_s: float, amp: float = 0.15, speed: float = 0.3, start_s: float
 
 
 def test_default_profile_delivers_a_third_of_the_turn_rate_late() -> None:
-    # DESIGN.md: default ArduPilot gave 0.3-0.4 of the commanded turn rate, 100-150 ms late
+    # docs/ardupilot.md: default ArduPilot gave 0.3-0.4 of the commanded turn rate, 100-150 ms late
     a = closed_loop("default", weave(2.0), 12.0)
     g, lag = gain_and_lag(a, 6.0)
     assert 0.3 <= g <= 0.4
