@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from lqd_hil.config import ConfigError, load_config
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
-from lqd_hil.vision.config import VisionConfig
+from lqd_hil.vision.config import VisionConfig, load_vision_config
 from lqd_hil.vision.errors import InvalidFrameError, VisionError
 from lqd_hil.vision.frames import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
@@ -105,9 +105,14 @@ def _describe(exc: BaseException) -> str:
 
 def _vision_config(path: Path) -> VisionConfig:
     """The ``[vision]`` section of a full ``lqd-hil`` config (its other sections are checked and
-    ignored), or of a file with only that section. A relative ``camera_file`` is resolved
-    against the file's folder."""
-    cfg = load_config(path).vision
+    ignored), or of a file with only that section, or a file of vision keys at the top level. A
+    relative ``camera_file`` is resolved against the file's folder."""
+    try:
+        cfg = load_config(path).vision
+    except ConfigError as exc:
+        if "." in exc.key or not exc.message.startswith("unknown key"):
+            raise
+        return load_vision_config(path)  # vision keys at the top level (docs/vision.md)
     if cfg.camera_file is not None and not Path(cfg.camera_file).is_absolute():
         cfg = dataclasses.replace(cfg, camera_file=str(path.parent / cfg.camera_file))
     return cfg

@@ -183,3 +183,34 @@ def test_a_windows_config_with_a_byte_order_mark_runs(tmp_path: Path, capsys) ->
     cfg.write_bytes(b"\xef\xbb\xbf[controller]\r\nkind = \"ce\"\r\n")
     assert main(["bench", "--runs", "1", "--config", str(cfg), "--json"]) == 0
     assert "CE" in capsys.readouterr().out
+
+
+REPO = Path(__file__).resolve().parents[2]
+DOC_PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+
+
+def test_docs_and_comments_point_only_into_the_repository() -> None:
+    """A user's clone has no reading notes or design file beside it: no pointer to one."""
+    import re
+
+    outside = re.compile(r"\bNOTES\b|\bDESIGN\.md|\.\./" + "shared")
+    found = []
+    for top in ("lqd_hil", "sitl", "tests", "benchmarks", "docs", "firmware"):
+        for f in (REPO / top).rglob("*"):
+            if f.suffix in {".py", ".md", ".toml", ".parm", ".c", ".h", ".txt"} and f.is_file():
+                text = f.read_text(errors="replace")
+                found += [f"{f.relative_to(REPO)}:{i}" for i, line in enumerate(text.splitlines(), 1)
+                          if outside.search(line)]
+    found += [f"README.md:{i}" for i, line in enumerate((REPO / "README.md").read_text().splitlines(), 1)
+              if outside.search(line)]
+    assert not found, f"pointers outside the repository: {found}"
+
+
+@pytest.mark.parametrize("page", DOC_PAGES, ids=lambda p: p.name)
+def test_relative_links_of_the_docs_resolve(page: Path) -> None:
+    import re
+
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+        if "://" in target or target.startswith("mailto:"):
+            continue
+        assert (page.parent / target).exists(), f"{page.name} links to missing {target}"

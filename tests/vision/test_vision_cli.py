@@ -126,6 +126,13 @@ def test_config_reads_the_vision_section_of_a_full_config(images, tmp_path: Path
     full.write_text('[controller]\nkind = "ce"\n[vision]\nhue_min = 100\nhue_max = 120\n')
     assert detect_main([str(images["left"]), "--config", str(full), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["detected"] is False
+    # Vision keys at the top level still work (docs/vision.md), a typo there is still an error.
+    full.write_text("hue_min = 100\nhue_max = 120\n")
+    assert detect_main([str(images["left"]), "--config", str(full), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["detected"] is False
+    full.write_text("hue_minn = 100\n")
+    assert detect_main([str(images["left"]), "--config", str(full)]) == 2
+    assert "hue_minn" in capsys.readouterr().err
     # The other sections are checked like everywhere else.
     full.write_text("[controller]\nrate_hz = 1e9\n")
     assert detect_main([str(images["left"]), "--config", str(full)]) == 2
