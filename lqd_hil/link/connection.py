@@ -83,10 +83,16 @@ class Endpoint:
         return f"{self.kind}:{self.address}:{self.port}"
 
 
+def _check_printable(url: str, what: str, value: str) -> None:
+    if not value.isprintable() or any(c.isspace() for c in value):
+        raise LinkUrlError(f"{url!r}: {what} {value!r} contains a space or a control character")
+
+
 def _host_port(url: str, rest: str) -> tuple[str, int]:
     host, sep, port_s = rest.rpartition(":")
     if not sep or not host:
         raise LinkUrlError(f"{url!r}: missing HOST:PORT; accepted forms: {URL_FORMS}")
+    _check_printable(url, "host", host)
     try:
         port = int(port_s)
     except ValueError:
@@ -105,6 +111,7 @@ def _device_baud(url: str, rest: str) -> tuple[str, int]:
             break
     if not device:
         raise LinkUrlError(f"{url!r}: missing serial device; accepted forms: {URL_FORMS}")
+    _check_printable(url, "serial device", device)
     if baud <= 0:
         raise LinkUrlError(f"{url!r}: baud rate must be positive")
     return device, baud

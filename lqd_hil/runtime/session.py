@@ -65,7 +65,8 @@ def _startup(key: str, what: Callable[[], T]) -> T:
     names ``key``: one line for the user instead of a traceback."""
     try:
         return what()
-    except (VisionError, LinkConfigError, FlightLogError, OSError) as exc:
+    except (VisionError, LinkConfigError, FlightLogError, OSError, ValueError) as exc:
+        # ValueError: e.g. a path with a NUL character in it, which no file can have.
         raise StartupError(key, str(exc)) from None
 
 

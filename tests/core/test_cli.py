@@ -105,6 +105,9 @@ def camera_folder(tmp_path: Path) -> Path:
     [
         ("url_scheme", "link.url"),
         ("url_port", "link.url"),
+        ("url_host_with_a_space", "link.url"),
+        ("url_host_with_a_nul", "link.url"),
+        ("signing_key_path_with_a_nul", "link.signing_key_file"),
         ("camera_missing", "runtime.camera"),
         ("log_under_a_file", "--log"),
         ("log_is_a_folder", "--log"),
@@ -123,6 +126,13 @@ def test_run_start_up_errors_are_one_line_exit_2_and_write_nothing(
         args[4] = "bogus:foo"
     elif case == "url_port":
         args[4] = "tcp:127.0.0.1:99999"
+    elif case == "url_host_with_a_space":
+        args[4] = "tcp:bad host:5760"
+    elif case == "url_host_with_a_nul":
+        cfg.write_text('[link]\nconnect_timeout_s = 1\nurl = "tcp:a\\u0000b:5760"\n')
+        del args[3:5]
+    elif case == "signing_key_path_with_a_nul":
+        cfg.write_text('[link]\nconnect_timeout_s = 1\nsigning_key_file = "a\\u0000b"\n')
     elif case == "camera_missing":
         args[6] = str(tmp_path / "no-such-camera.mp4")
     elif case == "log_under_a_file":
