@@ -133,19 +133,20 @@ def run_docking(
             w.write_frame(max(frame.t_capture_s - t0, 0.0), frame.frame_id, frame.image)
 
     outcome: RunOutcome | None = None
-    worker: DetectionWorker | None = None
+    worker: DetectionWorker | None = None  # set once started
     conn: MavlinkConnection | None = None
-    try:
+    try:  # from here on the log is open: whatever happens, it is closed with a result
         grabber = FrameGrabber(source, on_event=camera_event)
-        worker = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
+        detector = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
         conn = MavlinkConnection(endpoint, source_system=cfg.link.system_id, signing_key=key,
                                  link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
-        runtime = Runtime(cfg, conn, worker, writer, stop_event, t0_s=t0)
+        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0)
         runtime_ref.append(runtime)
-        worker.start()
+        detector.start()
+        worker = detector
         with _signals_set(stop_event), realtime_python():
             outcome = runtime.run()
-        _report_inputs(runtime, outcome, conn, grabber, worker)
+        _report_inputs(runtime, outcome, conn, grabber, detector)
         return outcome
     finally:
         if worker is not None:
