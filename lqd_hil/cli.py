@@ -10,13 +10,35 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from lqd_hil import __version__
-from lqd_hil.config import Config, ConfigError, StartupError, load_config
+from lqd_hil.config import RANGES, Config, ConfigError, Range, StartupError, ensure_folder, load_config
+
+COUNT = Range(1, math.inf)
+SEED = Range(0, math.inf)
+HORIZON_S = RANGES["docking.max_duration_s"]
+INTERVAL_S = Range(0.0, 10.0, lo_open=True)
+TRUE_RANGE_M = Range(1.0, 20.0)
+
+
+def _in(rng: Range, kind: type[int] | type[float] = float) -> Callable[[str], Any]:
+    """An argparse ``type``: a number of ``kind`` inside ``rng`` (else a usage error, exit 2)."""
+    def parse(text: str) -> int | float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if not rng.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {rng.describe()}, got {text}")
+        return value
+
+    return parse
 
 
 def _load(args: argparse.Namespace, **overrides: dict[str, Any]) -> Config:
@@ -77,14 +99,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_table2(args: argparse.Namespace) -> int:
+    from lqd_hil.search.output import ticks_per_section
     from lqd_hil.sim import campaign, table2
 
     cfg = _load(args)
-    if args.runs < 1:
-        print("lqd-hil: --runs must be >= 1", file=sys.stderr)
+    try:
+        ticks_per_section(args.interval, cfg.controller.dt_s, "--interval")
+    except ValueError as exc:
+        print(f"lqd-hil reproduce: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_folder("--out", Path(args.out))
     cache = None if args.no_cache else campaign.ResultCache(Path(args.cache) if args.cache else out / "cache")
     specs = table2.default_specs(args.interval)
     jobs = campaign.make_jobs(specs, cfg, args.scenario, args.runs, args.seed, args.horizon)
@@ -111,6 +135,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     scenario = Scenario("fig8", 5.0, 5.0, 0.0)
+    ensure_folder("--out", Path(args.out))
+    if args.log:
+        ensure_folder("--log", Path(args.log))
     runs = []
     for kind in ("ce", "lqd"):
         log = Path(args.log) / f"{args.figure}-{kind}.mcap" if args.log else None
@@ -153,7 +180,7 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from lqd_hil.runtime.session import demo
+    from lqd_hil.runtime.session import EmulatorError, demo
 
     _setup_logging(args.verbose)
     cfg = _load(args, controller={"kind": args.controller})
@@ -162,7 +189,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         sitl_args += ["--tuning", args.tuning]
     print(f"demo: emulated rover {args.true_range:g} m from the pylon, filter starts at "
           f"{cfg.estimator.initial_range_m:g} m, controller {args.controller.upper()}", flush=True)
-    outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
+    try:
+        outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
+    except EmulatorError as exc:
+        print(f"lqd-hil demo: {exc}", file=sys.stderr)
+        return 1
     print(f"flight log {log_path}; plots {', '.join(map(str, pngs))}")
     print(outcome.summary())
     return outcome.exit_code
@@ -254,10 +285,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = add("simulate", cmd_simulate, "Offline Monte Carlo docking runs with LQD or CE.")
     s.add_argument("--controller", choices=("lqd", "ce"), default="lqd")
     s.add_argument("--scenario", choices=("fig8", "range-offset"), default="fig8")
-    s.add_argument("--runs", type=int, default=20)
-    s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    s.add_argument("--horizon", type=float, default=None,
+    s.add_argument("--runs", type=_in(COUNT, int), default=20)
+    s.add_argument("--seed", type=_in(SEED, int), default=1)
+    s.add_argument("--workers", type=_in(COUNT, int), default=None,
+                   help="worker processes (default: all cores)")
+    s.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")
     s.add_argument("--pylon-height-error", type=float, default=0.0, metavar="E",
@@ -270,30 +302,34 @@ def build_parser() -> argparse.ArgumentParser:
             "side) or its Table 2 (table2: LQD, CE, look-ahead and exhaustive search, Markdown + JSON).")
     r.add_argument("figure", choices=("fig7", "fig8", "table2"))
     r.add_argument("--out", default="out", help="output directory")
-    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--seed", type=_in(SEED, int), default=1)
     r.add_argument("--log", metavar="DIR", help="also write each run as a flight log into DIR")
-    r.add_argument("--runs", type=int, default=6, help="table2: runs per controller (same seeds for all)")
-    r.add_argument("--workers", type=int, default=None, help="table2: worker processes (default: all cores)")
+    r.add_argument("--runs", type=_in(COUNT, int), default=6,
+                   help="table2: runs per controller (same seeds for all)")
+    r.add_argument("--workers", type=_in(COUNT, int), default=None,
+                   help="table2: worker processes (default: all cores)")
     r.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="table2: send the runs to this Dask distributed scheduler (e.g. tcp://host:8786)")
     r.add_argument("--scenario", choices=("fig8", "range-offset"), default="fig8", help="table2 scenario")
-    r.add_argument("--horizon", type=float, default=None,
+    r.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="table2: cost horizon in s (default docking.max_duration_s)")
-    r.add_argument("--interval", type=float, default=0.5, help="table2: look-ahead interval length in s")
+    r.add_argument("--interval", type=_in(INTERVAL_S), default=0.5,
+                   help="table2: look-ahead interval length in s (a whole number of control periods)")
     r.add_argument("--cache", metavar="DIR", default=None, help="table2: result cache (default OUT/cache)")
     r.add_argument("--no-cache", action="store_true", help="table2: compute every run afresh")
 
     b = add("bench", cmd_bench, "Median time per control step of LQD and CE, BLAS on one thread.")
-    b.add_argument("--runs", type=int, default=5)
-    b.add_argument("--seed", type=int, default=1)
+    b.add_argument("--runs", type=_in(COUNT, int), default=5)
+    b.add_argument("--seed", type=_in(SEED, int), default=1)
     b.add_argument("--json", action="store_true")
 
     d = add("demo", cmd_demo, "Dock the emulated rover on loopback; write the flight log and plots.")
     d.add_argument("--controller", choices=("lqd", "ce"), default="lqd")
     d.add_argument("--out", default="out/demo", help="output directory")
-    d.add_argument("--seed", type=int, default=1, help="emulator noise seed")
-    d.add_argument("--true-range", type=float, default=6.0,
-                   help="true start range in m (the filter starts at estimator.initial_range_m)")
+    d.add_argument("--seed", type=_in(SEED, int), default=1, help="emulator noise seed")
+    d.add_argument("--true-range", type=_in(TRUE_RANGE_M), default=6.0,
+                   help=f"true start range in m, {TRUE_RANGE_M} (the filter starts at "
+                   "estimator.initial_range_m)")
     d.add_argument("--tuning", choices=("default", "tuned"), default="tuned",
                    help="emulated autopilot's steering/speed gains")
     d.add_argument("-v", "--verbose", action="store_true")

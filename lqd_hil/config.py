@@ -42,6 +42,16 @@ class StartupError(ConfigError):
     raised before anything is written or sent."""
 
 
+def ensure_folder(option: str, path: Path) -> Path:
+    """Create the output folder ``path`` (and its parents) for ``option``; a path that cannot be
+    a folder is a :class:`StartupError` naming the option."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StartupError(option, f"cannot create the folder {path}: {exc.strerror or exc}") from None
+    return path
+
+
 @dataclass(frozen=True, slots=True)
 class Range:
     """The accepted interval of a numeric key: ``lo < v`` (``lo_open``) or ``lo <= v``, and
@@ -52,7 +62,7 @@ class Range:
     lo_open: bool = False
 
     def contains(self, value: float) -> bool:
-        if not math.isfinite(value) or value > self.hi:
+        if not math.isfinite(value) or value > self.hi:  # hi may be math.inf: no upper bound
             return False
         return value > self.lo if self.lo_open else value >= self.lo
 
@@ -60,7 +70,8 @@ class Range:
         return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]"
 
     def describe(self) -> str:
-        return f"{'>' if self.lo_open else '>='} {self.lo:g} and <= {self.hi:g}"
+        low = f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        return low if self.hi == math.inf else f"{low} and <= {self.hi:g}"
 
 
 _TIMEOUT = Range(0.0, 3600.0, lo_open=True)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from lqd_hil.config import Config, StartupError, to_dict
+from lqd_hil.config import Config, StartupError, ensure_folder, to_dict
 from lqd_hil.flightlog.channels import tlog_path_for
 from lqd_hil.flightlog.errors import FlightLogError
 from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions, software_versions
@@ -74,11 +74,7 @@ def _open_log(cfg: Config, log_path: Path, meta: dict[str, str] | None, t0: floa
     """The flight log writer; when it cannot be created, no partial file is left behind."""
     paths = [log_path, *([Path(tlog_path_for(str(log_path)))] if cfg.link.tlog else [])]
     existed = {p: p.exists() for p in paths}
-    try:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StartupError("--log", f"cannot create the folder {log_path.parent} for the flight log: "
-                           f"{exc.strerror or exc}") from None
+    ensure_folder("--log", log_path.parent)
     try:
         return FlightLogWriter(log_path, to_dict(cfg), {"mode": "run", **(meta or {})}, t0_s=t0,
                                options=WriterOptions(tlog=cfg.link.tlog))
@@ -203,6 +199,19 @@ class Emulator:
         return f"http://127.0.0.1:{self.camera_port}/stream.mjpg"
 
 
+class EmulatorError(RuntimeError):
+    """The emulator did not start (it exited, or was not ready in time)."""
+
+
+def _last_line(path: Path) -> str:
+    """``": <last line of the file>"``, or "" when it has none."""
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return f": {lines[-1].strip()}" if lines else ""
+
+
 @contextlib.contextmanager
 def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> Iterator[Emulator]:
     """Start the emulator on free ports with ``args``; stop it (SIGTERM, then kill) at exit.
@@ -224,9 +233,11 @@ def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> I
         deadline = time.monotonic() + ready_timeout_s
         while not ready.exists():
             if proc.poll() is not None:
-                raise RuntimeError(f"emulator exited with {proc.returncode}; see {workdir / 'sitl.log'}")
+                raise EmulatorError(f"emulator exited with {proc.returncode}"
+                                    f"{_last_line(workdir / 'sitl.log')}; see {workdir / 'sitl.log'}")
             if time.monotonic() > deadline:
-                raise RuntimeError(f"emulator not ready within {ready_timeout_s} s")
+                raise EmulatorError(f"emulator not ready within {ready_timeout_s} s; see "
+                                    f"{workdir / 'sitl.log'}")
             time.sleep(0.02)
         info = json.loads(ready.read_text())
         tcp = info["tcp_port"]
@@ -252,7 +263,7 @@ def demo(
     ``out/emulator/`` (no temporary directory, so a killed demo leaves nothing elsewhere)."""
     from lqd_hil.flightlog.plots import plot_log
 
-    _startup("--out", lambda: out.mkdir(parents=True, exist_ok=True))
+    ensure_folder("--out", out)
     with emulator(
         # The emulated autopilot set up as firmware/ardupilot/ recommends for a real rover: its
         # GCS failsafe (HOLD when the companion's heartbeat stops) enabled.

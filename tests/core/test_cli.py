@@ -224,3 +224,55 @@ def test_relative_links_of_the_docs_resolve(page: Path) -> None:
         if "://" in target or target.startswith("mailto:"):
             continue
         assert (page.parent / target).exists(), f"{page.name} links to missing {target}"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--runs", "0"],
+        ["simulate", "--runs", "-3"],
+        ["simulate", "--workers", "0"],
+        ["simulate", "--seed", "-1"],
+        ["simulate", "--seed", "x"],
+        ["simulate", "--horizon", "nan"],
+        ["simulate", "--horizon", "-1"],
+        ["bench", "--runs", "0"],
+        ["bench", "--seed", "-1"],
+        ["reproduce", "fig7", "--seed", "-1"],
+        ["reproduce", "table2", "--workers", "-2"],
+        ["reproduce", "table2", "--interval", "0"],
+        ["reproduce", "table2", "--horizon", "1e300"],
+        ["demo", "--true-range", "nan"],
+        ["demo", "--true-range", "-5"],
+        ["demo", "--seed", "-4"],
+    ],
+)
+def test_numeric_options_out_of_range_are_usage_errors(argv: list[str], capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {argv[-2]}:" in err and "Traceback" not in err
+
+
+def test_a_look_ahead_interval_off_the_control_period_is_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(["reproduce", "table2", "--interval", "0.33", "--out", str(tmp_path / "t")]) == 2
+    assert "--interval 0.33 is not a multiple" in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()
+
+
+@pytest.mark.parametrize("option", ["--out", "--log"])
+def test_reproduce_with_an_unusable_folder_is_exit_2(tmp_path: Path, capsys, option: str) -> None:
+    (tmp_path / "plain").write_text("x")
+    argv = ["reproduce", "fig8", "--out", str(tmp_path / "figs"), option, str(tmp_path / "plain" / "x")]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.startswith(f"lqd-hil: cannot start: {option}: ")
+
+
+def test_an_emulator_that_does_not_start_is_one_clear_error(tmp_path: Path) -> None:
+    from lqd_hil.runtime.session import EmulatorError, emulator
+
+    with pytest.raises(EmulatorError) as err, emulator(tmp_path / "emu", ["--no-such-option"]):
+        pass
+    msg = str(err.value)
+    assert "\n" not in msg and "exited with 2" in msg and "--no-such-option" in msg

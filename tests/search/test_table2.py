@@ -102,7 +102,9 @@ def test_reproduce_table2_command_writes_the_table_and_reuses_its_cache(
     assert "horizon = 1 s" in md and "3837.9" in md
     assert main(args) == 0
     assert "7 hits, 0 runs computed" in capsys.readouterr().out
-    assert main([*args[:5], "0", *args[6:]]) == 2
+    with pytest.raises(SystemExit) as usage:  # --runs 0: argparse's usage error
+        main([*args[:5], "0", *args[6:]])
+    assert usage.value.code == 2
 
 
 def test_median_eq14_ratio_is_not_decided_by_one_runaway_run() -> None:
