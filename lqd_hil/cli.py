@@ -254,7 +254,7 @@ PASS_THROUGH: dict[str, Callable[[list[str]], int]] = {
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from lqd_hil.flightlog.errors import FlightLogReadError
-    from lqd_hil.flightlog.plots import plot_log
+    from lqd_hil.flightlog.plots import EmulatorRecordError, plot_log
 
     try:
         record = json.loads(Path(args.sitl_record).read_text()) if args.sitl_record else None
@@ -262,11 +262,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(f"lqd-hil plot: --sitl-record {args.sitl_record}: cannot read an emulator record: "
               f"{exc}", file=sys.stderr)
         return 2
+    out = ensure_folder("--out", Path(args.out))
     try:
-        for p in plot_log(Path(args.log), Path(args.out), record):
+        for p in plot_log(Path(args.log), out, record):
             print(f"wrote {p}")
     except (FlightLogReadError, OSError) as exc:
         print(f"lqd-hil plot: {exc}", file=sys.stderr)
+        return 2
+    except EmulatorRecordError as exc:
+        print(f"lqd-hil plot: --sitl-record {args.sitl_record}: {exc}", file=sys.stderr)
         return 2
     return 0
 

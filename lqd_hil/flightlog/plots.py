@@ -23,6 +23,10 @@ from lqd_hil.flightlog.reader import FlightLog
 from lqd_hil.link import frames
 
 
+class EmulatorRecordError(ValueError):
+    """An emulator record (``--sitl-record``) that is not one."""
+
+
 def _dock_axis(log: FlightLog) -> float | None:
     for ev in log.events:
         if ev.reason == "acquired" and ev.detail and "dock_axis_ned_rad" in ev.detail:
@@ -33,11 +37,19 @@ def _dock_axis(log: FlightLog) -> float | None:
 def emulator_track_dock_xy(
     record: Mapping[str, Any], alpha: float, pylon_ned: tuple[float, float] | None = None
 ) -> np.ndarray:
-    """The emulator record's true track as dock-frame (x, y), (N, 2), for dock axis ``alpha``."""
-    scene = record["config"]["scene"]
-    pn, pe = pylon_ned or (float(scene["pylon_north_m"]), float(scene["pylon_east_m"]))
-    pts = [frames.ned_offset_to_dock_xy(p["north_m"] - pn, p["east_m"] - pe, alpha)
-           for p in record["track"]]
+    """The emulator record's true track as dock-frame (x, y), (N, 2), for dock axis ``alpha``.
+
+    Raises :class:`EmulatorRecordError` when ``record`` lacks ``config.scene`` (the pylon) or a
+    ``track`` of ``north_m``/``east_m`` points (e.g. another JSON file given as a record)."""
+    try:
+        scene = record["config"]["scene"]
+        pn, pe = pylon_ned or (float(scene["pylon_north_m"]), float(scene["pylon_east_m"]))
+        pts = [frames.ned_offset_to_dock_xy(float(p["north_m"]) - pn, float(p["east_m"]) - pe, alpha)
+               for p in record["track"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise EmulatorRecordError(f"not an emulator record (needs config.scene.pylon_north_m/"
+                                  f"pylon_east_m and a track of north_m/east_m points): "
+                                  f"{type(exc).__name__} {exc}") from None
     return np.asarray(pts, dtype=float).reshape(-1, 2)
 
 

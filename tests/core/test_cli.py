@@ -276,3 +276,22 @@ def test_an_emulator_that_does_not_start_is_one_clear_error(tmp_path: Path) -> N
         pass
     msg = str(err.value)
     assert "\n" not in msg and "exited with 2" in msg and "--no-such-option" in msg
+
+
+@pytest.mark.parametrize("record", ["[]", "{}", '{"config": {"scene": {"pylon_north_m": "x"}}, "track": 5}',
+                                    "not json", None])
+def test_plot_with_a_bad_emulator_record_is_a_clean_error(tmp_path: Path, capsys, record: str | None) -> None:
+    from lqd_hil.flightlog.record import Event
+    from lqd_hil.flightlog.writer import FlightLogWriter
+
+    log = tmp_path / "run.mcap"
+    w = FlightLogWriter(log, {}, {"mode": "test"}, t0_s=0.0)
+    w.write_event(Event(t_s=0.1, kind="info", phase="APPROACH", reason="acquired",
+                        detail={"dock_axis_ned_rad": 0.0}))
+    w.close("DOCKED", "none")
+    rec = tmp_path / "record.json"
+    if record is not None:
+        rec.write_text(record)
+    assert main(["plot", str(log), "--out", str(tmp_path / "p"), "--sitl-record", str(rec)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"lqd-hil plot: --sitl-record {rec}: ")
