@@ -251,7 +251,11 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
         print(f"lqd-hil replay: {exc}", file=sys.stderr)
         return 2
     if args.plot:
-        report["plot"] = str(plot_replay(result, Path(args.plot)))
+        try:
+            report["plot"] = str(plot_replay(result, Path(args.plot)))
+        except OSError as exc:
+            print(f"lqd-hil replay: --plot {args.plot}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     if args.json:
         json.dump(report, sys.stdout, indent=2)
         print()

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from lqd_hil.config import ConfigError, load_config
+from lqd_hil.config import ConfigError, ensure_folder, load_config
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.config import VisionConfig, load_vision_config
 from lqd_hil.vision.errors import InvalidFrameError, VisionError
@@ -132,7 +132,7 @@ def detect_main(argv: list[str]) -> int:
         cam_file = args.camera if args.camera else config.camera_file
         fixed_camera = load_camera_yaml(cam_file) if cam_file else None
         if args.overlay:
-            args.overlay.mkdir(parents=True, exist_ok=True)
+            ensure_folder("--overlay", args.overlay)
     except (VisionError, ConfigError, OSError) as exc:
         print(f"lqd-hil detect: {exc}", file=sys.stderr)
         return EXIT_USAGE

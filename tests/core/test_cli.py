@@ -70,6 +70,10 @@ def test_simulator_log_replays_bit_exactly_and_plots(tmp_path, capsys):
     assert rep2["same_config"] is False and rep2["max_abs_diff_u"] > 0.0
     assert main(["plot", str(log), "--out", str(tmp_path / "plots")]) == 0
     assert (tmp_path / "plots" / "trajectory.png").exists()
+    (tmp_path / "plain").write_text("x")
+    capsys.readouterr()
+    assert main(["replay", str(log), "--plot", str(tmp_path / "plain" / "replay.png")]) == 2
+    assert capsys.readouterr().err.startswith("lqd-hil replay: --plot ")
     assert main(["log", "info", str(log)]) == 0
     assert "ticks" in capsys.readouterr().out
 

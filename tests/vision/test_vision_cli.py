@@ -69,6 +69,10 @@ def test_config_and_camera_errors(images, tmp_path: Path, capsys) -> None:
     assert "hue_max" in capsys.readouterr().err
     assert detect_main([str(images["left"]), "--camera", str(tmp_path / "none.yaml")]) == 2
     assert detect_main(["--json"]) == 2  # no image given
+    (tmp_path / "plain").write_text("x")
+    capsys.readouterr()
+    assert detect_main([str(images["left"]), "--overlay", str(tmp_path / "plain")]) == 2
+    assert capsys.readouterr().err.startswith("lqd-hil detect: --overlay: cannot create the folder")
     # A calibration for 640x480 rejects the 1280x720 image, still processes the others.
     cam = tmp_path / "cam.yaml"
     fs = cv2.FileStorage(str(cam), cv2.FILE_STORAGE_WRITE)
