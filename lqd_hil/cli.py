@@ -1,7 +1,8 @@
 """The ``lqd-hil`` command.
 
-Exit codes: 0 success (docked, for a docking run), 2 usage or configuration error, others per
-:data:`lqd_hil.docking.EXIT_CODES`.
+Exit codes: 0 success (docked, for a docking run), 2 usage or configuration error (also an input
+that cannot be used at start-up: a missing camera or calibration file, a bad link URL, an
+unwritable log), others per :data:`lqd_hil.docking.EXIT_CODES`.
 """
 
 from __future__ import annotations
@@ -16,7 +17,28 @@ from pathlib import Path
 from typing import Any
 
 from lqd_hil import __version__
-from lqd_hil.config import Config, ConfigError, load_config
+from lqd_hil.config import RANGES, Config, ConfigError, Range, StartupError, ensure_folder, load_config
+
+COUNT = Range(1, math.inf)
+SEED = Range(0, math.inf)
+HORIZON_S = RANGES["docking.max_duration_s"]
+INTERVAL_S = Range(0.0, 10.0, lo_open=True)
+TRUE_RANGE_M = Range(1.0, 20.0)
+
+
+def _in(rng: Range, kind: type[int] | type[float] = float) -> Callable[[str], Any]:
+    """An argparse ``type``: a number of ``kind`` inside ``rng`` (else a usage error, exit 2)."""
+    def parse(text: str) -> int | float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if not rng.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {rng.describe()}, got {text}")
+        return value
+
+    return parse
 
 
 def _load(args: argparse.Namespace, **overrides: dict[str, Any]) -> Config:
@@ -89,14 +111,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_table2(args: argparse.Namespace) -> int:
+    from lqd_hil.search.output import ticks_per_section
     from lqd_hil.sim import campaign, table2
 
     cfg = _load(args)
-    if args.runs < 1:
-        print("lqd-hil: --runs must be >= 1", file=sys.stderr)
+    try:
+        ticks_per_section(args.interval, cfg.controller.dt_s, "--interval")
+    except ValueError as exc:
+        print(f"lqd-hil reproduce: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_folder("--out", Path(args.out))
     cache = None if args.no_cache else campaign.ResultCache(Path(args.cache) if args.cache else out / "cache")
     specs = table2.default_specs(args.interval)
     jobs = campaign.make_jobs(specs, cfg, args.scenario, args.runs, args.seed, args.horizon)
@@ -123,6 +147,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     scenario = Scenario("fig8", 5.0, 5.0, 0.0)
+    ensure_folder("--out", Path(args.out))
+    if args.log:
+        ensure_folder("--log", Path(args.log))
     runs = []
     for kind in ("ce", "lqd"):
         log = Path(args.log) / f"{args.figure}-{kind}.mcap" if args.log else None
@@ -165,7 +192,7 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from lqd_hil.runtime.session import demo
+    from lqd_hil.runtime.session import EmulatorError, demo
 
     _setup_logging(args.verbose)
     cfg = _load(args, controller={"kind": args.controller})
@@ -174,7 +201,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         sitl_args += ["--tuning", args.tuning]
     print(f"demo: emulated rover {args.true_range:g} m from the pylon, filter starts at "
           f"{cfg.estimator.initial_range_m:g} m, controller {args.controller.upper()}", flush=True)
-    outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
+    try:
+        outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
+    except EmulatorError as exc:
+        print(f"lqd-hil demo: {exc}", file=sys.stderr)
+        return 1
     print(f"flight log {log_path}; plots {', '.join(map(str, pngs))}")
     print(outcome.summary())
     return outcome.exit_code
@@ -199,33 +230,60 @@ def cmd_run(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
-def cmd_detect(args: argparse.Namespace) -> int:
+def detect(argv: list[str]) -> int:
     from lqd_hil.vision.detect_cli import detect_main
 
-    return detect_main(args.rest)
+    return detect_main(argv)
 
 
-def cmd_log(args: argparse.Namespace) -> int:
+LOG_USAGE = "usage: lqd-hil log info LOG [--json]"
+
+
+def log_tools(argv: list[str]) -> int:
     from lqd_hil.flightlog.info import info_main
 
-    if not args.rest or args.rest[0] != "info":
-        print("usage: lqd-hil log info LOG [--json]", file=sys.stderr)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(LOG_USAGE)
+        return 0
+    if argv[:1] != ["info"]:
+        print(LOG_USAGE, file=sys.stderr)
         return 2
-    return info_main(args.rest[1:])
+    return info_main(argv[1:])
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
+def replay(argv: list[str]) -> int:
     from lqd_hil.flightlog.replay import replay_main
 
-    return replay_main(args.rest)
+    return replay_main(argv)
+
+
+#: Commands with their own argument parser: ``lqd-hil NAME ARGS...`` hands ARGS over unparsed
+#: (an argparse REMAINDER would refuse ``-h`` and any option before the first positional).
+PASS_THROUGH: dict[str, Callable[[list[str]], int]] = {
+    "detect": detect, "log": log_tools, "replay": replay,
+}
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from lqd_hil.flightlog.plots import plot_log
+    from lqd_hil.flightlog.errors import FlightLogReadError
+    from lqd_hil.flightlog.plots import EmulatorRecordError, plot_log
 
-    record = json.loads(Path(args.sitl_record).read_text()) if args.sitl_record else None
-    for p in plot_log(Path(args.log), Path(args.out), record):
-        print(f"wrote {p}")
+    try:
+        record = json.loads(Path(args.sitl_record).read_text()) if args.sitl_record else None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        print(f"lqd-hil plot: --sitl-record {args.sitl_record}: cannot read an emulator record: "
+              f"{exc}", file=sys.stderr)
+        return 2
+    out = ensure_folder("--out", Path(args.out))
+    try:
+        for p in plot_log(Path(args.log), out, record):
+            print(f"wrote {p}")
+    except (FlightLogReadError, OSError) as exc:
+        print(f"lqd-hil plot: {exc}", file=sys.stderr)
+        return 2
+    except EmulatorRecordError as exc:
+        print(f"lqd-hil plot: --sitl-record {args.sitl_record}: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -243,10 +301,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = add("simulate", cmd_simulate, "Offline Monte Carlo docking runs with LQD or CE.")
     s.add_argument("--controller", choices=("lqd", "ce"), default="lqd")
     s.add_argument("--scenario", choices=("fig8", "range-offset"), default="fig8")
-    s.add_argument("--runs", type=int, default=20)
-    s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    s.add_argument("--horizon", type=float, default=None,
+    s.add_argument("--runs", type=_in(COUNT, int), default=20)
+    s.add_argument("--seed", type=_in(SEED, int), default=1)
+    s.add_argument("--workers", type=_in(COUNT, int), default=None,
+                   help="worker processes (default: all cores)")
+    s.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")
     s.add_argument("--pylon-height-error", type=float, default=0.0, metavar="E",
@@ -266,30 +325,34 @@ def build_parser() -> argparse.ArgumentParser:
             "side) or its Table 2 (table2: LQD, CE, look-ahead and exhaustive search, Markdown + JSON).")
     r.add_argument("figure", choices=("fig7", "fig8", "table2"))
     r.add_argument("--out", default="out", help="output directory")
-    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--seed", type=_in(SEED, int), default=1)
     r.add_argument("--log", metavar="DIR", help="also write each run as a flight log into DIR")
-    r.add_argument("--runs", type=int, default=6, help="table2: runs per controller (same seeds for all)")
-    r.add_argument("--workers", type=int, default=None, help="table2: worker processes (default: all cores)")
+    r.add_argument("--runs", type=_in(COUNT, int), default=6,
+                   help="table2: runs per controller (same seeds for all)")
+    r.add_argument("--workers", type=_in(COUNT, int), default=None,
+                   help="table2: worker processes (default: all cores)")
     r.add_argument("--cluster", metavar="ADDRESS", default=None,
                    help="table2: send the runs to this Dask distributed scheduler (e.g. tcp://host:8786)")
     r.add_argument("--scenario", choices=("fig8", "range-offset"), default="fig8", help="table2 scenario")
-    r.add_argument("--horizon", type=float, default=None,
+    r.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="table2: cost horizon in s (default docking.max_duration_s)")
-    r.add_argument("--interval", type=float, default=0.5, help="table2: look-ahead interval length in s")
+    r.add_argument("--interval", type=_in(INTERVAL_S), default=0.5,
+                   help="table2: look-ahead interval length in s (a whole number of control periods)")
     r.add_argument("--cache", metavar="DIR", default=None, help="table2: result cache (default OUT/cache)")
     r.add_argument("--no-cache", action="store_true", help="table2: compute every run afresh")
 
     b = add("bench", cmd_bench, "Median time per control step of LQD and CE, BLAS on one thread.")
-    b.add_argument("--runs", type=int, default=5)
-    b.add_argument("--seed", type=int, default=1)
+    b.add_argument("--runs", type=_in(COUNT, int), default=5)
+    b.add_argument("--seed", type=_in(SEED, int), default=1)
     b.add_argument("--json", action="store_true")
 
     d = add("demo", cmd_demo, "Dock the emulated rover on loopback; write the flight log and plots.")
     d.add_argument("--controller", choices=("lqd", "ce"), default="lqd")
     d.add_argument("--out", default="out/demo", help="output directory")
-    d.add_argument("--seed", type=int, default=1, help="emulator noise seed")
-    d.add_argument("--true-range", type=float, default=6.0,
-                   help="true start range in m (the filter starts at estimator.initial_range_m)")
+    d.add_argument("--seed", type=_in(SEED, int), default=1, help="emulator noise seed")
+    d.add_argument("--true-range", type=_in(TRUE_RANGE_M), default=6.0,
+                   help=f"true start range in m, {TRUE_RANGE_M} (the filter starts at "
+                   "estimator.initial_range_m)")
     d.add_argument("--tuning", choices=("default", "tuned"), default="tuned",
                    help="emulated autopilot's steering/speed gains")
     d.add_argument("-v", "--verbose", action="store_true")
@@ -303,16 +366,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
 
-    for name, fn, help_ in (
-        ("detect", cmd_detect, "Segment the pylon in images: lqd-hil detect IMAGE... [--json] "
-         "[--overlay DIR]"),
-        ("log", cmd_log, "Flight-log tools: lqd-hil log info LOG [--json]"),
-        ("replay", cmd_replay, "Replay a flight log through the estimator and controller: "
+    # Listed for `lqd-hil -h`; main() hands their arguments to their own parsers (PASS_THROUGH).
+    for name, help_ in (
+        ("detect", "Segment the pylon in images: lqd-hil detect IMAGE... [--json] [--overlay DIR] "
+         "[--config FILE] [--camera FILE]"),
+        ("log", "Flight-log tools: lqd-hil log info LOG [--json]"),
+        ("replay", "Replay a flight log through the estimator and controller: "
          "lqd-hil replay LOG [--config FILE] [--json] [--plot FILE] [--frames]"),
     ):
-        sp = sub.add_parser(name, help=help_, description=help_, add_help=False)
-        sp.set_defaults(func=fn)
-        sp.add_argument("rest", nargs=argparse.REMAINDER)
+        sub.add_parser(name, help=help_, description=help_, add_help=False)
 
     pl = sub.add_parser("plot", help="Plot a flight log (trajectory, range, Tr P, commands, timing).")
     pl.set_defaults(func=cmd_plot)
@@ -323,10 +385,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        if argv and argv[0] in PASS_THROUGH:
+            try:
+                return PASS_THROUGH[argv[0]](argv[1:])
+            except SystemExit as exc:  # their parsers' -h (0) and usage errors (2)
+                return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
+        args = build_parser().parse_args(argv)
         return int(args.func(args))
+    except StartupError as exc:
+        print(f"lqd-hil: cannot start: {exc}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"lqd-hil: config error: {exc}", file=sys.stderr)
         return 2

@@ -1,6 +1,6 @@
 """The companion computer's MAVLink connection: transport, identity, heartbeat, one reader thread.
 
-Threads (DESIGN.md):
+Threads (docs/link.md, docs/ardupilot.md):
 
 * **reader** (one): reads every message, stamps it with the monotonic clock, writes it to the .tlog,
   updates the :class:`~lqd_hil.link.telemetry.TelemetryStore`, hands it to any registered
@@ -84,10 +84,16 @@ class Endpoint:
         return f"{self.kind}:{self.address}:{self.port}"
 
 
+def _check_printable(url: str, what: str, value: str) -> None:
+    if not value.isprintable() or any(c.isspace() for c in value):
+        raise LinkUrlError(f"{url!r}: {what} {value!r} contains a space or a control character")
+
+
 def _host_port(url: str, rest: str) -> tuple[str, int]:
     host, sep, port_s = rest.rpartition(":")
     if not sep or not host:
         raise LinkUrlError(f"{url!r}: missing HOST:PORT; accepted forms: {URL_FORMS}")
+    _check_printable(url, "host", host)
     try:
         port = int(port_s)
     except ValueError:
@@ -106,6 +112,7 @@ def _device_baud(url: str, rest: str) -> tuple[str, int]:
             break
     if not device:
         raise LinkUrlError(f"{url!r}: missing serial device; accepted forms: {URL_FORMS}")
+    _check_printable(url, "serial device", device)
     if baud <= 0:
         raise LinkUrlError(f"{url!r}: baud rate must be positive")
     return device, baud
