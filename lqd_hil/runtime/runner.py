@@ -68,7 +68,7 @@ from lqd_hil.link.errors import (
     StreamRefused,
 )
 from lqd_hil.link.telemetry import TelemetrySnapshot
-from lqd_hil.observation import Observation
+from lqd_hil.observation import Observation, TravelOffsetTracker
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
@@ -76,8 +76,9 @@ from lqd_hil.vision.segmentation import Detection
 
 log = logging.getLogger(__name__)
 
-#: Ground speed below which the velocity's direction says nothing of the direction of travel (m/s).
-COURSE_MIN_SPEED_M_S = 0.1
+#: A frame's exposure time may lie this far outside the heading history (s) and still be paired
+#: with the nearest heading sample; farther out it is paired with the newest heading.
+MAX_HEADING_HOLD_S = 0.1
 
 
 def size_range_m(det: Detection) -> float | None:
@@ -168,6 +169,8 @@ class Runtime:
         self._control_cpu_ms: list[float] = []
         self._jitter_ms: list[float] = []
         self._latency_ms: list[float] = []
+        self._track = TravelOffsetTracker()
+        self._track_t: float | None = None
 
     # ---- events --------------------------------------------------------------------------------
     def _event(self, t_s: float, kind: str, reason: str, detail: dict[str, Any] | None = None) -> None:
@@ -415,21 +418,24 @@ class Runtime:
         # seen, but its bearing is biased: the filter dead-reckons instead.
         if seen and fresh is not None and not fresh.detection.edges_clipped:
             bearing = fresh.detection.bearing_rad
-            bearing_t = fresh.t_capture_s - t0
-            heading_at = heading
-        course = None
+            bearing_t = fresh.t_exposure_s - t0
+            at = self.conn.history.yaw_at(fresh.t_exposure_s)
+            if at is not None and abs(at.outside_s) <= MAX_HEADING_HOLD_S:
+                heading_at = frames.yaw_ned_to_dock_heading(at.yaw_ned_rad, alpha)
         lp = snap.local_position
-        if (lp is not None and lp.is_fresh(cfg.docking.telemetry_timeout_s, t_run + t0)
-                and math.hypot(lp.value.v_north_m_s, lp.value.v_east_m_s) >= COURSE_MIN_SPEED_M_S):
-            course = frames.yaw_ned_to_dock_heading(
-                frames.course_ned(lp.value.v_north_m_s, lp.value.v_east_m_s), alpha)
+        if lp is not None and lp.t_rx_s != self._track_t:
+            self._track_t = lp.t_rx_s
+            at = self.conn.history.yaw_at(lp.t_rx_s)
+            yaw = att.yaw_ned_rad if at is None else at.yaw_ned_rad
+            self._track.add(lp.t_rx_s, lp.value.north_m, lp.value.east_m, yaw)
+        track = self._track.offset(t_run + t0)
         range_m = (size_range_m(fresh.detection)
                    if (cfg.estimator.size_range and seen and fresh is not None) else None)
         return Observation(
             t_s=t_run, bearing_rad=bearing, bearing_t_s=bearing_t, heading_rad=heading,
             heading_at_bearing_rad=heading_at,
             yaw_rate_rad_s=frames.yaw_rate_ned_to_dock(att.yaw_rate_ned_rad_s),
-            speed_m_s=speed, track_offset_rad=course, range_m=range_m, target_seen=seen)
+            speed_m_s=speed, track_offset_rad=track, range_m=range_m, target_seen=seen)
 
     def _acquire(self, t_run: float, yaw: float, speed: float, s: Sighting) -> None:
         cfg = self.cfg
