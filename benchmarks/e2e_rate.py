@@ -1,15 +1,21 @@
 """End-to-end docking rate: the runtime against the emulator on loopback, next to the offline
 simulator's rate on the same starts.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/e2e_rate.py [--seeds 5] [--first-seed 1001]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/e2e_rate.py [--runs 40] [--controller lqd]
+        [--profile realism] [--first-seed 1001]
 
-Cases: LQD, the filter at 5 m (estimator.initial_range_m), the emulated rover 5 or 6 m from the
-pylon on the centreline, the emulator's ``tuned`` and ``default`` (ArduPilot's) steering gains;
-``--seeds`` seeds per case (default 5: 2 x 2 x 5 = 20 runs), run one after the other (~25 s each)
-in real time. A run is docked when the emulator's truth says: final range <= 0.5 m, |heading| <=
-10 deg, never past the dock plane (the pylon's north line), stopped (< 0.05 m/s). The runtime's
-own verdict is printed beside it. Also pooled over all runs: tick compute, control-tick compute,
-loop jitter (lateness against the 20 Hz schedule) and frame capture -> setpoint written latency.
+``--profile realism`` (the default): the emulator behaves as a real ArduPilot Rover SITL did
+(docs/sitl.md), and every run draws its own start from ``default_rng([first_seed, i])``: the
+pylon 5-7 m ahead and up to 0.6 m to the side, a crab of -2..+2 deg, a gyro bias of
+-0.3..+0.3 deg/s (arming refusals scaled down to 1 s). ``--profile ideal`` runs the old cases:
+the rover 5 or 6 m from the pylon on the centreline, the emulator's ``tuned`` and ``default``
+steering gains. Runs go one after the other in real time (~30 s each). The filter starts at
+5 m (estimator.initial_range_m). A run is docked when the emulator's truth says: final range
+<= 0.5 m, |heading| <= ``--max-heading-deg`` (5) from the dock axis (the line of sight at the
+start), never past the dock plane (through the pylon, normal to that axis), stopped
+(< 0.05 m/s), judged once it has come to rest. The runtime's own verdict is printed beside it.
+Also pooled over all runs: tick compute, control-tick compute, loop jitter (lateness against the
+20 Hz schedule) and frame capture -> setpoint written latency.
 
 The offline simulator's rate (``lqd_hil.sim``, the same config, same true ranges, heading drawn
 from the prior, no autopilot model) is computed over ``--sim-runs`` runs per range. BLAS is on one
@@ -41,9 +47,25 @@ from lqd_hil.sim.montecarlo import pin_blas_threads, run_many
 PYLON_NORTH_M = 5.0
 
 
-def sitl_args(true_range_m: float, seed: int, tuning: str) -> list[str]:
-    return ["--prearm-delay", "1", "--ekf-delay", "0.5", "--seed", str(seed),
-            f"--start-north={PYLON_NORTH_M - true_range_m}", "--tuning", tuning]
+def sitl_args(start: dict[str, Any], seed: int) -> list[str]:
+    """The emulator's options for one start (rover at the origin facing north)."""
+    args = ["--profile", start["profile"], "--prearm-delay", "1", "--ekf-delay", "0.5",
+            "--seed", str(seed), "--start-north=0", "--start-east=0",
+            f"--pylon-north={start['pylon_north_m']}", f"--pylon-east={start['pylon_east_m']}"]
+    if start["profile"] == "realism":
+        args += ["--prearm-gyro-delay", "0.5", f"--crab-deg={start['crab_deg']}",
+                 f"--gyro-bias-deg-s={start['gyro_bias_deg_s']}"]
+    else:
+        args += ["--tuning", start["tuning"]]
+    return args
+
+
+def realism_start(first_seed: int, i: int) -> dict[str, Any]:
+    """Run i's randomised start on the realism profile."""
+    rng = np.random.default_rng([first_seed, i])
+    return {"profile": "realism", "pylon_north_m": float(rng.uniform(5.0, 7.0)),
+            "pylon_east_m": float(rng.uniform(-0.6, 0.6)), "crab_deg": float(rng.uniform(-2.0, 2.0)),
+            "gyro_bias_deg_s": float(rng.uniform(-0.3, 0.3)), "tuning": "default"}
 
 
 def _truth(emu: Emulator) -> dict[str, Any]:
@@ -51,25 +73,42 @@ def _truth(emu: Emulator) -> dict[str, Any]:
         return dict(json.loads(r.read()))
 
 
-def one_run(cfg: Config, true_range_m: float, seed: int, tuning: str) -> dict[str, Any]:
+def _at_rest(emu: Emulator, timeout_s: float = 5.0) -> dict[str, Any]:
+    """The emulator's truth once the rover has come to rest (|speed| < 0.02 m/s), or after
+    ``timeout_s``: the run is judged where the rover ends up, not where it was when the runtime
+    returned."""
+    deadline = time.monotonic() + timeout_s
+    t = _truth(emu)
+    while abs(t["speed_m_s"]) >= 0.02 and time.monotonic() < deadline:
+        time.sleep(0.1)
+        t = _truth(emu)
+    return t
+
+
+def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
-            Path(tmp), sitl_args(true_range_m, seed, tuning)) as emu:
+            Path(tmp), sitl_args(start, seed)) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         t_start = time.monotonic()
         out: RunOutcome = run_docking(c, None)
         wall_s = time.monotonic() - t_start
-        t = _truth(emu)
+        t = _at_rest(emu)
         emu.proc.send_signal(signal.SIGTERM)
         emu.proc.wait(timeout=10)
         rec = json.loads(emu.record.read_text())
-    max_north = max(p["north_m"] for p in rec["track"])
-    heading_deg = math.degrees(t["yaw_ned_rad"])
-    docked = (t["range_m"] <= 0.5 and abs(heading_deg) <= 10.0 and max_north < PYLON_NORTH_M
-              and t["speed_m_s"] < 0.05)
-    return {"true_range_m": true_range_m, "seed": seed, "tuning": tuning, "docked": docked,
+    pn, pe = start["pylon_north_m"], start["pylon_east_m"]
+    axis = math.atan2(pe, pn)  # dock axis: the line of sight from the start, NED azimuth
+    along = [(p["north_m"] - pn) * math.cos(axis) + (p["east_m"] - pe) * math.sin(axis)
+             for p in rec["track"]]
+    heading_deg = math.degrees(math.remainder(t["yaw_ned_rad"] - axis, 2.0 * math.pi))
+    passed = max(along) >= 0.0
+    docked = (t["range_m"] <= 0.5 and abs(heading_deg) <= max_heading_deg and not passed
+              and abs(t["speed_m_s"]) < 0.05)
+    return {**start, "true_range_m": math.hypot(pn, pe), "seed": seed, "docked": docked,
             "final_range_m": t["range_m"], "final_heading_deg": heading_deg,
-            "max_north_m": max_north, "phase": str(out.phase), "reason": str(out.reason),
+            "final_speed_m_s": t["speed_m_s"],
+            "passed_dock_plane": passed, "phase": str(out.phase), "reason": str(out.reason),
             "wall_s": wall_s, "late_ticks": out.late_ticks, "ticks": out.ticks,
             "scheduling": out.scheduling,
             "samples": out.samples}
@@ -104,57 +143,68 @@ def print_timing(runs: list[dict[str, Any]]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", type=int, default=5, help="seeds per case (4 cases)")
+    p.add_argument("--profile", choices=("realism", "ideal"), default="realism")
+    p.add_argument("--runs", type=int, default=40, help="runs per controller (realism profile)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per case (ideal profile, 4 cases)")
+    p.add_argument("--controller", choices=("lqd", "ce", "both"), default="lqd")
+    p.add_argument("--max-heading-deg", type=float, default=5.0)
     p.add_argument("--first-seed", type=int, default=1001)
-    p.add_argument("--sim-runs", type=int, default=50, help="offline runs per true range")
+    p.add_argument("--sim-runs", type=int, default=50, help="offline runs per true range (ideal)")
     p.add_argument("--json", metavar="FILE", help="also write every run's figures here")
     args = p.parse_args(argv)
     pin_blas_threads()
-    cfg = Config()
     load0 = os.getloadavg()
     print(f"e2e_rate: load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
-          f"({os.cpu_count()} cores)", flush=True)
-    cases = [(r, tun) for r in (5.0, 6.0) for tun in ("tuned", "default")]
+          f"({os.cpu_count()} cores), profile {args.profile}", flush=True)
+    if args.profile == "realism":
+        starts = [realism_start(args.first_seed, i) for i in range(args.runs)]
+    else:
+        starts = [{"profile": "ideal", "pylon_north_m": r, "pylon_east_m": 0.0, "tuning": tun}
+                  for r in (5.0, 6.0) for tun in ("tuned", "default") for _ in range(args.seeds)]
+    kinds = ["lqd", "ce"] if args.controller == "both" else [args.controller]
     runs: list[dict[str, Any]] = []
     t_bench = time.monotonic()
-    for ci, (rng_m, tuning) in enumerate(cases):
-        for k in range(args.seeds):
-            seed = args.first_seed + 100 * ci + k
-            r = one_run(cfg, rng_m, seed, tuning)
+    for kind in kinds:
+        cfg = Config().replace(controller={"kind": kind})
+        for i, start in enumerate(starts):
+            seed = args.first_seed + i
+            r = one_run(cfg, start, seed, args.max_heading_deg)
+            r["controller"] = kind
             runs.append(r)
-            print(f"  {rng_m:.0f} m {tuning:<7} seed {seed}: {'DOCKED' if r['docked'] else 'missed'} "
-                  f"range {r['final_range_m']:.2f} m heading {r['final_heading_deg']:+.1f} deg "
+            extra = (f" crab {start['crab_deg']:+.1f} bias {start['gyro_bias_deg_s']:+.2f}"
+                     if args.profile == "realism" else f" {start['tuning']}")
+            print(f"  {kind} {i:2d} pylon {start['pylon_north_m']:.2f}/{start['pylon_east_m']:+.2f} m"
+                  f"{extra}: {'DOCKED' if r['docked'] else 'missed'} range {r['final_range_m']:.2f} m "
+                  f"heading {r['final_heading_deg']:+.1f} deg{' PAST' if r['passed_dock_plane'] else ''} "
                   f"runtime {r['phase']}/{r['reason']} ({r['wall_s']:.1f} s)", flush=True)
     load1 = os.getloadavg()
     e2e_s = time.monotonic() - t_bench
-
-    print("\nsimulator (offline, lqd_hil.sim), same config:", flush=True)
-    sim_rates: dict[float, float] = {}
-    for rng_m in (5.0, 6.0):
-        res = run_many(cfg, Scenario("fig8", 5.0, rng_m, 0.0), args.sim_runs, args.first_seed,
-                       workers=1, progress=False)
-        sim_rates[rng_m] = float(np.mean([r.docked for r in res]))
-
-    print(f"\nLQD end-to-end docking rate (emulator truth), {len(runs)} runs in {e2e_s:.0f} s, "
-          f"load average {load0[0]:.2f} -> {load1[0]:.2f}")
-    print(f"{'true range':>10} {'gains':<8} {'e2e docked':>11} {'runtime says DOCKED':>20} "
-          f"{'simulator docked':>17}")
-    for rng_m, tuning in cases:
-        sel = [r for r in runs if r["true_range_m"] == rng_m and r["tuning"] == tuning]
-        ok = sum(r["docked"] for r in sel)
+    print(f"\nend-to-end docking rate (emulator truth, profile {args.profile}), {len(runs)} runs in "
+          f"{e2e_s:.0f} s, load average {load0[0]:.2f} -> {load1[0]:.2f}")
+    for kind in kinds:
+        sel = [r for r in runs if r["controller"] == kind]
+        ok = [r for r in sel if r["docked"]]
         said = sum(r["phase"] == "DOCKED" for r in sel)
-        print(f"{rng_m:>9.0f}m {tuning:<8} {ok:>5}/{len(sel):<5} {said:>14}/{len(sel):<5} "
-              f"{sim_rates[rng_m] * 100:>11.0f} % of {args.sim_runs}")
-    total_ok = sum(r["docked"] for r in runs)
-    print(f"{'all':>10} {'':<8} {total_ok:>5}/{len(runs):<5} "
-          f"({100 * total_ok / len(runs):.0f} %)")
-
+        fr = [r["final_range_m"] for r in ok]
+        fh = [abs(r["final_heading_deg"]) for r in ok]
+        print(f"  {kind}: docked {len(ok)}/{len(sel)} ({100 * len(ok) / max(len(sel), 1):.0f} %), "
+              f"runtime said DOCKED {said}, passed the dock plane "
+              f"{sum(r['passed_dock_plane'] for r in sel)}; docked runs: final range "
+              f"{min(fr, default=math.nan):.2f}-{max(fr, default=math.nan):.2f} m, |heading| <= "
+              f"{max(fh, default=math.nan):.1f} deg")
+    if args.profile == "ideal":
+        cfg = Config()
+        print("\nsimulator (offline, lqd_hil.sim), same config:", flush=True)
+        for rng_m in (5.0, 6.0):
+            res = run_many(cfg, Scenario("fig8", 5.0, rng_m, 0.0), args.sim_runs, args.first_seed,
+                           workers=1, progress=False)
+            print(f"  {rng_m:.0f} m: {100 * float(np.mean([r.docked for r in res])):.0f} % of "
+                  f"{args.sim_runs}")
     print()
     print_timing(runs)
     if args.json:
         slim = [{k: v for k, v in r.items() if k != "samples"} for r in runs]
-        Path(args.json).write_text(json.dumps({"runs": slim, "sim_rates": sim_rates,
-                                               "load": [load0, load1]}, indent=1))
+        Path(args.json).write_text(json.dumps({"runs": slim, "load": [load0, load1]}, indent=1))
     return 0
 
 

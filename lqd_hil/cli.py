@@ -196,11 +196,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     _setup_logging(args.verbose)
     cfg = _load(args, controller={"kind": args.controller})
-    sitl_args = ["--seed", str(args.seed), f"--start-north={5.0 - args.true_range}"]
+    sitl_args = ["--profile", args.profile, "--seed", str(args.seed),
+                 f"--start-north={5.0 - args.true_range}"]
+    if args.profile == "realism":
+        sitl_args += ["--prearm-gyro-delay", "0.5"]  # the 30 s of arming refusals, scaled down
     if args.tuning:
         sitl_args += ["--tuning", args.tuning]
-    print(f"demo: emulated rover {args.true_range:g} m from the pylon, filter starts at "
-          f"{cfg.estimator.initial_range_m:g} m, controller {args.controller.upper()}", flush=True)
+    print(f"demo: emulated rover ({args.profile} profile) {args.true_range:g} m from the pylon, "
+          f"filter starts at {cfg.estimator.initial_range_m:g} m, controller "
+          f"{args.controller.upper()}", flush=True)
     try:
         outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
     except EmulatorError as exc:
@@ -353,8 +357,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--true-range", type=_in(TRUE_RANGE_M), default=6.0,
                    help=f"true start range in m, {TRUE_RANGE_M} (the filter starts at "
                    "estimator.initial_range_m)")
-    d.add_argument("--tuning", choices=("default", "tuned"), default="tuned",
-                   help="emulated autopilot's steering/speed gains")
+    d.add_argument("--profile", choices=("realism", "ideal"), default="realism",
+                   help="the emulated rover: 'realism' behaves as a real ArduPilot Rover SITL did "
+                   "(travel off the camera axis, gyro bias, late and repeated frames, slow turn "
+                   "and speed response), 'ideal' does what it is told (docs/sitl.md)")
+    d.add_argument("--tuning", choices=("default", "tuned"), default=None,
+                   help="emulated autopilot's steering/speed gains (default: the profile's, "
+                   "ArduPilot's defaults)")
     d.add_argument("-v", "--verbose", action="store_true")
 
     g = add("run", cmd_run, "Dock a rover: camera -> LQD -> MAVLink, until docked or a failsafe.")

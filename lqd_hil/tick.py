@@ -9,7 +9,8 @@ Order within a tick at time t:
 
 1. predict the estimate from the previous tick to t with the command that was in force
    (and the measured turn rate and ground speed of the :class:`~lqd_hil.observation.Observation`,
-   when ``runtime.use_measured_yaw_rate`` / ``runtime.use_measured_speed`` say so);
+   when ``runtime.use_measured_yaw_rate`` / ``runtime.use_measured_speed`` say so; a yaw rate
+   that disagrees with the compass, :class:`YawRateCheck`, is not used);
 2. measurement update with z = [beta - psi, psi, V] built from the observation (:meth:`DockingCore.z`:
    the camera bearing corrected by the camera's mounting offset and moved from its exposure time
    to t; the camera row dropped near the edge of the view and in the stopping zone unless
@@ -53,6 +54,45 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+class YawRateCheck:
+    """Whether the measured yaw rate agrees with the compass: over the last ``window_s`` the
+    integrated rate and the change of heading must agree within ``tolerance_rad`` plus
+    ``max_bias_rad_s`` per second of window (a bias that size the filter's gyro-bias state takes
+    up). While they disagree (a wrong sign, a wrong scale, a stuck gyro) the heading is predicted
+    from the steering model instead, and ``disagreements`` counts the ticks."""
+
+    def __init__(self, window_s: float = 2.0, tolerance_rad: float = math.radians(3.0),
+                 max_bias_rad_s: float = math.radians(1.0)) -> None:
+        self.window_s = window_s
+        self.limit = tolerance_rad + max_bias_rad_s * window_s
+        self._samples: list[tuple[float, float, float]] = []  # (t, unwrapped heading, integral)
+        self.disagreements = 0
+        self.agrees = True
+
+    def update(self, t_s: float, heading_rad: float | None, rate_rad_s: float | None) -> bool:
+        if heading_rad is None or rate_rad_s is None or not (
+                math.isfinite(heading_rad) and math.isfinite(rate_rad_s)):
+            return self.agrees
+        if self._samples:
+            t0, h0, i0 = self._samples[-1]
+            dt = t_s - t0
+            if dt <= 0.0:
+                return self.agrees
+            heading = h0 + wrap_angle(heading_rad - h0)
+            self._samples.append((t_s, heading, i0 + rate_rad_s * dt))
+        else:
+            self._samples.append((t_s, heading_rad, 0.0))
+        while len(self._samples) > 2 and t_s - self._samples[1][0] >= self.window_s:
+            del self._samples[0]
+        ta, ha, ia = self._samples[0]
+        tb, hb, ib = self._samples[-1]
+        if tb - ta >= 0.5 * self.window_s:
+            self.agrees = abs((hb - ha) - (ib - ia)) <= self.limit
+        if not self.agrees:
+            self.disagreements += 1
+        return self.agrees
+
+
 @dataclass(frozen=True, slots=True)
 class TickResult:
     """Everything one tick decided; the flight recorder and the simulator read it."""
@@ -92,6 +132,7 @@ class DockingCore:
         self.last_seen_s = t0_s
         self._mount = cfg.camera.mount_yaw_rad
         self._edge = cfg.camera.half_view_rad - cfg.camera.edge_margin_rad
+        self.yaw_check = YawRateCheck()
 
     @property
     def phase(self) -> Phase:
@@ -163,8 +204,10 @@ class DockingCore:
         try:
             dt = t_s - est.t_s
             if dt > 0.0:
+                rate_ok = self.yaw_check.update(t_s, obs.heading_rad, obs.yaw_rate_rad_s)
                 est = self.ekf.predict(est, self.u, dt,
-                                       obs.yaw_rate_rad_s if rc.use_measured_yaw_rate else None,
+                                       obs.yaw_rate_rad_s if (rc.use_measured_yaw_rate and rate_ok)
+                                       else None,
                                        obs.speed_m_s if rc.use_measured_speed else None)
             z = self.z(obs, est)
             if self.state.phase == Phase.STOPPING_ZONE and not cfg.docking.camera_in_zone:

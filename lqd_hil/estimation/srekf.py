@@ -55,6 +55,10 @@ from lqd_hil.model import DockingModel, H, wrap_angle
 
 _ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
 
+#: Random-walk density of the speed state ((m/s)^2/s) when the measured speed drives the
+#: prediction: large against the speed measurement's variance, so the estimate is the measurement.
+MEASURED_SPEED_WALK = 0.1
+
 #: Names of the auxiliary states, in the order they follow [rho, beta, psi, V] when enabled.
 TRAVEL_OFFSET = "travel_offset"
 GYRO_BIAS = "gyro_bias"
@@ -209,12 +213,13 @@ class SquareRootEKF:
         and F's heading row is replaced accordingly (the heading is then driven by a
         measured input, not by delta). When ``speed_m_s`` is given (the autopilot's measured ground
         speed) the range and bearing move with it instead of with the speed state, like odometry,
-        and F's speed column is dropped from those rows; the speed state keeps eq. 34's first-order
-        response to V_c (the controller's model) and is corrected by the speed measurement. A real
-        autopilot tracks V_c only partly at docking speed, so the model's speed would move the
-        estimate too far while the rover slows down. The auxiliary states are random walks.
-        Square root: ``S' = tria([Phi S, sqrt(Q dt)])`` with ``Phi = I + F dt + (F dt)^2 / 2`` at
-        the prior mean.
+        and F's speed column is dropped from those rows; the speed state then holds, as a random
+        walk of density ``MEASURED_SPEED_WALK``, and the speed measurement sets it: a real
+        autopilot tracks V_c only partly at docking speed (ArduPilot Rover overshoots a 0.3 m/s
+        command to 0.62 m/s, then creeps), so eq. 34's first-order response to V_c would move the
+        estimate too far and give the controller's linearisation a speed the rover does not have.
+        The auxiliary states are random walks. Square root: ``S' = tria([Phi S, sqrt(Q dt)])``
+        with ``Phi = I + F dt + (F dt)^2 / 2`` at the prior mean.
         """
         use_inv = self._use_inverse(est)
         y_in, s_full = est.full()
@@ -242,12 +247,10 @@ class SquareRootEKF:
         if n == 4 and r is None and v_in is None:
             fx = fx_base
         else:
-            t_v = self.model.speed_time_constant_s
-
             def fx(y: np.ndarray, u: np.ndarray) -> np.ndarray:
                 d4 = fx_base(kinematic(y), u)
                 if v_in is not None:
-                    d4[3] = -(y[3] - u[1]) / t_v  # the speed state keeps its own response to V_c
+                    d4[3] = 0.0  # the speed state holds: the measurement, not V_c, moves it
                 if r is not None:
                     d4[2] = r if i_b is None else r - y[i_b]
                 if n == 4:
@@ -263,8 +266,12 @@ class SquareRootEKF:
         f4 = jac(kinematic(x), u)
         if v_in is not None:
             f4[:3, 3] = 0.0
+            f4[3, :] = 0.0
         if r is not None:
             f4[2, :] = 0.0
+        if v_in is not None:
+            q4 = q4.copy()
+            q4[3] = max(q4[3], MEASURED_SPEED_WALK)
         if n == 4:
             f_jac = f4
             q = q4

@@ -170,6 +170,7 @@ class Runtime:
         self._jitter_ms: list[float] = []
         self._latency_ms: list[float] = []
         self._track = TravelOffsetTracker()
+        self._yaw_agrees = True
         self._track_t: float | None = None
 
     # ---- events --------------------------------------------------------------------------------
@@ -362,6 +363,15 @@ class Runtime:
             obs = self._observe(t_run, t0, snap, fresh, seen)
             before = core.phase
             res = core.tick(obs)
+            if core.yaw_check.agrees != self._yaw_agrees:
+                self._yaw_agrees = core.yaw_check.agrees
+                self._event(t_run, "failsafe" if not self._yaw_agrees else "info",
+                            "yaw_rate_disagrees" if not self._yaw_agrees else "yaw_rate_agrees",
+                            {"detail": "the autopilot's yaw rate and its heading disagree: the "
+                             "heading is predicted from the steering instead" if not self._yaw_agrees
+                             else "the yaw rate agrees with the heading again"})
+                if not self._yaw_agrees:
+                    log.warning("yaw rate disagrees with the heading: predicting from the steering")
             if res.phase != before:
                 self._set_phase(t_run, res.phase, str(res.reason))
             else:

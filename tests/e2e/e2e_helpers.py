@@ -22,10 +22,16 @@ from lqd_hil.runtime.session import Emulator, run_docking
 FAST_BOOT = ["--prearm-delay", "1", "--ekf-delay", "0.5"]
 
 
+#: The realism profile (docs/sitl.md) with its 30 s of arming refusals scaled down.
+REALISM = ["--profile", "realism", "--prearm-gyro-delay", "0.5"]
+
+
 def sitl_args(true_range_m: float, seed: int, tuning: str = "tuned", *extra: str) -> list[str]:
-    """Emulator start on the centreline, ``true_range_m`` from the pylon (which is at north = 5)."""
-    return [*FAST_BOOT, "--seed", str(seed), f"--start-north={5.0 - true_range_m}",
-            "--tuning", tuning, *extra]
+    """Emulator start on the centreline, ``true_range_m`` from the pylon (which is at north = 5).
+    ``tuning`` "realism" is the realism profile (ArduPilot's default gains), else the ideal
+    profile with those gains."""
+    profile = REALISM if tuning == "realism" else ["--profile", "ideal", "--tuning", tuning]
+    return [*profile, *FAST_BOOT, "--seed", str(seed), f"--start-north={5.0 - true_range_m}", *extra]
 
 
 def truth(emu: Emulator) -> dict[str, Any]:

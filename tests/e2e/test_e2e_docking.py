@@ -29,16 +29,20 @@ def _judge(emu):
 
 
 @pytest.mark.parametrize(
-    ("true_range", "seed", "tuning", "serial"),
+    ("true_range", "seed", "tuning", "serial", "extra"),
     [
-        (5.0, 11, "tuned", False),
-        (6.0, 12, "tuned", True),  # over the pseudo-terminal serial port, with pyserial
-        (6.0, 13, "default", False),  # ArduPilot's default steering gains: poor turn-rate tracking
+        (5.0, 11, "tuned", False, ()),
+        (6.0, 12, "tuned", True, ()),  # over the pseudo-terminal serial port, with pyserial
+        (6.0, 13, "default", False, ()),  # ArduPilot's default steering gains: poor turn-rate tracking
+        # what a real ArduPilot Rover SITL does: travel 1.6 deg off the camera axis, a gyro bias,
+        # frames 150 ms late and repeated, 0.39 of a turn rate, overshoot and creep
+        (6.0, 15, "realism", False, ()),
+        (5.5, 16, "realism", False, ("--crab-deg=2.0", "--gyro-bias-deg-s=-0.3", "--pylon-east=0.4")),
     ],
-    ids=["5m-tcp", "6m-serial", "6m-default-gains"],
+    ids=["5m-tcp", "6m-serial", "6m-default-gains", "6m-realism", "5.5m-realism-crab-offset"],
 )
-def test_lqd_docks(start_docking, true_range, seed, tuning, serial):
-    emu, run = start_docking(sitl_args(true_range, seed, tuning), Config(), serial=serial)
+def test_lqd_docks(start_docking, true_range, seed, tuning, serial, extra):
+    emu, run = start_docking(sitl_args(true_range, seed, tuning, *extra), Config(), serial=serial)
     out = run.join(120)
     t, rec, max_north = _judge(emu)
     assert out.phase == Phase.DOCKED, out.summary()
