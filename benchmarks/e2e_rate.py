@@ -85,18 +85,23 @@ def _at_rest(emu: Emulator, timeout_s: float = 5.0) -> dict[str, Any]:
     return t
 
 
-def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float) -> dict[str, Any]:
-    """One docking; the verdict from the emulator's truth and record."""
+def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
+            log_dir: Path | None = None) -> dict[str, Any]:
+    """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
+    flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``)."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
             Path(tmp), sitl_args(start, seed)) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         t_start = time.monotonic()
-        out: RunOutcome = run_docking(c, None)
+        log_path = None if log_dir is None else log_dir / f"run-{seed}.mcap"
+        out: RunOutcome = run_docking(c, log_path)
         wall_s = time.monotonic() - t_start
         t = _at_rest(emu)
         emu.proc.send_signal(signal.SIGTERM)
         emu.proc.wait(timeout=10)
         rec = json.loads(emu.record.read_text())
+        if log_dir is not None:
+            (log_dir / f"run-{seed}.sitl.json").write_text(emu.record.read_text())
     pn, pe = start["pylon_north_m"], start["pylon_east_m"]
     axis = math.atan2(pe, pn)  # dock axis: the line of sight from the start, NED azimuth
     along = [(p["north_m"] - pn) * math.cos(axis) + (p["east_m"] - pe) * math.sin(axis)
@@ -151,8 +156,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first-seed", type=int, default=1001)
     p.add_argument("--sim-runs", type=int, default=50, help="offline runs per true range (ideal)")
     p.add_argument("--json", metavar="FILE", help="also write every run's figures here")
+    p.add_argument("--log-dir", type=Path, default=None,
+                   help="keep every run's flight log and emulator record here")
     args = p.parse_args(argv)
     pin_blas_threads()
+    if args.log_dir is not None:
+        args.log_dir.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
     print(f"e2e_rate: load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
           f"({os.cpu_count()} cores), profile {args.profile}", flush=True)
@@ -168,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = Config().replace(controller={"kind": kind})
         for i, start in enumerate(starts):
             seed = args.first_seed + i
-            r = one_run(cfg, start, seed, args.max_heading_deg)
+            r = one_run(cfg, start, seed, args.max_heading_deg, args.log_dir)
             r["controller"] = kind
             runs.append(r)
             extra = (f" crab {start['crab_deg']:+.1f} bias {start['gyro_bias_deg_s']:+.2f}"

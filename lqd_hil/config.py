@@ -91,6 +91,7 @@ RANGES: dict[str, Range] = {
     "estimator.hybrid_switch_range_m": Range(0.0, 1000.0, lo_open=True),
     "estimator.hybrid_max_relative_sd": Range(0.0, 10.0, lo_open=True),
     "camera.mount_yaw_deg": Range(-45.0, 45.0),
+    "estimator.travel_offset_deg": Range(-30.0, 30.0),
     "estimator.travel_offset_sd_deg": Range(0.0, 30.0, lo_open=True),
     "estimator.travel_offset_drift_deg": Range(0.0, 10.0),
     "estimator.gyro_bias_sd_deg_s": Range(0.0, 30.0, lo_open=True),
@@ -231,6 +232,7 @@ class EstimatorConfig:
     size_range_relative_sd: float = 0.15
     size_range_gate_sd: float = 4.0
     travel_offset: bool = True
+    travel_offset_deg: float = 0.0
     travel_offset_sd_deg: float = 3.0
     travel_offset_drift_deg: float = 0.05
     gyro_bias: bool = True
@@ -314,7 +316,7 @@ class DockingConfig:
     stop_range_m: float = 0.3
     camera_in_zone: bool = True
     terminal_steering: Literal["controller", "heading_hold"] = "heading_hold"
-    terminal_range_m: float = 1.0
+    terminal_range_m: float = 1.5
     heading_time_constant_s: float = 0.5
     terminal_lookahead_m: float = 0.0
     terminal_min_speed_m_s: float = 0.08

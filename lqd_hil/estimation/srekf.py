@@ -109,7 +109,8 @@ class SquareRootEKF:
     estimate is reported in rho either way). ``range_relative_sd``: relative standard deviation
     of a size-based range measurement; ``range_gate_sd``: its innovation gate in standard
     deviations (inf: no gate). ``aux``: names of the auxiliary states (``TRAVEL_OFFSET``,
-    ``GYRO_BIAS``), ``aux_prior_sd`` their prior standard deviations (rad, rad/s),
+    ``GYRO_BIAS``), ``aux_prior_sd`` and ``aux_prior_mean`` their prior standard deviations
+    and means (rad, rad/s),
     ``aux_noise`` their random-walk densities (rad^2/s, rad^2/s^3); ``track_offset_sd_rad`` the
     per-sample standard deviation of a measured travel offset (the autopilot's track)."""
 
@@ -123,6 +124,7 @@ class SquareRootEKF:
     range_gate_sd: float = math.inf
     aux: tuple[str, ...] = ()
     aux_prior_sd: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    aux_prior_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
     aux_noise: np.ndarray = field(default_factory=lambda: np.zeros(0))
     track_offset_sd_rad: float = math.radians(2.0)
 
@@ -131,13 +133,16 @@ class SquareRootEKF:
         ec = cfg.estimator
         aux: list[str] = []
         prior: list[float] = []
+        mean: list[float] = []
         noise: list[float] = []
         if ec.travel_offset:
             aux.append(TRAVEL_OFFSET)
+            mean.append(math.radians(ec.travel_offset_deg))
             prior.append(math.radians(ec.travel_offset_sd_deg))
             noise.append(math.radians(ec.travel_offset_drift_deg) ** 2)
         if ec.gyro_bias:
             aux.append(GYRO_BIAS)
+            mean.append(0.0)
             prior.append(math.radians(ec.gyro_bias_sd_deg_s))
             noise.append(math.radians(ec.gyro_bias_drift_deg_s) ** 2)
         return cls(
@@ -153,6 +158,7 @@ class SquareRootEKF:
             range_gate_sd=ec.size_range_gate_sd or math.inf,
             aux=tuple(aux),
             aux_prior_sd=np.asarray(prior, dtype=float),
+            aux_prior_mean=np.asarray(mean, dtype=float),
             aux_noise=np.asarray(noise, dtype=float),
             track_offset_sd_rad=math.radians(ec.track_offset_sd_deg),
         )
@@ -168,13 +174,19 @@ class SquareRootEKF:
     def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0,
                 aux0: np.ndarray | None = None) -> Estimate:
         """Prior N(x0, diag(p0_diag)) as an Estimate with S = sqrt(P0); the auxiliary states
-        start at ``aux0`` (default 0) with their prior standard deviations."""
+        start at ``aux0`` (default: their prior means, ``estimator.travel_offset_deg`` and 0)
+        with their prior standard deviations."""
         x = np.asarray(x0, dtype=float).copy()
         s0 = np.diag(np.sqrt(np.asarray(p0_diag, dtype=float)))
         k = len(self.aux)
         if k == 0:
             return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x))
-        a0 = np.zeros(k) if aux0 is None else np.asarray(aux0, dtype=float).copy()
+        if aux0 is not None:
+            a0 = np.asarray(aux0, dtype=float).copy()
+        elif self.aux_prior_mean.shape == (k,):
+            a0 = self.aux_prior_mean.copy()
+        else:
+            a0 = np.zeros(k)
         s_aux = np.zeros((k, 4 + k))
         s_aux[:, 4:] = np.diag(self.aux_prior_sd)
         return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x, a0), aux=a0, S_aux=s_aux)

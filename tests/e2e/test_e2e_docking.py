@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from e2e_helpers import record, sitl_args, truth
+from e2e_helpers import record, sitl_args, truth, wait_for
 
 from lqd_hil.config import Config
 from lqd_hil.docking import Phase
@@ -22,7 +22,9 @@ PYLON_NORTH = 5.0
 
 
 def _judge(emu):
-    t = truth(emu)
+    # where the rover comes to rest (an autopilot's brake can overshoot after the stop)
+    t = wait_for(lambda: (lambda tr: tr if abs(tr["speed_m_s"]) < 0.02 else None)(truth(emu)),
+                 timeout_s=5.0, what="the rover at rest")
     rec = record(emu)
     max_north = max(p["north_m"] for p in rec["track"])
     return t, rec, max_north
