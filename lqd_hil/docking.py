@@ -10,7 +10,11 @@ and returns the next state, whose :class:`Phase` tells the tick what to do:
                    used only if ``docking.camera_in_zone`` (otherwise dead reckoning on compass and
                    speed, as in the paper).
 ``DOCKED``         the estimated range fell below ``docking.stop_range_m``: the command is stop.
-``STOPPED``        the run ended without docking and without a failure (the time limit).
+``STOPPED``        the run ended without docking and without a failure: the time limit, or the
+                   pylon passed abeam in the stopping zone (the estimated line of sight more than
+                   ``PASSED_ABEAM_RAD`` off the heading: the rover is beside the pylon, and driving
+                   on only takes it away; the estimated range then grows again, and the stop rule
+                   would never fire).
 ``ABORTED``        a failure (:class:`Reason`): the command is stop, the reason is reported.
 
 The live runtime adds ``WAIT_LINK`` and ``WAIT_TARGET`` before ``APPROACH``.
@@ -19,6 +23,7 @@ The live runtime adds ``WAIT_LINK`` and ``WAIT_TARGET`` before ``APPROACH``.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, replace
 
 from lqd_hil.config import DockingConfig
@@ -56,6 +61,7 @@ class Reason(enum.StrEnum):
     INTERRUPTED = "interrupted"
     DEADLINE_MISSED = "deadline_missed"
     AUTOPILOT_REFUSED = "autopilot_refused"
+    PASSED_ABEAM = "passed_abeam"
 
 
 #: Process exit code per outcome; 0 only for DOCKED. 2 is reserved for usage and config errors.
@@ -70,6 +76,7 @@ EXIT_CODES: dict[tuple[Phase, Reason], int] = {
     (Phase.ABORTED, Reason.INTERRUPTED): 9,
     (Phase.ABORTED, Reason.DEADLINE_MISSED): 10,
     (Phase.ABORTED, Reason.AUTOPILOT_REFUSED): 11,
+    (Phase.STOPPED, Reason.PASSED_ABEAM): 12,
     (Phase.ABORTED, Reason.TIMEOUT): 3,
 }
 
@@ -99,8 +106,16 @@ def start(t_s: float, phase: Phase = Phase.APPROACH) -> SupervisorState:
     return SupervisorState(phase=phase, t_phase_s=t_s, t_start_s=t_s)
 
 
-def supervise(cfg: DockingConfig, state: SupervisorState, t_s: float, rho_hat_m: float) -> SupervisorState:
-    """The range-driven transitions: APPROACH -> STOPPING_ZONE -> DOCKED, and the time limit.
+#: In the stopping zone: the estimated line of sight this far off the heading means the pylon is
+#: beside the rover (rad).
+PASSED_ABEAM_RAD = math.radians(60.0)
+
+
+def supervise(cfg: DockingConfig, state: SupervisorState, t_s: float, rho_hat_m: float,
+              los_off_heading_rad: float = 0.0) -> SupervisorState:
+    """The range-driven transitions: APPROACH -> STOPPING_ZONE -> DOCKED, the time limit, and the
+    passed-abeam stop in the stopping zone (``los_off_heading_rad``: the estimated beta - psi,
+    wrapped).
 
     Failures are entered with :func:`abort` by whoever detects them; terminal phases never change.
     """
@@ -112,6 +127,9 @@ def supervise(cfg: DockingConfig, state: SupervisorState, t_s: float, rho_hat_m:
         return state.to(Phase.DOCKED, t_s)
     if state.phase == Phase.APPROACH and rho_hat_m < cfg.stopping_zone_m:
         return state.to(Phase.STOPPING_ZONE, t_s)
+    if state.phase == Phase.STOPPING_ZONE:
+        if abs(los_off_heading_rad) > PASSED_ABEAM_RAD:
+            return state.to(Phase.STOPPED, t_s, Reason.PASSED_ABEAM)
     return state
 
 

@@ -224,7 +224,8 @@ class DockingCore:
         self.range_used += info.range_used
         self.range_gated += info.range_gated
         self.estimate = est
-        self.state = supervise(cfg.docking, self.state, t_s, float(est.x[0]))
+        self.state = supervise(cfg.docking, self.state, t_s, float(est.x[0]),
+                               wrap_angle(float(est.x[1]) - float(est.x[2])))
         if (self.state.phase == Phase.APPROACH
                 and t_s - self.last_seen_s > cfg.docking.target_lost_timeout_s):
             self.abort(t_s, Reason.TARGET_LOST)

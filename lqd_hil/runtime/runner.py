@@ -409,7 +409,10 @@ class Runtime:
                 if terminal_ticks >= round(1.0 / dt) or speed < 0.02:
                     outcome.final_estimate = tuple(float(v) for v in res.estimate.x)
                     outcome.ticks = k
-                    msg = {"DOCKED": "stopped at the dock", "STOPPED": "time limit"}.get(
+                    msg = {"DOCKED": "stopped at the dock",
+                           "STOPPED": {"timeout": "time limit",
+                                       "passed_abeam": "the pylon passed beside the rover: stopped, "
+                                       "not docked"}.get(str(res.reason), str(res.reason))}.get(
                         str(res.phase), str(res.reason))
                     return self._finish(outcome, res.phase, res.reason, msg, t0)
 

@@ -45,3 +45,21 @@ def test_exit_codes_distinct_and_zero_only_for_docked():
 @pytest.mark.parametrize("phase", list(Phase))
 def test_terminal_and_moving_are_exclusive(phase):
     assert not (phase.terminal and phase.moving)
+
+
+def test_stopping_zone_stops_when_the_pylon_passes_abeam():
+    """A rover that misses the pylon sideways sees the line of sight swing past its side while the
+    estimated range reaches a minimum above the stop range and grows again: it stops there
+    instead of driving away (an emulator run drove 9 m past the pylon before this rule)."""
+    from lqd_hil.config import DockingConfig
+    from lqd_hil.docking import PASSED_ABEAM_RAD
+
+    cfg = DockingConfig()
+    s = supervise(cfg, start(0.0), 0.1, 0.45)
+    assert s.phase == Phase.STOPPING_ZONE
+    assert supervise(cfg, s, 0.3, 0.33, PASSED_ABEAM_RAD - 0.01).phase == Phase.STOPPING_ZONE
+    beside = supervise(cfg, s, 0.3, 0.33, -(PASSED_ABEAM_RAD + 0.01))
+    assert (beside.phase, beside.reason) == (Phase.STOPPED, Reason.PASSED_ABEAM)
+    assert exit_code(beside.phase, beside.reason) == 12
+    # in APPROACH the rule does not apply (the line of sight may swing while the rover swerves)
+    assert supervise(cfg, start(0.0), 0.1, 3.0, PASSED_ABEAM_RAD + 0.5).phase == Phase.APPROACH
