@@ -12,8 +12,9 @@ the rover 5 or 6 m from the pylon on the centreline, the emulator's ``tuned`` an
 steering gains. Runs go one after the other in real time (~30 s each). The filter starts at
 5 m (estimator.initial_range_m). A run is docked when the emulator's truth says: final range
 <= 0.5 m, |heading| <= ``--max-heading-deg`` (5) from the dock axis (the line of sight at the
-start), never past the dock plane (through the pylon, normal to that axis), stopped
-(< 0.05 m/s), judged once it has come to rest. The runtime's own verdict is printed beside it.
+start), the pylon within 30 deg of the heading (in front of the rover, not beside it), never
+past the dock plane (through the pylon, normal to that axis), stopped (< 0.05 m/s), judged once
+it has come to rest. The runtime's own verdict is printed beside it.
 Also pooled over all runs: tick compute, control-tick compute, loop jitter (lateness against the
 20 Hz schedule) and frame capture -> setpoint written latency.
 
@@ -85,6 +86,26 @@ def _at_rest(emu: Emulator, timeout_s: float = 5.0) -> dict[str, Any]:
     return t
 
 
+def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, Any]],
+          max_heading_deg: float) -> dict[str, Any]:
+    """Docked: at rest within 0.5 m of the pylon, with the pylon ahead (within 30 deg of the
+    heading: in front of the rover, not beside it), |heading| <= ``max_heading_deg`` from the dock
+    axis, and never past the dock plane."""
+    pn, pe = start["pylon_north_m"], start["pylon_east_m"]
+    axis = math.atan2(pe, pn)  # dock axis: the line of sight from the start, NED azimuth
+    along = [(p["north_m"] - pn) * math.cos(axis) + (p["east_m"] - pe) * math.sin(axis)
+             for p in track]
+    heading_deg = math.degrees(math.remainder(final["yaw_ned_rad"] - axis, 2.0 * math.pi))
+    to_pylon = math.atan2(pe - final["east_m"], pn - final["north_m"])
+    pylon_off_deg = math.degrees(math.remainder(to_pylon - final["yaw_ned_rad"], 2.0 * math.pi))
+    passed = max(along) >= 0.0
+    docked = (final["range_m"] <= 0.5 and abs(heading_deg) <= max_heading_deg and not passed
+              and abs(pylon_off_deg) <= 30.0 and abs(final["speed_m_s"]) < 0.05)
+    return {"docked": docked, "final_range_m": final["range_m"], "final_heading_deg": heading_deg,
+            "final_pylon_bearing_deg": pylon_off_deg, "final_speed_m_s": final["speed_m_s"],
+            "passed_dock_plane": passed}
+
+
 def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
             log_dir: Path | None = None) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
@@ -102,18 +123,9 @@ def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: floa
         rec = json.loads(emu.record.read_text())
         if log_dir is not None:
             (log_dir / f"run-{seed}.sitl.json").write_text(emu.record.read_text())
-    pn, pe = start["pylon_north_m"], start["pylon_east_m"]
-    axis = math.atan2(pe, pn)  # dock axis: the line of sight from the start, NED azimuth
-    along = [(p["north_m"] - pn) * math.cos(axis) + (p["east_m"] - pe) * math.sin(axis)
-             for p in rec["track"]]
-    heading_deg = math.degrees(math.remainder(t["yaw_ned_rad"] - axis, 2.0 * math.pi))
-    passed = max(along) >= 0.0
-    docked = (t["range_m"] <= 0.5 and abs(heading_deg) <= max_heading_deg and not passed
-              and abs(t["speed_m_s"]) < 0.05)
-    return {**start, "true_range_m": math.hypot(pn, pe), "seed": seed, "docked": docked,
-            "final_range_m": t["range_m"], "final_heading_deg": heading_deg,
-            "final_speed_m_s": t["speed_m_s"],
-            "passed_dock_plane": passed, "phase": str(out.phase), "reason": str(out.reason),
+    verdict = judge(start, t, rec["track"], max_heading_deg)
+    return {**start, "true_range_m": math.hypot(start["pylon_north_m"], start["pylon_east_m"]),
+            "seed": seed, **verdict, "phase": str(out.phase), "reason": str(out.reason),
             "wall_s": wall_s, "late_ticks": out.late_ticks, "ticks": out.ticks,
             "scheduling": out.scheduling,
             "samples": out.samples}
@@ -184,7 +196,9 @@ def main(argv: list[str] | None = None) -> int:
                      if args.profile == "realism" else f" {start['tuning']}")
             print(f"  {kind} {i:2d} pylon {start['pylon_north_m']:.2f}/{start['pylon_east_m']:+.2f} m"
                   f"{extra}: {'DOCKED' if r['docked'] else 'missed'} range {r['final_range_m']:.2f} m "
-                  f"heading {r['final_heading_deg']:+.1f} deg{' PAST' if r['passed_dock_plane'] else ''} "
+                  f"heading {r['final_heading_deg']:+.1f} deg, pylon at "
+                  f"{r['final_pylon_bearing_deg']:+.0f} deg"
+                  f"{' PAST' if r['passed_dock_plane'] else ''} "
                   f"runtime {r['phase']}/{r['reason']} ({r['wall_s']:.1f} s)", flush=True)
     load1 = os.getloadavg()
     e2e_s = time.monotonic() - t_bench

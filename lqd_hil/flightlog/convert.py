@@ -91,11 +91,3 @@ def tick_record(
         obs=None if obs is None else obs.to_dict(),
         aux=aux_record(est, aux_names),
     )
-
-
-def core_inputs(
-    z: tuple[float | None, ...],
-) -> tuple[tuple[float | None, float | None, float | None], float | None]:
-    """A recorded ``z`` split into the 3-row measurement and the size-based range (None when the
-    record has none): how a log written before observations were recorded is replayed."""
-    return (z[0], z[1], z[2]), (z[3] if len(z) == 4 else None)

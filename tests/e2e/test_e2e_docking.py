@@ -51,6 +51,9 @@ def test_lqd_docks(start_docking, true_range, seed, tuning, serial, extra):
     assert t["range_m"] <= 0.5, f"stopped {t['range_m']:.2f} m from the pylon"
     assert abs(math.degrees(t["yaw_ned_rad"])) <= 10.0
     assert max_north < PYLON_NORTH, "passed the dock plane"
+    to_pylon = math.atan2(t["pylon_east_m"] - t["east_m"], t["pylon_north_m"] - t["north_m"])
+    assert abs(math.degrees(math.remainder(to_pylon - t["yaw_ned_rad"], 2 * math.pi))) <= 30.0, (
+        "stopped beside the pylon, not in front of it")
     assert t["speed_m_s"] < 0.05
     # The rover was driven by SET_ATTITUDE_TARGET turn rate + thrust in GUIDED.
     assert any(s.get("accepted") for s in rec["setpoints"])
