@@ -316,9 +316,9 @@ class DockingConfig:
     stop_range_m: float = 0.3
     camera_in_zone: bool = True
     terminal_steering: Literal["controller", "heading_hold"] = "heading_hold"
-    terminal_range_m: float = 1.5
+    terminal_range_m: float = 3.0
     heading_time_constant_s: float = 0.5
-    terminal_lookahead_m: float = 0.0
+    terminal_lookahead_m: float = 3.0
     terminal_min_speed_m_s: float = 0.08
     max_duration_s: float = 60.0
     target_lost_timeout_s: float = 1.0

@@ -103,6 +103,8 @@ class RunResult:
     cost_eq14: float
     final_position_error_m: float
     final_heading_error_deg: float
+    final_pylon_bearing_deg: float
+    """The pylon's bearing from the rover's body axis at the end (within the half view: in front)."""
     max_lateral_offset_m: float
     final_range_estimate_error_m: float
     trace_p_at: tuple[float, ...]
@@ -278,6 +280,7 @@ def run_once(
         cost_eq14=cost_14,
         final_position_error_m=final_range,
         final_heading_error_deg=heading_err,
+        final_pylon_bearing_deg=math.degrees(wrap_angle(pose.bearing_rad - observer.body_heading(pose))),
         max_lateral_offset_m=max_lat,
         final_range_estimate_error_m=abs(float(res.estimate.x[0]) - final_range),
         trace_p_at=tuple(trace_p_at[tt] for tt in TRACE_TIMES_S),

@@ -113,6 +113,8 @@ def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = N
         "dt_s": cfg.controller.dt_s,
         "horizon_s": horizon,
         "final_position_error_m": {"median": float(np.median([r.final_position_error_m for r in results]))},
+        "in_front_rate": float(np.mean([r.docked and abs(r.final_pylon_bearing_deg) <= 30.0
+                                        for r in results])),
         "final_heading_error_deg": {
             "median": float(np.median([r.final_heading_error_deg for r in results])),
             "mean": float(np.mean([r.final_heading_error_deg for r in results])),
