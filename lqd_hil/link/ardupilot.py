@@ -295,6 +295,7 @@ class ArduPilotRover:
         *,
         wheelbase_m: float = frames.DEFAULT_WHEELBASE_M,
         max_steer_rad: float = frames.DEFAULT_MAX_STEER_RAD,
+        max_speed_m_s: float = math.inf,
         ack_timeout_s: float = 1.0,
         reason_grace_s: float = 0.3,
         cancel: threading.Event | None = None,
@@ -308,11 +309,14 @@ class ArduPilotRover:
                 raise LinkConfigError(f"{name} must be a positive number, got {v!r}")
         if max_steer_rad >= math.pi / 2:
             raise LinkConfigError(f"max_steer_rad must be below pi/2, got {max_steer_rad!r}")
+        if not (max_speed_m_s > 0):
+            raise LinkConfigError(f"max_speed_m_s must be positive, got {max_speed_m_s!r}")
         if not _finite(reason_grace_s) or reason_grace_s < 0:
             raise LinkConfigError(f"reason_grace_s must be >= 0, got {reason_grace_s!r}")
         self.conn = conn
         self.wheelbase_m = float(wheelbase_m)
         self.max_steer_rad = float(max_steer_rad)
+        self.max_speed_m_s = float(max_speed_m_s)
         self.ack_timeout_s = float(ack_timeout_s)
         self.reason_grace_s = float(reason_grace_s)
         self.cancel = cancel
@@ -816,8 +820,11 @@ class ArduPilotRover:
 
         ``body_yaw_rate = +(V / l_a) tan(delta)`` with V = ``speed_est_m_s`` (the turn rate a
         car-like vehicle gets at its actual speed), ``delta`` clamped to ``max_steer_rad``;
-        ``thrust = speed_cmd_m_s / WP_SPEED`` clamped to [-1, 1]. A non-finite input sends
-        :meth:`stop` instead and raises :class:`InvalidSetpoint`.
+        ``thrust = speed_cmd_m_s / WP_SPEED`` clamped to [-1, 1]. Both speeds are clamped to
+        +-``max_speed_m_s`` first, so the turn rate sent never exceeds
+        ``max_speed_m_s / l_a * tan(max_steer_rad)`` whatever the inputs (a wrong speed reading
+        must not become a wild turn rate). A non-finite input sends :meth:`stop` instead and
+        raises :class:`InvalidSetpoint`.
         """
         if not _finite(delta_rad, speed_cmd_m_s, speed_est_m_s):
             what = (
@@ -835,18 +842,21 @@ class ArduPilotRover:
         delta = float(delta_rad)
         steer_clamped = abs(delta) > self.max_steer_rad
         delta = max(-self.max_steer_rad, min(self.max_steer_rad, delta))
-        rate = frames.yaw_rate_from_steering(delta, float(speed_est_m_s), self.wheelbase_m)
-        thrust = frames.thrust_from_speed(float(speed_cmd_m_s), wp)
+        v_max = self.max_speed_m_s
+        speed_est = max(-v_max, min(v_max, float(speed_est_m_s)))
+        speed_cmd = max(-v_max, min(v_max, float(speed_cmd_m_s)))
+        rate = frames.yaw_rate_from_steering(delta, speed_est, self.wheelbase_m)
+        thrust = frames.thrust_from_speed(speed_cmd, wp)
         msg = self._attitude_target(rate, thrust)
         self.conn.send(msg)
         return SteeringSetpoint(
             delta_rad=delta,
-            speed_cmd_m_s=float(speed_cmd_m_s),
-            speed_est_m_s=float(speed_est_m_s),
+            speed_cmd_m_s=speed_cmd,
+            speed_est_m_s=speed_est,
             yaw_rate_ned_rad_s=rate,
             thrust=thrust,
             steer_clamped=steer_clamped,
-            thrust_clamped=abs(float(speed_cmd_m_s)) > wp,
+            thrust_clamped=abs(float(speed_cmd_m_s)) > min(wp, v_max),
             time_boot_ms=int(msg.time_boot_ms),
         )
 

@@ -13,6 +13,7 @@ from lqd_hil.link import (
     ArduPilotRover,
     CommandRejected,
     InvalidSetpoint,
+    LinkConfigError,
     LinkDown,
     LinkTimeout,
     MavlinkConnection,
@@ -449,3 +450,21 @@ def test_bad_adapter_settings(conn: MavlinkConnection) -> None:
         ArduPilotRover(conn, max_steer_rad=2.0)
     with pytest.raises(ValueError):
         ArduPilotRover(conn).set_wp_speed(math.nan)
+
+
+def test_send_steering_clamps_the_speeds_to_the_vehicle_limit(make_conn: MakeConn) -> None:
+    """A wrong speed reading (-100 m/s) must not become a wild turn rate: both speeds are
+    clamped to +-max_speed_m_s before the turn rate and the thrust are computed."""
+    with FakeAutopilot("tcp") as fake:
+        r = ArduPilotRover(make_conn(f"tcp:127.0.0.1:{fake.port}"), max_speed_m_s=0.9)
+        r.wait_heartbeat(5.0)
+        r.read_vehicle_params(timeout_s=0.5)
+        sp = r.send_steering(0.5, 5.0, -100.0)
+        limit = 0.9 / L_A * math.tan(math.radians(16.0))
+        assert sp.yaw_rate_ned_rad_s == pytest.approx(-limit, rel=1e-6)
+        assert sp.thrust == pytest.approx(0.9 / 2.0) and sp.thrust_clamped
+        assert (sp.speed_est_m_s, sp.speed_cmd_m_s) == (-0.9, 0.9)
+        m = fake.wait_for("SET_ATTITUDE_TARGET", count=1)[0]
+        assert m.body_yaw_rate == pytest.approx(-limit, rel=1e-6)
+        with pytest.raises(LinkConfigError, match="max_speed_m_s"):
+            ArduPilotRover(r.conn, max_speed_m_s=0.0)
