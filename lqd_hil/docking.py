@@ -62,6 +62,8 @@ class Reason(enum.StrEnum):
     DEADLINE_MISSED = "deadline_missed"
     AUTOPILOT_REFUSED = "autopilot_refused"
     PASSED_ABEAM = "passed_abeam"
+    TELEMETRY_IMPLAUSIBLE = "telemetry_implausible"
+    ESTIMATE_INCONSISTENT = "estimate_inconsistent"
 
 
 #: Process exit code per outcome; 0 only for DOCKED. 2 is reserved for usage and config errors.
@@ -77,6 +79,8 @@ EXIT_CODES: dict[tuple[Phase, Reason], int] = {
     (Phase.ABORTED, Reason.DEADLINE_MISSED): 10,
     (Phase.ABORTED, Reason.AUTOPILOT_REFUSED): 11,
     (Phase.STOPPED, Reason.PASSED_ABEAM): 12,
+    (Phase.ABORTED, Reason.TELEMETRY_IMPLAUSIBLE): 13,
+    (Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT): 14,
     (Phase.ABORTED, Reason.TIMEOUT): 3,
 }
 

@@ -40,6 +40,7 @@ from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.srekf import NO_UPDATE, EstimatorError, SquareRootEKF, UpdateInfo
 from lqd_hil.model import wrap_angle
 from lqd_hil.observation import Observation
+from lqd_hil.plausibility import TelemetryCheck, dock_contradicted
 from lqd_hil.terminal import terminal_speed_m_s, terminal_steering_rad
 
 #: Longest exposure-to-tick delay the core corrects a bearing over (s); an older bearing is not used.
@@ -108,6 +109,9 @@ class TickResult:
     u: np.ndarray
     control: ControlOutput | None
     compute_s: float
+    used: Observation | None = None
+    """The observation as the core used it: implausible telemetry set to None
+    (:class:`~lqd_hil.plausibility.TelemetryCheck`)."""
 
 
 class DockingCore:
@@ -133,6 +137,9 @@ class DockingCore:
         self._mount = cfg.camera.mount_yaw_rad
         self._edge = cfg.camera.half_view_rad - cfg.camera.edge_margin_rad
         self.yaw_check = YawRateCheck()
+        self.telemetry = TelemetryCheck.from_config(cfg, t0_s)
+        self.seen_range: tuple[float, float] | None = None  # (t, size-based range), the latest
+        self._u_max = np.array([cfg.vehicle.max_steer_rad, cfg.vehicle.design_speed_m_s])
 
     @property
     def phase(self) -> Phase:
@@ -147,6 +154,7 @@ class DockingCore:
         self.estimate = dataclasses.replace(self.estimate, t_s=t_s)
         self.state = start(t_s, Phase.APPROACH)
         self.last_seen_s = t_s
+        self.telemetry.restart(t_s)
 
     def abort(self, t_s: float, reason: Reason) -> None:
         """Enter ABORTED (the command becomes stop)."""
@@ -190,15 +198,18 @@ class DockingCore:
         t_s = obs.t_s
         est = self.estimate
         control: ControlOutput | None = None
+        obs = self.telemetry.check(obs)
         if obs.target_seen:
             self.last_seen_s = t_s
+        if obs.range_m is not None and math.isfinite(obs.range_m):
+            self.seen_range = (t_s, obs.range_m)
         if self.state.phase.terminal:
             # The run is over: the estimate is frozen (near the dock the camera geometry is
             # degenerate) and the command is stop.
             self.u = STOP
             return TickResult(t_s, est, NO_UPDATE, self._recorded((None, None, None), None),
                               self.state.phase, self.state.reason, self.u, None,
-                              time.perf_counter() - t_start)
+                              time.perf_counter() - t_start, obs)
         range_m = obs.range_m if cfg.estimator.size_range else None
         z: tuple[float | None, float | None, float | None] = (None, None, None)
         try:
@@ -224,8 +235,14 @@ class DockingCore:
         self.range_used += info.range_used
         self.range_gated += info.range_gated
         self.estimate = est
+        if self.telemetry.persistent(t_s):
+            self.abort(t_s, Reason.TELEMETRY_IMPLAUSIBLE)
+        before = self.state
         self.state = supervise(cfg.docking, self.state, t_s, float(est.x[0]),
                                wrap_angle(float(est.x[1]) - float(est.x[2])))
+        if self.state.phase == Phase.DOCKED and dock_contradicted(
+                cfg, self.telemetry.limits, t_s, self.seen_range):
+            self.state = abort(before, t_s, Reason.ESTIMATE_INCONSISTENT)
         if (self.state.phase == Phase.APPROACH
                 and t_s - self.last_seen_s > cfg.docking.target_lost_timeout_s):
             self.abort(t_s, Reason.TARGET_LOST)
@@ -236,10 +253,10 @@ class DockingCore:
             else:
                 delta_t = terminal_steering_rad(cfg, est.x)
                 v_t = terminal_speed_m_s(cfg, est.x, float(control.u[1]))
-                if delta_t is None and v_t == control.u[1]:
-                    self.u = control.u
-                else:
-                    self.u = _readonly(np.array([control.u[0] if delta_t is None else delta_t, v_t]))
+                u = control.u
+                if delta_t is not None or v_t != control.u[1]:
+                    u = _readonly(np.array([control.u[0] if delta_t is None else delta_t, v_t]))
+                self.u = self._limited(u)
         else:
             self.u = STOP
         return TickResult(
@@ -252,7 +269,16 @@ class DockingCore:
             u=self.u,
             control=control,
             compute_s=time.perf_counter() - t_start,
+            used=obs,
         )
+
+    def _limited(self, u: np.ndarray) -> np.ndarray:
+        """``u`` within the vehicle's limits: |steering| <= ``vehicle.max_steer_deg``, speed in
+        [0, ``vehicle.design_speed_m_s``] (NaN kept: the link refuses it)."""
+        lim = self._u_max
+        if bool(np.all((np.abs(u) <= lim) & (u[1] >= 0.0))) or not bool(np.all(np.isfinite(u))):
+            return u
+        return _readonly(np.clip(u, [-lim[0], 0.0], lim))
 
     def _recorded(self, z: tuple[float | None, float | None, float | None],
                   range_m: float | None) -> tuple[float | None, ...]:
