@@ -69,6 +69,7 @@ from lqd_hil.link.errors import (
 )
 from lqd_hil.link.telemetry import TelemetrySnapshot
 from lqd_hil.observation import Observation, TravelOffsetTracker
+from lqd_hil.plausibility import TelemetryLimits
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
@@ -93,6 +94,18 @@ def size_range_m(det: Detection) -> float | None:
     return float(r)
 
 
+#: The message of a run that ended in the docking core (default: the reason).
+_END_MESSAGES: dict[tuple[Phase, Reason], str] = {
+    (Phase.DOCKED, Reason.NONE): "stopped at the dock",
+    (Phase.STOPPED, Reason.TIMEOUT): "time limit",
+    (Phase.STOPPED, Reason.PASSED_ABEAM): "the pylon passed beside the rover: stopped, not docked",
+    (Phase.ABORTED, Reason.TELEMETRY_IMPLAUSIBLE): "telemetry beyond what the vehicle can do "
+    "for longer than docking.telemetry_timeout_s: stop sent",
+    (Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT): "the stop rule fired but the camera still sees "
+    "the pylon far away: stop sent, not docked",
+}
+
+
 @dataclass(slots=True)
 class RunOutcome:
     """How a run ended, with its timing figures. ``exit_code`` per :data:`lqd_hil.docking.EXIT_CODES`."""
@@ -114,6 +127,8 @@ class RunOutcome:
     scheduling: str = ""
     """The loop thread's scheduling policy (``runtime.realtime_priority``)."""
     warnings: list[str] = field(default_factory=list)
+    telemetry_rejected: dict[str, int] = field(default_factory=dict)
+    """Implausible telemetry samples not used, per entry (:mod:`lqd_hil.plausibility`)."""
     samples: dict[str, list[float]] = field(default_factory=dict, repr=False)
     """Raw per-tick timing (ms), see :attr:`Runtime.timing_samples`."""
 
@@ -153,8 +168,10 @@ class Runtime:
         self.cfg = cfg
         self.conn = conn
         self.stop_event = stop_event or threading.Event()
+        self.limits = TelemetryLimits.from_config(cfg)
         self.rover = ArduPilotRover(conn, wheelbase_m=cfg.vehicle.wheelbase_m,
-                                    max_steer_rad=cfg.vehicle.max_steer_rad, cancel=self.stop_event)
+                                    max_steer_rad=cfg.vehicle.max_steer_rad,
+                                    max_speed_m_s=self.limits.max_speed_m_s, cancel=self.stop_event)
         self.vision = vision
         self.log = log_writer
         self.clock = clock
@@ -171,6 +188,7 @@ class Runtime:
         self._latency_ms: list[float] = []
         self._track = TravelOffsetTracker()
         self._yaw_agrees = True
+        self._implausible: tuple[str, ...] = ()
         self._track_t: float | None = None
 
     # ---- events --------------------------------------------------------------------------------
@@ -372,13 +390,27 @@ class Runtime:
                              else "the yaw rate agrees with the heading again"})
                 if not self._yaw_agrees:
                     log.warning("yaw rate disagrees with the heading: predicting from the steering")
+            implausible = core.telemetry.implausible
+            if implausible != self._implausible:
+                self._implausible = implausible
+                self._event(t_run, "failsafe" if implausible else "info",
+                            "telemetry_rejected" if implausible else "telemetry_plausible",
+                            {"entries": list(implausible), "rejected": dict(core.telemetry.rejected),
+                             "raw": {"speed_m_s": speed, "yaw_rate_ned_rad_s": att.yaw_rate_ned_rad_s}})
+                if implausible:
+                    log.warning("implausible telemetry not used: %s", ", ".join(implausible))
+            # The speed the turn rate is computed with: the measured one when plausible, else
+            # the filter's (the link clamps both to the vehicle's limits in any case).
+            used = res.used
+            v_used = (used.speed_m_s if used is not None and used.speed_m_s is not None
+                      else float(res.estimate.x[3]))
             if res.phase != before:
                 self._set_phase(t_run, res.phase, str(res.reason))
             else:
                 self.phase = res.phase
             if res.phase.moving:
                 try:
-                    sp = self.rover.send_steering(float(res.u[0]), float(res.u[1]), speed)
+                    sp = self.rover.send_steering(float(res.u[0]), float(res.u[1]), v_used)
                     if fresh is not None:
                         self._latency_ms.append((self.clock() - fresh.t_capture_s) * 1e3)
                 except InvalidSetpoint as exc:
@@ -406,21 +438,19 @@ class Runtime:
             k += 1
             if res.phase.terminal:
                 terminal_ticks += 1
-                if terminal_ticks >= round(1.0 / dt) or speed < 0.02:
+                stopped = used is not None and used.speed_m_s is not None and abs(v_used) < 0.02
+                if terminal_ticks >= round(1.0 / dt) or stopped:
                     outcome.final_estimate = tuple(float(v) for v in res.estimate.x)
                     outcome.ticks = k
-                    msg = {"DOCKED": "stopped at the dock",
-                           "STOPPED": {"timeout": "time limit",
-                                       "passed_abeam": "the pylon passed beside the rover: stopped, "
-                                       "not docked"}.get(str(res.reason), str(res.reason))}.get(
-                        str(res.phase), str(res.reason))
+                    msg = _END_MESSAGES.get((res.phase, res.reason), str(res.reason))
+                    if res.reason == Reason.TELEMETRY_IMPLAUSIBLE:
+                        msg += f" ({', '.join(core.telemetry.implausible)})"
                     return self._finish(outcome, res.phase, res.reason, msg, t0)
 
     def _observe(self, t_run: float, t0: float, snap: TelemetrySnapshot, fresh: Sighting | None,
                  seen: bool) -> Observation:
         """The tick's :class:`Observation` from the newest telemetry and the fresh sighting (the
         one place the live inputs are assembled; the core decides how each is used)."""
-        cfg = self.cfg
         alpha = self.alpha
         assert alpha is not None and snap.attitude is not None and snap.vfr_hud is not None
         att = snap.attitude.value
@@ -442,8 +472,9 @@ class Runtime:
             yaw = att.yaw_ned_rad if at is None else at.yaw_ned_rad
             self._track.add(lp.t_rx_s, lp.value.north_m, lp.value.east_m, yaw)
         track = self._track.offset(t_run + t0)
-        range_m = (size_range_m(fresh.detection)
-                   if (cfg.estimator.size_range and seen and fresh is not None) else None)
+        # Always measured (the core uses it in the filter only with estimator.size_range, but
+        # always as the camera's evidence against a DOCKED).
+        range_m = size_range_m(fresh.detection) if (seen and fresh is not None) else None
         return Observation(
             t_s=t_run, bearing_rad=bearing, bearing_t_s=bearing_t, heading_rad=heading,
             heading_at_bearing_rad=heading_at,
@@ -458,6 +489,8 @@ class Runtime:
         else:
             alpha = frames.line_of_sight_azimuth_ned(yaw, bearing)
         psi = frames.yaw_ned_to_dock_heading(yaw, alpha)
+        if not self.limits.speed_ok(speed):
+            speed = 0.0  # an implausible reading is no prior (the rover was held stopped)
         rho0 = cfg.estimator.initial_range_m
         if cfg.runtime.initial_range == "size" and math.isfinite(s.detection.range_m):
             rho0 = float(s.detection.range_m)
@@ -533,6 +566,8 @@ class Runtime:
         outcome.dock_axis_ned_rad = self.alpha
         if self.core is not None and not outcome.final_estimate:
             outcome.final_estimate = tuple(float(v) for v in self.core.estimate.x)
+        if self.core is not None:
+            outcome.telemetry_rejected = dict(self.core.telemetry.rejected)
         if outcome.ticks == 0:
             outcome.ticks = len(self._compute_ms)
         self._fill_timing(outcome)

@@ -196,6 +196,10 @@ class World:
     occluded: list[Window] = field(default_factory=list)  # camera frames without the pylon
     clipped: list[Window] = field(default_factory=list)  # detections with edges_clipped
     slow_frames: list[tuple[float, float, float]] = field(default_factory=list)  # (t0, t1, latency)
+    # wrong telemetry: (t0, t1, value) sent instead of the truth; speed_scale: (t0, t1, factor)
+    bad_speed: list[tuple[float, float, float]] = field(default_factory=list)  # VFR_HUD groundspeed
+    bad_yaw_rate: list[tuple[float, float, float]] = field(default_factory=list)  # ATTITUDE yawspeed
+    speed_scale: list[tuple[float, float, float]] = field(default_factory=list)
     write_failure_at_s: float | None = None  # the first send at or after this raises LinkDown ...
     reconnect_after_s: float = 1.0  # ... and the transport is closed this long
     open_failures: int = 0  # the first open() calls that fail
@@ -330,13 +334,16 @@ class World:
         boot_ms = round((t - self.t0_s) * 1000.0)
         if name == "attitude" and not _in(self.telemetry_gap, t):
             rate, _ = self._drive(t)
-            self.attitude = Stamped(Attitude(0.0, 0.0, self.yaw_ned_rad, 0.0, 0.0,
-                                             rate if abs(self.speed_m_s) >= 1e-9 else 0.0, boot_ms), t)
+            rate = rate if abs(self.speed_m_s) >= 1e-9 else 0.0
+            rate = next((v for a, b, v in self.bad_yaw_rate if a <= t < b), rate)
+            self.attitude = Stamped(Attitude(0.0, 0.0, self.yaw_ned_rad, 0.0, 0.0, rate, boot_ms), t)
             att = self.attitude.value
             self.history.add_attitude(t, att.yaw_ned_rad, att.yaw_rate_ned_rad_s, boot_ms)
         elif name == "vfr_hud" and not _in(self.telemetry_gap, t):
             heading = round(math.degrees(self.yaw_ned_rad)) % 360
-            self.vfr_hud = Stamped(VfrHud(abs(self.speed_m_s), 0, heading), t)
+            speed = abs(self.speed_m_s) * next((f for a, b, f in self.speed_scale if a <= t < b), 1.0)
+            speed = next((v for a, b, v in self.bad_speed if a <= t < b), speed)
+            self.vfr_hud = Stamped(VfrHud(speed, 0, heading), t)
         elif name == "local_position" and not _in(self.telemetry_gap, t):
             vn = self.speed_m_s * math.cos(self.yaw_ned_rad)
             ve = self.speed_m_s * math.sin(self.yaw_ned_rad)
