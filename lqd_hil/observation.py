@@ -32,7 +32,8 @@ class Observation:
     (counter-clockwise positive); ``speed_m_s``: the measured ground speed; ``track_offset_rad``: the
     direction of travel minus the body heading from the autopilot's positions
     (:class:`TravelOffsetTracker`; None: no position estimate, or not moved far enough);
-    ``range_m``: the range from the pylon's apparent size (None: not usable this frame);
+    ``range_m``: the range from the pylon's apparent size (None: not usable this frame; the
+    filter uses it only with ``estimator.size_range``, the DOCKED check always);
     ``target_seen``: the pylon was seen in a fresh frame this tick (also when its bearing is not
     usable), for the target-lost rule.
     """

@@ -7,6 +7,9 @@ same commands bit for bit.
 
 Order within a tick at time t:
 
+0. the observation's telemetry checked against the vehicle's limits
+   (:class:`~lqd_hil.plausibility.TelemetryCheck`): an implausible speed, yaw rate or heading is
+   not used (None from here on, :attr:`TickResult.used`);
 1. predict the estimate from the previous tick to t with the command that was in force
    (and the measured turn rate and ground speed of the :class:`~lqd_hil.observation.Observation`,
    when ``runtime.use_measured_yaw_rate`` / ``runtime.use_measured_speed`` say so; a yaw rate
@@ -17,11 +20,16 @@ Order within a tick at time t:
    ``docking.camera_in_zone``), the direction of travel (``estimator.use_track_offset``) and, with
    ``estimator.size_range``, the size-based range (dropped with the camera row; ignored when the
    option is off, so a replay with the option off is the bearing-only counterfactual);
-3. supervisor transition on the estimated range, and the target-lost rule (pylon unseen longer
+3. telemetry implausible longer than ``docking.telemetry_timeout_s``: ABORTED
+   ``telemetry_implausible``; supervisor transition on the estimated range, where a DOCKED that
+   the latest size-based range contradicts (:func:`~lqd_hil.plausibility.dock_contradicted`)
+   becomes ABORTED ``estimate_inconsistent``; the target-lost rule (pylon unseen longer
    than ``docking.target_lost_timeout_s`` in APPROACH);
 4. the controller's command in APPROACH and STOPPING_ZONE (gain frozen and K_lambda dropped in the
    zone), stop otherwise; below ``docking.terminal_range_m`` with ``docking.terminal_steering =
-   "heading_hold"`` the steering is the heading hold of :mod:`lqd_hil.terminal` (speed command kept).
+   "heading_hold"`` the steering is the heading hold of :mod:`lqd_hil.terminal` (speed command kept);
+   the command clamped to |steering| <= ``vehicle.max_steer_deg``, speed in
+   [0, ``vehicle.design_speed_m_s``].
 """
 
 from __future__ import annotations
