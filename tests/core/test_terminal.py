@@ -11,7 +11,7 @@ from lqd_hil.terminal import MIN_HOLD_SPEED_M_S, terminal_steering_rad
 from lqd_hil.tick import DockingCore
 
 HOLD = Config().replace(docking={"terminal_steering": "heading_hold", "terminal_range_m": 1.0,
-                                 "heading_time_constant_s": 0.5})
+                                 "heading_time_constant_s": 0.5, "terminal_lookahead_m": 0.0})
 
 
 def test_inactive_above_range_or_when_disabled():
@@ -57,3 +57,20 @@ def test_tick_uses_heading_hold_below_terminal_range_and_keeps_speed_command():
     assert expect is not None and hold.u[0] == pytest.approx(expect, rel=1e-12)
     assert hold.u[1] == plain.u[1]
     assert hold.u[0] != plain.u[0]
+
+
+def test_lateral_term_steers_towards_the_approach_line():
+    """Left of the line (y > 0, so beta < 0: the dock is to the right) the held heading turns
+    right (clockwise, psi_d < psi_f) by atan(y / L); on the line it is the plain heading hold."""
+    lat = HOLD.replace(docking={"terminal_lookahead_m": 2.0, "terminal_range_m": 3.0})
+    rho, beta = 2.0, -math.radians(6.0)
+    y = -rho * math.sin(beta)
+    x = np.array([rho, beta, 0.0, 0.3])
+    delta = terminal_steering_rad(lat, x)
+    assert delta is not None and delta > 0.0  # turns clockwise, towards the line
+    psi_dot = -(x[3] / lat.vehicle.wheelbase_m) * math.tan(delta)
+    psi_d = -math.atan(y / 2.0)
+    assert psi_dot == pytest.approx(-(0.0 - psi_d) / 0.5, rel=1e-9)
+    on_line = np.array([rho, 0.0, 0.02, 0.3])
+    assert terminal_steering_rad(lat, on_line) == pytest.approx(terminal_steering_rad(HOLD.replace(
+        docking={"terminal_range_m": 3.0}), on_line), rel=1e-12)
