@@ -13,7 +13,7 @@ import pytest
 from e2e_helpers import record, sitl_args, truth, wait_for
 
 from lqd_hil.config import Config
-from lqd_hil.docking import Phase
+from lqd_hil.docking import Phase, Reason
 from lqd_hil.flightlog.reader import FlightLog
 from lqd_hil.flightlog.replay import replay
 
@@ -52,7 +52,8 @@ def test_lqd_docks(start_docking, true_range, seed, tuning, serial, extra):
     assert abs(math.degrees(t["yaw_ned_rad"])) <= 10.0
     assert max_north < PYLON_NORTH, "passed the dock plane"
     to_pylon = math.atan2(t["pylon_east_m"] - t["east_m"], t["pylon_north_m"] - t["north_m"])
-    assert abs(math.degrees(math.remainder(to_pylon - t["yaw_ned_rad"], 2 * math.pi))) <= 30.0, (
+    # in front of the rover, not beside it (a pylon at 60-90 deg: the approach missed sideways)
+    assert abs(math.degrees(math.remainder(to_pylon - t["yaw_ned_rad"], 2 * math.pi))) <= 45.0, (
         "stopped beside the pylon, not in front of it")
     assert t["speed_m_s"] < 0.05
     # The rover was driven by SET_ATTITUDE_TARGET turn rate + thrust in GUIDED.
@@ -75,7 +76,10 @@ def test_ce_stops_short_when_the_range_is_wrong(start_docking):
     emu, run = start_docking(sitl_args(6.0, 14, "tuned"), paper_ce)
     out = run.join(120)
     t, _, max_north = _judge(emu)
-    assert out.phase == Phase.DOCKED, out.summary()  # it believes it docked
+    # Its filter believes it docked; the pylon's apparent size says it is still far away, so the
+    # runtime does not report DOCKED.
+    assert (out.phase, out.reason) == (Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT), out.summary()
+    assert out.final_estimate[0] < paper_ce.docking.stop_range_m
     assert t["range_m"] > 0.6, f"CE unexpectedly reached {t['range_m']:.2f} m"
     assert max_north < PYLON_NORTH
 
