@@ -234,8 +234,8 @@ class DockingCore:
                 range_m = None
             if z[0] is None:
                 range_m = None
-            course = obs.track_offset_rad if cfg.estimator.use_track_offset else None
-            est, info = self.ekf.update(est, z, range_m, course)
+            track = obs.track_offset_rad if cfg.estimator.use_track_offset else None
+            est, info = self.ekf.update(est, z, range_m, track)
         except EstimatorError:
             self.abort(t_s, Reason.ESTIMATOR_FAILURE)
             info = NO_UPDATE

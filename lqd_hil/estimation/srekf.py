@@ -86,7 +86,7 @@ class UpdateInfo:
 
     The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
     was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
-    valid range was given). ``course_used``: the track-offset row was applied."""
+    valid range was given). ``track_used``: the track-offset row was applied."""
 
     used: tuple[bool, bool, bool]
     rejected: int
@@ -94,7 +94,7 @@ class UpdateInfo:
     range_used: bool = False
     range_gated: bool = False
     range_innovation_m: float | None = None
-    course_used: bool = False
+    track_used: bool = False
 
 
 NO_UPDATE = UpdateInfo((False, False, False), 0, (None, None, None))
@@ -415,7 +415,7 @@ class SquareRootEKF:
             nus.append(nu)
             used.append(True)
             nu_all.append(nu)
-        course_used = False
+        track_used = False
         i_off = self._index(TRAVEL_OFFSET)
         if track_offset_rad is not None and i_off is not None:
             c = float(track_offset_rad)
@@ -427,7 +427,7 @@ class SquareRootEKF:
                 h_rows.append(row)
                 sds.append(self.track_offset_sd_rad)
                 nus.append(wrap_angle(c - float(x[i_off])))
-                course_used = True
+                track_used = True
         range_used = range_gated = False
         range_nu: float | None = None
         if range_m is not None:
@@ -452,7 +452,7 @@ class SquareRootEKF:
                     nus.append(nu)
                     range_used = True
         info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
-                          range_used, range_gated, range_nu, course_used)
+                          range_used, range_gated, range_nu, track_used)
         if not h_rows:
             return est, info
         m_rows = len(h_rows)

@@ -74,11 +74,6 @@ def dock_heading_to_yaw_ned(psi_rad: float, dock_azimuth_ned_rad: float) -> floa
     )
 
 
-def course_ned(v_north_m_s: float, v_east_m_s: float) -> float:
-    """Direction of travel of a NED velocity as an azimuth (clockwise from north, rad, wrapped)."""
-    return wrap_angle(math.atan2(_finite("v_east_m_s", v_east_m_s), _finite("v_north_m_s", v_north_m_s)))
-
-
 def yaw_rate_ned_to_dock(yaw_rate_ned_rad_s: float) -> float:
     """Dock-frame turn rate ``psi_dot = -yaw_rate_ned`` (rad/s)."""
     return -_finite("yaw_rate_ned_rad_s", yaw_rate_ned_rad_s)

@@ -90,7 +90,7 @@ def test_square_root_filter_with_offset_and_bias_equals_a_dense_ekf():
         trk = 0.03 + 0.01 * rng.standard_normal() if use_track else None
         est = EKF.predict(est, u, DT, r_meas, v_meas)
         est, info = EKF.update(est, z, None, trk)
-        assert info.course_used is use_track
+        assert info.track_used is use_track
         rows, zs, sds = [cam, compass, speed], list(z), [sd[0], sd[1], sd[2]]
         if use_track:
             rows.append(track)
