@@ -35,7 +35,12 @@ from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.errors import VisionError
 from lqd_hil.vision.frames import Frame
 from lqd_hil.vision.segmentation import PylonDetector
-from lqd_hil.vision.sources import FrameGrabber, SourceEvent, open_source
+from lqd_hil.vision.sources import (
+    FrameGrabber,
+    FrameSource,
+    SourceEvent,
+    open_source,
+)
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -85,6 +90,19 @@ def _open_log(cfg: Config, log_path: Path, meta: dict[str, str] | None, t0: floa
         raise StartupError("--log", str(exc)) from None
 
 
+def camera_source(cfg: Config, camera: CameraModel) -> FrameSource:
+    """The unopened frame source of ``runtime.camera`` as ``run`` reads it: frames of
+    ``camera``'s size, dated with ``vision.frame_latency_s``; an image folder paced at
+    ``vision.folder_fps`` on the monotonic clock (the runtime's) and looped with
+    ``vision.folder_loop``."""
+    v = cfg.vision
+    spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
+    folder = isinstance(spec, str) and Path(spec).is_dir()
+    return open_source(spec, (camera.width, camera.height),
+                       fps=(v.folder_fps or None) if folder else None, loop=v.folder_loop,
+                       frame_latency_s=v.frame_latency_s)
+
+
 def run_docking(
     cfg: Config,
     log_path: Path | None,
@@ -101,9 +119,7 @@ def run_docking(
     camera_file = cfg.vision.camera_file
     camera = _startup("vision.camera_file",
                       lambda: load_camera_yaml(camera_file) if camera_file else CameraModel.default())
-    spec: int | str = int(cfg.runtime.camera) if cfg.runtime.camera.isdigit() else cfg.runtime.camera
-    source = _startup("runtime.camera", lambda: open_source(spec, (camera.width, camera.height),
-                                                          frame_latency_s=cfg.vision.frame_latency_s))
+    source = _startup("runtime.camera", lambda: camera_source(cfg, camera))
     key_file = cfg.link.signing_key_file
     key = _startup("link.signing_key_file", lambda: load_signing_key(key_file) if key_file else None)
     endpoint = _startup("link.url", lambda: parse_url(cfg.link.url))

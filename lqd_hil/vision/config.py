@@ -60,6 +60,13 @@ class VisionConfig:
     timestamp (streams, files, cameras outside V4L2): t_exposure = receive time - this. USB
     webcams are 50-200 ms late; measure yours with :func:`lqd_hil.vision.latency.estimate_latency`.
     0..1 s."""
+    folder_fps: float = 30.0
+    """Frames per second at which an image folder given as the camera is replayed (a camera's
+    rate, so a recorded folder lasts as long as the run that recorded it); 0 = as fast as the
+    images decode (offline use); otherwise 1..1000."""
+    folder_loop: bool = False
+    """Start an image folder again at its first image after the last (a bench test that never
+    runs out of frames); false: the folder ends like a camera that stops."""
 
     def __post_init__(self) -> None:
         def need(cond: bool, key: str, what: str) -> None:
@@ -99,6 +106,9 @@ class VisionConfig:
              "must be an integer 1..50")
         need(_is_real(self.frame_latency_s) and math.isfinite(self.frame_latency_s)
              and 0.0 <= self.frame_latency_s <= 1.0, "frame_latency_s", "must be 0..1 s")
+        need(_is_real(self.folder_fps) and (self.folder_fps == 0 or 1.0 <= self.folder_fps <= 1000.0),
+             "folder_fps", "must be 0 (as fast as read) or 1..1000 frames per second")
+        need(isinstance(self.folder_loop, bool), "folder_loop", "must be true or false")
 
     @property
     def hue_wraps(self) -> bool:

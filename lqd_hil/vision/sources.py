@@ -71,6 +71,37 @@ class FrameSource(Protocol):
     def close(self) -> None: ...
 
 
+class _Pacer:
+    """Hands out read slots ``1/fps`` apart on ``clock`` (a replayed file or folder behaves like a
+    camera): :meth:`start` at open, :meth:`wait` before each read sleeps until the next slot.
+
+    The first slot is at :meth:`start`. A read that fell more than one period behind (a slow
+    disk, a stalled process) re-anchors the schedule at now instead of bursting to catch up.
+    ``fps`` None or 0: no pacing, reads go as fast as they are made.
+    """
+
+    def __init__(self, fps: float | None, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.period_s = 1.0 / fps if fps else 0.0
+        self._clock = clock
+        self._sleep = sleep
+        self._next_t = 0.0
+
+    def start(self) -> None:
+        self._next_t = self._clock()
+
+    def wait(self) -> None:
+        if self.period_s <= 0.0:
+            return
+        now = self._clock()
+        if self._next_t < now - self.period_s:
+            self._next_t = now
+        delay = self._next_t - now
+        if delay > 0.0:
+            self._sleep(delay)
+        self._next_t += self.period_s
+
+
 class _Counter:
     def __init__(self) -> None:
         self._next = 0
@@ -121,8 +152,7 @@ class CaptureSource:
             self._target = str(spec)
         self.description = f"{self.kind}:{spec}"
         self.live = self.kind != "file"
-        self._period = 1.0 / fps if fps else 0.0
-        self._next_t = 0.0
+        self._pacer = _Pacer(fps)
         self._cap: cv2.VideoCapture | None = None
         self._ids = _Counter()
 
@@ -141,17 +171,13 @@ class CaptureSource:
             raise SourceOpenError(f"cannot open {self.description}")
         self._cap = cap
         self._failed = 0
-        self._next_t = time.monotonic()
+        self._pacer.start()
         self.backend_timestamps = self.kind == "camera" and _backend_name(cap) == "V4L2"
 
     def read(self) -> Frame:
         if self._cap is None:
             raise SourceLostError(f"{self.description} is not open")
-        if self._period > 0:
-            self._next_t += self._period
-            delay = self._next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+        self._pacer.wait()
         ok, img = self._cap.read()
         t = time.monotonic()
         if not ok:
@@ -184,26 +210,33 @@ def _backend_name(cap: cv2.VideoCapture) -> str:
 
 
 class ImageFolderSource:
-    """Images of a folder in name order (png, jpg, bmp, ppm, tif); optional looping and pacing.
+    """Images of a folder in name order (png, jpg, bmp, ppm, tif), replayed like a camera.
 
-    An unreadable or wrong-size file raises InvalidFrameError naming the file; the next read
-    continues with the next file.
+    ``fps`` (``vision.folder_fps``) hands the images out at that rate on ``clock`` (the runtime's
+    monotonic clock; ``sleep`` waits on it), so a folder given as ``--camera`` lasts as long as
+    the camera that recorded it; None or 0 reads them as fast as they decode (offline use).
+    Each frame's receive time is ``clock()`` right after the read. After the last image the
+    source ends (:class:`EndOfSourceError`, the grabber's "ended" event), or with ``loop`` starts
+    again at the first. An unreadable or wrong-size file raises InvalidFrameError naming the
+    file; the next read continues with the next file, in its own slot.
     """
 
     live = False
 
     def __init__(self, folder: str | Path, expected_size: tuple[int, int] | None = None,
                  loop: bool = False, fps: float | None = None,
-                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> None:
+                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
         self.folder = Path(folder)
         self.frame_latency_s = float(frame_latency_s)
         self.expected_size = expected_size
         self.loop = loop
         self.description = f"folder:{self.folder}"
-        self._period = 1.0 / fps if fps else 0.0
+        self._clock = clock
+        self._pacer = _Pacer(fps, clock, sleep)
         self._files: list[Path] = []
         self._pos = 0
-        self._next_t = 0.0
         self._ids = _Counter()
 
     def open(self) -> None:
@@ -214,7 +247,7 @@ class ImageFolderSource:
         if not self._files:
             raise SourceOpenError(f"image folder {self.folder} holds no {IMAGE_SUFFIXES} images")
         self._pos = 0
-        self._next_t = time.monotonic()
+        self._pacer.start()
 
     @property
     def files(self) -> tuple[Path, ...]:
@@ -229,13 +262,9 @@ class ImageFolderSource:
             self._pos = 0
         path = self._files[self._pos]
         self._pos += 1
-        if self._period > 0:
-            self._next_t += self._period
-            delay = self._next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+        self._pacer.wait()
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        t = time.monotonic()
+        t = self._clock()
         try:
             image = validate_frame(img, self.expected_size)
         except InvalidFrameError as exc:
@@ -252,7 +281,8 @@ def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> FrameSource:
     """The source for a ``--camera`` argument: an index ("0"), a URL, a video file or a folder.
 
-    The source is returned unopened. ``fps`` paces files and folders; ``loop`` repeats a folder;
+    The source is returned unopened. ``fps`` paces files and folders (None: as fast as read);
+    ``loop`` repeats a folder;
     ``frame_latency_s`` (``vision.frame_latency_s``) dates frames without a backend timestamp.
     """
     if isinstance(spec, str) and not spec.isdigit() and not spec.lower().startswith(_URL_SCHEMES):

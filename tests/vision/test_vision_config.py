@@ -28,6 +28,10 @@ def test_defaults_are_valid() -> None:
         ("downscale", 3, "downscale"),
         ("min_area_px", True, "min_area_px"),
         ("camera_file", 5, "camera_file"),
+        ("folder_fps", 0.5, "folder_fps"),  # a 2 s read slot would hold up a stop
+        ("folder_fps", 1001.0, "folder_fps"),
+        ("folder_fps", float("nan"), "folder_fps"),
+        ("folder_loop", 1, "folder_loop"),
     ],
 )
 def test_bad_values_rejected(key: str, value: object, match: str) -> None:

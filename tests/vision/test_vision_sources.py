@@ -267,3 +267,67 @@ def test_vision_does_not_import_sitl() -> None:
             "bad = [m for m in sys.modules if m.split('.')[0] == 'sitl']; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+class _FakeClock:
+    """A monotonic clock that moves only when slept on (or stepped): pacing without waiting."""
+
+    def __init__(self, t_s: float = 100.0) -> None:
+        self.t_s = t_s
+        self.sleeps: list[float] = []
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def sleep(self, delay_s: float) -> None:
+        self.sleeps.append(delay_s)
+        self.t_s += delay_s
+
+
+def _folder(tmp_path: Path, renderer: Renderer, n: int) -> Path:
+    for i, img in enumerate(_frames(renderer, n)):
+        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), img)
+    return tmp_path
+
+
+def test_image_folder_is_handed_out_at_the_frame_rate(tmp_path: Path, renderer: Renderer) -> None:
+    folder = _folder(tmp_path, renderer, 5)
+    clock = _FakeClock()
+    src = ImageFolderSource(folder, SIZE, fps=20.0, frame_latency_s=0.03, clock=clock,
+                            sleep=clock.sleep)
+    src.open()
+    frames = [src.read() for _ in range(5)]
+    with pytest.raises(EndOfSourceError):
+        src.read()  # the last image, then the end: the camera stops
+    assert [f.t_capture_s for f in frames] == pytest.approx([100.0 + 0.05 * i for i in range(5)])
+    assert [f.t_capture_s - f.t_exposure_s for f in frames] == pytest.approx([0.03] * 5)
+    assert [f.frame_id for f in frames] == list(range(5))
+    assert [Path(f.source).name for f in frames] == [f"{i:03d}.png" for i in range(5)]
+    # 0 (or None): as fast as the images decode, no waiting at all (offline use).
+    fast = _FakeClock()
+    src = ImageFolderSource(folder, SIZE, fps=0, clock=fast, sleep=fast.sleep)
+    src.open()
+    assert {src.read().t_capture_s for _ in range(5)} == {100.0} and fast.sleeps == []
+
+
+def test_paced_folder_after_a_stall_does_not_burst(tmp_path: Path, renderer: Renderer) -> None:
+    clock = _FakeClock()
+    src = ImageFolderSource(_folder(tmp_path, renderer, 4), SIZE, fps=10.0, clock=clock,
+                            sleep=clock.sleep)
+    src.open()
+    assert src.read().t_capture_s == pytest.approx(100.0)
+    clock.t_s += 0.35  # the process stalled for 3.5 periods
+    times = [src.read().t_capture_s for _ in range(3)]
+    # read at once, then one period apart again (not three frames back to back to catch up)
+    assert times == pytest.approx([100.35, 100.45, 100.55])
+
+
+def test_looped_folder_starts_again_in_its_slot(tmp_path: Path, renderer: Renderer) -> None:
+    clock = _FakeClock()
+    src = ImageFolderSource(_folder(tmp_path, renderer, 2), SIZE, loop=True, fps=25.0,
+                            clock=clock, sleep=clock.sleep)
+    src.open()
+    frames = [src.read() for _ in range(5)]
+    assert [Path(f.source).name for f in frames] == ["000.png", "001.png"] * 2 + ["000.png"]
+    assert [f.t_capture_s for f in frames] == pytest.approx([100.0 + 0.04 * i for i in range(5)])
+    assert [f.frame_id for f in frames] == list(range(5))
