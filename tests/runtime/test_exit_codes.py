@@ -15,6 +15,7 @@ test_runtime_failsafes.py, test_runtime_startup.py and test_runtime_telemetry.py
 from __future__ import annotations
 
 import math
+import os
 import re
 import subprocess
 import sys
@@ -208,8 +209,6 @@ def test_cli_run_that_fails_unexpectedly_exits_1(tmp_path: Path) -> None:
 
 
 def _env() -> dict[str, str]:
-    import os
-
     return {**os.environ, "PYTHONPATH": str(REPO)}
 
 
