@@ -1,5 +1,7 @@
 """Supervisor transitions and the result-code table."""
 
+import math
+
 import pytest
 
 from lqd_hil.config import DockingConfig
@@ -63,3 +65,32 @@ def test_stopping_zone_stops_when_the_pylon_passes_abeam():
     assert exit_code(beside.phase, beside.reason) == 12
     # in APPROACH the rule does not apply (the line of sight may swing while the rover swerves)
     assert supervise(cfg, start(0.0), 0.1, 3.0, PASSED_ABEAM_RAD + 0.5).phase == Phase.APPROACH
+
+
+def test_stopping_zone_is_entered_at_its_range_and_not_before():
+    """Closing in 1 cm a tick from 1 m: the stopping zone begins at the first estimate below
+    ``stopping_zone_m`` (not at some larger range), DOCKED at the first below ``stop_range_m``."""
+    s = start(0.0)
+    entered = docked = None
+    for i in range(100):
+        rho = 1.0 - 0.01 * i - 0.005  # never exactly on a boundary
+        s = supervise(CFG, s, 0.05 * i, rho)
+        if s.phase == Phase.STOPPING_ZONE and entered is None:
+            entered = rho
+        if s.phase == Phase.DOCKED:
+            docked = rho
+            break
+    assert entered is not None and docked is not None
+    assert CFG.stopping_zone_m - 0.01 < entered < CFG.stopping_zone_m
+    assert CFG.stop_range_m - 0.01 < docked < CFG.stop_range_m
+
+
+def test_just_outside_the_stopping_zone_the_passed_abeam_stop_does_not_apply():
+    """1 cm outside the zone a pylon beside the rover is still an approach (the stop for a pylon
+    passed abeam applies inside the zone only); 1 cm inside it stops the run."""
+    beside = math.radians(80.0)
+    outside = supervise(CFG, start(0.0), 1.0, CFG.stopping_zone_m + 0.01, beside)
+    assert outside.phase == Phase.APPROACH
+    inside = supervise(CFG, outside, 2.0, CFG.stopping_zone_m - 0.01, beside)
+    inside = supervise(CFG, inside, 3.0, CFG.stopping_zone_m - 0.02, beside)
+    assert (inside.phase, inside.reason) == (Phase.STOPPED, Reason.PASSED_ABEAM)

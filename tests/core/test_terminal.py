@@ -7,7 +7,7 @@ import pytest
 
 from lqd_hil.config import Config
 from lqd_hil.observation import Observation
-from lqd_hil.terminal import MIN_HOLD_SPEED_M_S, terminal_steering_rad
+from lqd_hil.terminal import MIN_HOLD_SPEED_M_S, terminal_speed_m_s, terminal_steering_rad
 from lqd_hil.tick import DockingCore
 
 HOLD = Config().replace(docking={"terminal_steering": "heading_hold", "terminal_range_m": 1.0,
@@ -74,3 +74,17 @@ def test_lateral_term_steers_towards_the_approach_line():
     on_line = np.array([rho, 0.0, 0.02, 0.3])
     assert terminal_steering_rad(lat, on_line) == pytest.approx(terminal_steering_rad(HOLD.replace(
         docking={"terminal_range_m": 3.0}), on_line), rel=1e-12)
+
+
+def test_speed_floor_applies_inside_the_stopping_zone_only():
+    """The creep floor begins at ``stopping_zone_m``: 1 cm outside the command is kept, 1 cm
+    inside a smaller command is raised to ``terminal_min_speed_m_s``."""
+    dc = HOLD.docking
+    floor = dc.terminal_min_speed_m_s
+    assert floor > 0.0
+    slow = 0.5 * floor
+    outside = np.array([dc.stopping_zone_m + 0.01, 0.0, 0.0, 0.1])
+    inside = np.array([dc.stopping_zone_m - 0.01, 0.0, 0.0, 0.1])
+    assert terminal_speed_m_s(HOLD, outside, slow) == slow
+    assert terminal_speed_m_s(HOLD, inside, slow) == floor
+    assert terminal_speed_m_s(HOLD, inside, 2.0 * floor) == 2.0 * floor

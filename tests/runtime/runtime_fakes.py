@@ -297,7 +297,7 @@ class World:
         h = t_s - self.clock.t
         if h > 0:
             rate, thrust = self._drive(self.clock.t)
-            v_target = thrust * ROVER_PARAMS["WP_SPEED"]  # the physics, not what it reports
+            v_target = thrust * self.wp_speed_m_s()
             self.speed_m_s += (v_target - self.speed_m_s) * (1.0 - math.exp(-h / self.speed_tau_s))
             if abs(self.speed_m_s) < 1e-9:
                 rate = 0.0  # a car-like vehicle at rest does not turn
@@ -305,6 +305,12 @@ class World:
             self.east_m += self.speed_m_s * math.sin(self.yaw_ned_rad) * h
             self.yaw_ned_rad = _wrap(self.yaw_ned_rad + rate * h)
         self.clock.t = max(self.clock.t, t_s)
+
+    def wp_speed_m_s(self) -> float:
+        """The WP_SPEED the autopilot drives with: its parameter, or Rover's default while the
+        parameter is missing or unusable (the runtime refuses such a value before it drives)."""
+        wp = self.params.get("WP_SPEED", math.nan)
+        return wp if math.isfinite(wp) and wp > 0 else ROVER_PARAMS["WP_SPEED"]
 
     def _drive(self, t_s: float) -> tuple[float, float]:
         """What the autopilot drives with: the setpoint in GUIDED (zero 3 s after the last one)."""
@@ -778,8 +784,12 @@ class Rig:
 
 
 def make_rig(cfg: Config | None = None, *, stop_at_s: float | None = None,
-             vision_raise_at_s: float | None = None, **world: Any) -> Rig:
-    """A world (keyword arguments: :class:`World` fields), the fakes around it and a Runtime."""
+             vision_raise_at_s: float | None = None, log_writer: FlightLogWriter | None = None,
+             **world: Any) -> Rig:
+    """A world (keyword arguments: :class:`World` fields), the fakes around it and a Runtime.
+
+    ``log_writer``: a real flight-log writer for the Runtime instead of the :class:`RecordingLog`
+    (``rig.log`` then stays empty)."""
     cfg = Config() if cfg is None else cfg
     # Simulated time never sleeps: a real-time (SCHED_FIFO) loop thread would spin on a core.
     cfg = cfg.replace(runtime={"realtime_priority": 0})
@@ -789,7 +799,8 @@ def make_rig(cfg: Config | None = None, *, stop_at_s: float | None = None,
     stop = SimStopEvent(w, stop_at_s)
     log = RecordingLog()
     rt = Runtime(cfg, cast(MavlinkConnection, conn), cast(DetectionWorker, vision),
-                 log_writer=cast(FlightLogWriter, log), stop_event=stop, clock=w.clock)
+                 log_writer=log_writer if log_writer is not None else cast(FlightLogWriter, log),
+                 stop_event=stop, clock=w.clock)
     return Rig(cfg, w, conn, vision, stop, log, rt)
 
 
