@@ -4,7 +4,8 @@ Proportional navigation exists to null the line-of-sight rate (docs/paper.md, "W
 not give"). Closed loop on the true rover (the offline simulator's kinematics, no noise, the
 controller fed the true state) from a few starts inside ``pn_range_m`` with the pylon off to one
 side: the line of sight, measured from the positions as atan2 of the offset to the pylon, turns
-less with PN than without. A feedforward of the wrong sign (or scaled wrongly) turns it more.
+less with PN than without (measured: 0.44-0.58 times as fast). A feedforward of the wrong sign
+turns it 4-6 times faster than none.
 """
 
 from __future__ import annotations
