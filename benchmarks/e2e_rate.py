@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from lqd_hil.config import Config
+from lqd_hil.model import wrap_angle
 from lqd_hil.runtime.runner import RunOutcome
 from lqd_hil.runtime.session import Emulator, emulator, run_docking
 from lqd_hil.sim.closed_loop import Scenario
@@ -95,9 +96,9 @@ def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, An
     axis = math.atan2(pe, pn)  # dock axis: the line of sight from the start, NED azimuth
     along = [(p["north_m"] - pn) * math.cos(axis) + (p["east_m"] - pe) * math.sin(axis)
              for p in track]
-    heading_deg = math.degrees(math.remainder(final["yaw_ned_rad"] - axis, 2.0 * math.pi))
+    heading_deg = math.degrees(wrap_angle(final["yaw_ned_rad"] - axis))
     to_pylon = math.atan2(pe - final["east_m"], pn - final["north_m"])
-    pylon_off_deg = math.degrees(math.remainder(to_pylon - final["yaw_ned_rad"], 2.0 * math.pi))
+    pylon_off_deg = math.degrees(wrap_angle(to_pylon - final["yaw_ned_rad"]))
     passed = max(along) >= 0.0
     docked = (final["range_m"] <= 0.5 and abs(heading_deg) <= max_heading_deg and not passed
               and abs(pylon_off_deg) <= 30.0 and abs(final["speed_m_s"]) < 0.05)

@@ -35,12 +35,30 @@ N_Z = 3
 
 
 def wrap_angle(a: float) -> float:
-    """Wrap an angle to [-pi, pi) (the one implementation; :mod:`lqd_hil.link.frames` validates
-    and calls it)."""
+    """Wrap an angle to [-pi, pi).
+
+    The runtime's one angle wrap: this scalar form and its array twin :func:`wrap_angles` are the
+    only ones in :mod:`lqd_hil` (:func:`lqd_hil.link.frames.wrap_angle` validates, then calls it).
+    The emulator keeps its own, ``sitl.physics.wrap_pi``, on purpose: it stands in for the
+    autopilot's firmware, which is written independently of this runtime and never imports it.
+    """
     w = (a + math.pi) % _TWO_PI - math.pi
     if w >= math.pi:  # (tiny negative) % 2pi can round up to 2pi
         w -= _TWO_PI
     return w
+
+
+def wrap_angles(a: np.ndarray) -> np.ndarray:
+    """:func:`wrap_angle` element-wise on an array, the same result to the bit.
+
+    A complex array is wrapped by its real part and its imaginary part is kept, so a complex-step
+    derivative passes through (the wrap only subtracts whole turns).
+    """
+    a = np.asarray(a)
+    if np.iscomplexobj(a):
+        return wrap_angles(a.real) + 1j * a.imag
+    w = np.mod(a + math.pi, _TWO_PI) - math.pi
+    return np.where(w >= math.pi, w - _TWO_PI, w)
 
 
 def sinc(e: float) -> float:

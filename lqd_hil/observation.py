@@ -18,6 +18,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from lqd_hil.model import wrap_angle
+
 
 @dataclass(frozen=True, slots=True)
 class Observation:
@@ -116,7 +118,7 @@ class TravelOffsetTracker:
             return
         if self._yaw:
             prev = self._yaw[-1]
-            yaw_ned_rad = prev + math.remainder(yaw_ned_rad - prev, 2.0 * math.pi)
+            yaw_ned_rad = prev + wrap_angle(yaw_ned_rad - prev)
         self._t.append(t_s)
         self._n.append(north_m)
         self._e.append(east_m)
@@ -139,5 +141,5 @@ class TravelOffsetTracker:
             if dn * dn + de * de >= self.chord_m * self.chord_m:
                 course = math.atan2(de, dn)
                 yaw = sum(self._yaw[i:]) / (len(self._yaw) - i)
-                return math.remainder(yaw - course, 2.0 * math.pi)
+                return wrap_angle(yaw - course)
         return None

@@ -25,6 +25,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .physics import wrap_pi
+
 __all__ = [
     "CameraConfig",
     "PylonConfig",
@@ -715,7 +717,7 @@ class Renderer:
         """Bearing (positive left, rad), range (m), pixel of the axis and whether it is in view."""
         dn, de = pylon_north_m - cam_north_m, pylon_east_m - cam_east_m
         az = math.atan2(de, dn)
-        bearing = math.remainder(cam_yaw_ned_rad - az, 2 * math.pi)
+        bearing = wrap_pi(cam_yaw_ned_rad - az)
         u, v = self.project_pylon(cam_north_m, cam_east_m, cam_yaw_ned_rad, pylon_north_m,
                                   pylon_east_m)
         in_view = bool(math.isfinite(u) and 0 <= u <= self.camera.width - 1

@@ -45,6 +45,7 @@ from pymavlink import mavutil
 
 from .camera import Renderer, SceneConfig
 from .http import CameraServer
+from .physics import wrap_pi
 from .world import write_json_atomic
 
 log = logging.getLogger("sitl.follow")
@@ -296,7 +297,7 @@ class FollowCamera:
     # --- rendering ------------------------------------------------------------------------------
     def _pose(self) -> Pose:
         (pos, t_pos), (att, t_att) = self._pos, self._att
-        return Pose(float(pos.x), float(pos.y), math.remainder(float(att.yaw), 2 * math.pi),
+        return Pose(float(pos.x), float(pos.y), wrap_pi(float(att.yaw)),
                     int(pos.time_boot_ms), int(att.time_boot_ms), max(t_pos, t_att))
 
     def _render(self) -> None:

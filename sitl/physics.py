@@ -34,8 +34,14 @@ class PhysicsConfigError(ValueError):
 
 
 def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+    """Wrap an angle to [-pi, pi).
+
+    The emulator's one angle wrap; every module of :mod:`sitl` calls this one. The runtime has its
+    own (``lqd_hil.model.wrap_angle``) and the two stay apart on purpose: the emulator stands in for
+    the autopilot's firmware, written independently of the runtime, so it never imports it.
+    """
+    w = (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+    return w - 2.0 * math.pi if w >= math.pi else w  # (tiny negative) % 2pi can round up to 2pi
 
 
 @dataclass(frozen=True, slots=True)

@@ -61,7 +61,7 @@ from lqd_hil.config import Config
 from lqd_hil.control.augmented import N_LAM, N_XI, AugmentedSystem, augmented_weight
 from lqd_hil.control.care import CareError, CareResult, solve_care
 from lqd_hil.estimation.estimate import TRIL_COLS, TRIL_ROWS, Estimate
-from lqd_hil.model import N_X, H
+from lqd_hil.model import N_X, H, wrap_angle
 
 ControlStatus = Literal["newton", "scipy", "held", "stop", "frozen", "search"]  # search: lqd_hil.search
 LamSsSource = Literal["filter_are", "held", "zero", "none"]
@@ -177,22 +177,13 @@ class _GainController:
     def _x_lin(self, x: np.ndarray) -> np.ndarray:
         """Linearisation point: rho >= rho_lin, V >= V_s, angles relative to psi_f with the
         bearing error beta - psi wrapped to [-pi, pi) (the model depends on angles only through it)."""
-        two_pi = 2.0 * math.pi
-        d_beta = (x[1] - self._psi_f + math.pi) % two_pi - math.pi
-        e = (x[1] - x[2] + math.pi) % two_pi - math.pi
+        d_beta = wrap_angle(x[1] - self._psi_f)
+        e = wrap_angle(x[1] - x[2])
         return np.array([max(x[0], self._rho_lin), d_beta, d_beta - e, max(x[3], self._v_lin)])
 
     def _deviation(self, x: np.ndarray) -> np.ndarray:
         """x_hat - x_des, x_des = [0, psi_f, psi_f, 0], angles wrapped to [-pi, pi)."""
-        two_pi = 2.0 * math.pi
-        return np.array(
-            [
-                x[0],
-                (x[1] - self._psi_f + math.pi) % two_pi - math.pi,
-                (x[2] - self._psi_f + math.pi) % two_pi - math.pi,
-                x[3],
-            ]
-        )
+        return np.array([x[0], wrap_angle(x[1] - self._psi_f), wrap_angle(x[2] - self._psi_f), x[3]])
 
     def _feedforward(self, x: np.ndarray) -> float:
         """PN steering delta_ff (rad): atan(-l_a N sin(beta - psi) / max(rho, floor)) below pn_range_m."""

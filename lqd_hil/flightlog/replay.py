@@ -30,6 +30,7 @@ from lqd_hil.flightlog.convert import aux_record
 from lqd_hil.flightlog.reader import FlightLog, FlightLogReadError
 from lqd_hil.flightlog.record import TickRecord
 from lqd_hil.flightlog.truth import REPORT_TIMES_S, Track, TruthError, range_errors
+from lqd_hil.model import wrap_angles
 from lqd_hil.observation import Observation
 from lqd_hil.tick import DockingCore
 
@@ -103,7 +104,7 @@ def _eq14(cfg: Config, x: np.ndarray, u: np.ndarray, tr_qp: np.ndarray, dt: np.n
     rc = np.asarray(cfg.controller.control_weight)
     xd = x.copy()
     psi_f = cfg.controller.final_heading_rad
-    xd[:, 1:3] = (xd[:, 1:3] - psi_f + math.pi) % (2 * math.pi) - math.pi
+    xd[:, 1:3] = wrap_angles(xd[:, 1:3] - psi_f)
     return float(np.sum(((xd * xd) @ qc + (u * u) @ rc + tr_qp) * dt))
 
 

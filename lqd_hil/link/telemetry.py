@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
-from lqd_hil.model import wrap_angle as _wrap
+from lqd_hil.model import wrap_angle
 
 T = TypeVar("T")
 
@@ -305,7 +305,7 @@ class TelemetryHistory:
         a, b, f = br
         if a is b:  # outside: hold the nearest sample
             return YawAt(t_s, a[1], a[2], a[3], f)
-        yaw = _wrap(a[1] + f * _wrap(b[1] - a[1]))
+        yaw = wrap_angle(a[1] + f * wrap_angle(b[1] - a[1]))
         return YawAt(t_s, yaw, a[2] + f * (b[2] - a[2]), a[3] + f * (b[3] - a[3]), 0.0)
 
     def velocity_at(self, t_s: float) -> VelocityAt | None:

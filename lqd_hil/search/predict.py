@@ -27,14 +27,13 @@ numbers, so ``imag(J(u + i h e_j)) / h`` is the exact derivative dJ/du_j.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from lqd_hil.config import Config
-from lqd_hil.model import H
+from lqd_hil.model import H, wrap_angles
 
 # step() writes P H^T and H P H^T out by columns for eq. 36's H; fail loudly if the model changes.
 if not np.array_equal(H, [[0, 1, -1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]):  # pragma: no cover
@@ -42,14 +41,6 @@ if not np.array_equal(H, [[0, 1, -1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]):  # pragma
 
 #: A feedback law on a batch of predicted means: x_hat (B, 4) -> u (B, 2).
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
-
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Wrap to [-pi, pi) by the real part (complex-step safe)."""
-    return a - _TWO_PI * np.floor((a.real + math.pi) / _TWO_PI)
-
 
 @dataclass(frozen=True, slots=True)
 class BatchPredictor:
@@ -129,7 +120,7 @@ class BatchPredictor:
         p_new.reshape(b, 16)[:, ::5] += self.process_noise * dt
         # expected measurement update (H = [[0,1,-1,0],[0,0,1,0],[0,0,0,1]]): P H^T and H P H^T by
         # columns; the camera row dropped (zeroed) where the target is out of view
-        in_view = np.abs(_wrap(x_new[:, 1] - x_new[:, 2]).real) < self.half_view_rad
+        in_view = np.abs(wrap_angles(x_new[:, 1] - x_new[:, 2]).real) < self.half_view_rad
         ph = np.empty((b, 4, 3), dtype=p_new.dtype)
         ph[:, :, 0] = (p_new[:, :, 1] - p_new[:, :, 2]) * in_view[:, None]
         ph[:, :, 1] = p_new[:, :, 2]
@@ -150,8 +141,8 @@ class BatchPredictor:
     def state_cost(self, x: np.ndarray, p: np.ndarray, cov_weight: float) -> np.ndarray:
         """d^T Q_c d + w tr(Q_c P) per candidate (B,), before the factor dt."""
         d0 = x[:, 0]
-        d1 = _wrap(x[:, 1] - self.final_heading_rad)
-        d2 = _wrap(x[:, 2] - self.final_heading_rad)
+        d1 = wrap_angles(x[:, 1] - self.final_heading_rad)
+        d2 = wrap_angles(x[:, 2] - self.final_heading_rad)
         d3 = x[:, 3]
         q = self.state_weight
         c = q[0] * d0 * d0 + q[1] * d1 * d1 + q[2] * d2 * d2 + q[3] * d3 * d3

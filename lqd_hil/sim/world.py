@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lqd_hil.model import wrap_angle as wrap_pi
+from lqd_hil.model import wrap_angle
 from lqd_hil.observation import Observation
 from lqd_hil.vision.pylon_geometry import apparent_height_px, range_from_height_px
 
@@ -98,12 +98,10 @@ class Sensors:
     speed_sd_m_s: float
 
     def measure(self, pose: TruePose, rng: np.random.Generator) -> tuple[float | None, float, float]:
-        rel = pose.bearing_rad - pose.theta_rad
-        rel = (rel + math.pi) % (2.0 * math.pi) - math.pi
+        rel = wrap_angle(pose.bearing_rad - pose.theta_rad)
         noise = rng.standard_normal(3)
         cam = rel + self.camera_sd_rad * noise[0] if abs(rel) < self.half_view_rad else None
-        compass = pose.theta_rad + self.compass_sd_rad * noise[1]
-        compass = (compass + math.pi) % (2.0 * math.pi) - math.pi
+        compass = wrap_angle(pose.theta_rad + self.compass_sd_rad * noise[1])
         return cam, compass, pose.speed_m_s + self.speed_sd_m_s * noise[2]
 
 
@@ -177,8 +175,7 @@ class SizeRangeSensor:
 
     def measure(self, pose: TruePose, rng: np.random.Generator) -> float | None:
         """The size-based range of ``pose``'s view of the pylon (m), None at the border."""
-        rel = pose.bearing_rad - pose.theta_rad
-        rel = (rel + math.pi) % (2.0 * math.pi) - math.pi
+        rel = wrap_angle(pose.bearing_rad - pose.theta_rad)
         noise = rng.standard_normal(2)
         rows = self.silhouette_rows(pose.range_m, rel)
         if rows is None:
@@ -267,9 +264,9 @@ class Observer:
             else:
                 old_body = TruePose(old_pose.x_m, old_pose.y_m, self.body_heading(old_pose),
                                     old_pose.speed_m_s, old_pose.t_s)
-                rel = wrap_pi(old_body.bearing_rad - old_body.theta_rad)
+                rel = wrap_angle(old_body.bearing_rad - old_body.theta_rad)
                 # the camera noise of this tick's draw, applied to the old geometry
-                noise = 0.0 if cam is None else cam - wrap_pi(body.bearing_rad - body.theta_rad)
+                noise = 0.0 if cam is None else cam - wrap_angle(body.bearing_rad - body.theta_rad)
                 bearing = rel + noise if abs(rel) < self.sensors.half_view_rad else None
             bearing_t = old_pose.t_s
             heading_at = old_compass
@@ -290,5 +287,5 @@ class Observer:
         )
         rel_frame = None
         if frame_pose is not None:
-            rel_frame = wrap_pi(frame_pose.bearing_rad - self.body_heading(frame_pose))
+            rel_frame = wrap_angle(frame_pose.bearing_rad - self.body_heading(frame_pose))
         return obs, rel_frame, bearing is not None

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lqd_hil.config import Config
-from lqd_hil.model import DockingModel, h, sinc, wrap_angle
+from lqd_hil.model import DockingModel, h, sinc, wrap_angle, wrap_angles
 
 MODEL = DockingModel.from_config(Config())
 
@@ -78,3 +78,34 @@ def test_measurement_and_wrapping():
     assert math.isclose(wrap_angle(-math.pi / 2 - 2 * math.pi), -math.pi / 2)
     assert abs(wrap_angle(math.pi - 1e-9) - (math.pi - 1e-9)) < 1e-12
     assert sinc(0.0) == 1.0 and math.isclose(sinc(1e-5), math.sin(1e-5) / 1e-5, rel_tol=1e-15)
+
+
+#: Angles where (a + pi) % 2pi rounds up to 2pi (the guard's case), the boundaries and signed zeros.
+WRAP_EDGES = [math.nextafter(-math.pi, -math.inf), -3 * math.pi - 1e-15, math.pi, -math.pi,
+              3 * math.pi, math.nextafter(math.pi, 0.0), 0.0, -0.0, 1e-300, -1e-300]
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-1e6, 1e6, allow_nan=False) | st.sampled_from(WRAP_EDGES),
+                min_size=1, max_size=40))
+def test_wrap_angles_is_wrap_angle_element_wise(values):
+    a = np.array(values)
+    w = wrap_angles(a)
+    assert w.shape == a.shape
+    assert np.array_equal(w, [wrap_angle(v) for v in values])
+    assert np.all((w >= -math.pi) & (w < math.pi))
+    assert np.allclose(np.sin(w), np.sin(a), atol=1e-6) and np.allclose(np.cos(w), np.cos(a), atol=1e-6)
+
+
+def test_wrap_guards_the_round_up_to_pi():
+    edge = math.nextafter(-math.pi, -math.inf)
+    assert (edge + math.pi) % (2 * math.pi) - math.pi == math.pi  # the unguarded formula lands on +pi
+    assert wrap_angle(edge) == -math.pi
+    assert wrap_angles(np.array([edge]))[0] == -math.pi
+
+
+def test_wrap_angles_keeps_the_complex_step():
+    a = np.array([4.0, -4.0, 0.5, 10.0 * math.pi])
+    w = wrap_angles(a + 1j * np.array([1e-20, 2.0, -3.0, 0.0]))
+    assert np.array_equal(w.real, wrap_angles(a))
+    assert np.array_equal(w.imag, [1e-20, 2.0, -3.0, 0.0])

@@ -33,7 +33,7 @@ def test_wrap_angle_range_and_equivalence(a: float) -> None:
 def test_wrap_angle_edges() -> None:
     assert fr.wrap_angle(math.pi) == -math.pi
     assert fr.wrap_angle(-math.pi) == -math.pi
-    assert fr.wrap_angle(-math.pi - 1e-20) == -math.pi  # would round to +pi without the guard
+    assert fr.wrap_angle(math.nextafter(-math.pi, -math.inf)) == -math.pi  # +pi without the guard
     assert fr.wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
 
 

@@ -18,6 +18,7 @@ from sitl.physics import (
     noiseless,
     sense,
     step,
+    wrap_pi,
 )
 
 DT = 0.01
@@ -205,3 +206,13 @@ def test_gcs_failsafe_counts_only_mav_gcs_sysid() -> None:
         t += DT
     assert ap.mode == Mode.HOLD
     assert 6.5 < t < 6.6  # FS_GCS_TIMEOUT 5 s, then FS_TIMEOUT 1.5 s
+
+
+def test_wrap_pi_lands_in_minus_pi_to_pi() -> None:
+    rng = np.random.default_rng(7)
+    edge = math.nextafter(-math.pi, -math.inf)  # (a + pi) % 2pi rounds up to 2pi here
+    for a in [edge, math.pi, -math.pi, 3 * math.pi, 0.0, *rng.uniform(-1e4, 1e4, 500)]:
+        w = wrap_pi(float(a))
+        assert -math.pi <= w < math.pi
+        assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
