@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from lqd_hil.model import wrap_angle
+from lqd_hil.numeric import all_finite
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,7 +113,7 @@ class TravelOffsetTracker:
         self._yaw: list[float] = []  # unwrapped
 
     def add(self, t_s: float, north_m: float, east_m: float, yaw_ned_rad: float) -> None:
-        if not all(math.isfinite(v) for v in (t_s, north_m, east_m, yaw_ned_rad)):
+        if not all_finite(t_s, north_m, east_m, yaw_ned_rad):
             return
         if self._t and t_s <= self._t[-1]:
             return

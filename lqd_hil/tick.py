@@ -47,6 +47,7 @@ from lqd_hil.docking import Phase, Reason, SupervisorState, abort, start, superv
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.srekf import NO_UPDATE, EstimatorError, SquareRootEKF, UpdateInfo
 from lqd_hil.model import wrap_angle
+from lqd_hil.numeric import all_finite
 from lqd_hil.observation import Observation
 from lqd_hil.plausibility import TelemetryCheck, dock_contradicted
 from lqd_hil.terminal import terminal_speed_m_s, terminal_steering_rad
@@ -79,8 +80,7 @@ class YawRateCheck:
         self.agrees = True
 
     def update(self, t_s: float, heading_rad: float | None, rate_rad_s: float | None) -> bool:
-        if heading_rad is None or rate_rad_s is None or not (
-                math.isfinite(heading_rad) and math.isfinite(rate_rad_s)):
+        if heading_rad is None or rate_rad_s is None or not all_finite(heading_rad, rate_rad_s):
             return self.agrees
         if self._samples:
             t0, h0, i0 = self._samples[-1]

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .physics import wrap_pi
+from .physics import all_finite, wrap_pi
 
 __all__ = [
     "CameraConfig",
@@ -50,10 +50,6 @@ _JPEG_SAMPLING = {
 def _check(cond: bool, message: str) -> None:
     if not cond:
         raise ValueError(message)
-
-
-def _finite(name: str, value: float) -> None:
-    _check(math.isfinite(value), f"{name} must be finite, got {value!r}")
 
 
 def _colour(name: str, value: Colour) -> None:
@@ -100,8 +96,7 @@ class CameraConfig:
         _check(0.0 < self.hfov_rad < math.pi, f"hfov_rad must be in (0, pi), got {self.hfov_rad}")
         for name in ("fx", "fy", "cx", "cy"):
             val = getattr(self, name)
-            if val is not None:
-                _finite(name, val)
+            _check(val is None or all_finite(val), f"{name} must be finite, got {val!r}")
         _check(self.fx is None or self.fx > 0, "fx must be > 0")
         _check(self.fy is None or self.fy > 0, "fy must be > 0")
         _check(0.01 <= self.h_cam_m <= 10.0, f"h_cam_m must be 0.01..10 m, got {self.h_cam_m}")
@@ -175,8 +170,8 @@ class SceneObject:
 
     def __post_init__(self) -> None:
         _check(self.kind in ("box", "cylinder"), f"object kind must be box|cylinder: {self.kind!r}")
-        _finite("object north_m", self.north_m)
-        _finite("object east_m", self.east_m)
+        for name, val in (("object north_m", self.north_m), ("object east_m", self.east_m)):
+            _check(all_finite(val), f"{name} must be finite, got {val!r}")
         _check(len(self.size_m) == 3 and all(0.005 <= s <= 50.0 for s in self.size_m),
                f"object size_m must be three sizes 0.005..50 m, got {self.size_m}")
         _colour("object colour_bgr", self.colour_bgr)
@@ -234,7 +229,8 @@ class SceneConfig:
             _colour(name, getattr(self, name))
         _check(0.0 <= self.ambient <= 2.0, "ambient must be 0..2")
         _check(0.0 <= self.sun_intensity <= 2.0, "sun_intensity must be 0..2")
-        _finite("sun_azimuth_rad", self.sun_azimuth_rad)
+        _check(all_finite(self.sun_azimuth_rad),
+               f"sun_azimuth_rad must be finite, got {self.sun_azimuth_rad!r}")
         _check(0.0 <= self.sun_elevation_rad <= math.pi / 2, "sun_elevation_rad must be 0..pi/2")
         _check(self.fog_distance_m > 0.0, "fog_distance_m must be > 0")
         _check(0 <= self.clutter_count <= 200, "clutter_count must be 0..200")
@@ -620,7 +616,7 @@ class Renderer:
         for name, val in (("cam_north_m", cam_north_m), ("cam_east_m", cam_east_m),
                           ("cam_yaw_ned_rad", cam_yaw_ned_rad), ("pylon_north_m", pylon_north_m),
                           ("pylon_east_m", pylon_east_m), ("t_s", t_s)):
-            _finite(name, float(val))
+            _check(all_finite(float(val)), f"{name} must be finite, got {float(val)!r}")
         cam = self.camera
         img = self._background(cam_north_m, cam_east_m, cam_yaw_ned_rad)
         fwd, right = self._basis(cam_yaw_ned_rad)

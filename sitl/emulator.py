@@ -44,7 +44,7 @@ from .autopilot import (
 )
 from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
-from .physics import VehicleConfig, course_rad, wrap_pi
+from .physics import VehicleConfig, all_finite, course_rad, wrap_pi
 from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
@@ -175,10 +175,6 @@ class EmulatorConfig:
             raise EmulatorConfigError("duration must be positive")
         if not self.record_dt_s >= TICK_S:
             raise EmulatorConfigError(f"record dt must be >= {TICK_S}")
-
-
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
 
 
 def quaternion_yaw(q: Any) -> float:
@@ -552,16 +548,16 @@ class Emulator(World):
             return False
         if msg.type_mask & SET_ATT_THROTTLE_IGNORE:
             return False
-        if not _finite(msg.thrust):
+        if not all_finite(msg.thrust):
             return False
         thrust = min(1.0, max(-1.0, float(msg.thrust)))
         speed = self.params["WP_SPEED"] * thrust
         if msg.type_mask & SET_ATT_YAW_RATE_IGNORE:
-            if not _finite(*msg.q):
+            if not all_finite(*msg.q):
                 return False
             self.ap.set_heading_and_speed(quaternion_yaw(msg.q), speed, self.t_s)
         else:
-            if not _finite(msg.body_yaw_rate):
+            if not all_finite(msg.body_yaw_rate):
                 return False
             self.ap.set_turn_rate_and_speed(float(msg.body_yaw_rate), speed, self.t_s)
         return True
@@ -590,7 +586,7 @@ class Emulator(World):
             used.append(msg.yaw)
         if not yaw_rate_ignore:
             used.append(msg.yaw_rate)
-        if not _finite(*used):
+        if not all_finite(*used):
             return False
         yaw_meas = self.sensor.yaw_ned_rad
         st = self.state
@@ -669,7 +665,7 @@ class Emulator(World):
     def _set_message_interval(self, link: Link, p: tuple[float, ...]) -> int:
         """GCS_MAVLINK::set_message_interval of ArduPilot 4.7 (refusals explained by STATUSTEXT
         after the ACK)."""
-        if not _finite(p[0], p[1], p[2]):
+        if not all_finite(p[0], p[1], p[2]):
             return RESULT_FAILED
         if p[2] != 0:
             return RESULT_DENIED  # param3: response target, only 0 (the requester) supported
@@ -701,11 +697,11 @@ class Emulator(World):
     def _command_result(self, link: Link, command: int, p: tuple[float, ...]) -> int:
         t = self.t_s
         if command == M.MAV_CMD_DO_SET_MODE:
-            if not _finite(p[0], p[1]) or not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not all_finite(p[0], p[1]) or not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return RESULT_FAILED
             return RESULT_ACCEPTED if self.ap.set_mode(int(p[1]), t) else RESULT_FAILED
         if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = _finite(p[1]) and p[1] == ARM_FORCE_MAGIC
+            force = all_finite(p[1]) and p[1] == ARM_FORCE_MAGIC
             if p[0] == 1.0:
                 return RESULT_ACCEPTED if self.ap.arm(t, force) else RESULT_FAILED
             if p[0] == 0.0:
@@ -714,7 +710,7 @@ class Emulator(World):
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_message_interval(link, p)
         if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            if not _finite(p[0]):
+            if not all_finite(p[0]):
                 return RESULT_FAILED
             if int(p[0]) not in STREAMABLE:
                 link.mav.message_interval_send(int(p[0]) & 0xFFFF, 0)  # 0: not available
@@ -723,7 +719,7 @@ class Emulator(World):
             link.mav.message_interval_send(int(p[0]), round(iv * 1e6) if iv else -1)
             return RESULT_ACCEPTED
         if command == M.MAV_CMD_REQUEST_MESSAGE:
-            if not _finite(p[0]) or int(p[0]) not in REQUESTABLE:
+            if not all_finite(p[0]) or int(p[0]) not in REQUESTABLE:
                 return RESULT_FAILED
             self._send(link, int(p[0]))
             return RESULT_ACCEPTED
@@ -731,7 +727,7 @@ class Emulator(World):
             self._send(link, MSG_AUTOPILOT_VERSION)
             return RESULT_ACCEPTED
         if command == M.MAV_CMD_DO_CHANGE_SPEED:
-            if not _finite(p[1]) or int(p[0]) in (2, 3):
+            if not all_finite(p[1]) or int(p[0]) in (2, 3):
                 return RESULT_DENIED
             return RESULT_ACCEPTED if self.ap.set_desired_speed(p[1]) else RESULT_FAILED
         if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:

@@ -44,6 +44,12 @@ def wrap_pi(angle_rad: float) -> float:
     return w - 2.0 * math.pi if w >= math.pi else w  # (tiny negative) % 2pi can round up to 2pi
 
 
+def all_finite(*values: float) -> bool:
+    """True when every value is a finite number: the emulator's one finiteness check (its own,
+    like :func:`wrap_pi`, not the runtime's)."""
+    return all(math.isfinite(v) for v in values)
+
+
 @dataclass(frozen=True, slots=True)
 class VehicleConfig:
     """Vehicle, drive and sensor model. Defaults: the project's rover (docs/frames.md)."""

@@ -50,6 +50,7 @@ from lqd_hil.link.telemetry import (
     TelemetrySnapshot,
     VehicleHeartbeat,
 )
+from lqd_hil.numeric import all_finite
 
 log = logging.getLogger(__name__)
 
@@ -271,13 +272,6 @@ class SteeringSetpoint:
     time_boot_ms: int
 
 
-def _finite(*values: float) -> bool:
-    try:
-        return all(math.isfinite(float(v)) for v in values)
-    except (TypeError, ValueError):
-        return False
-
-
 class ArduPilotRover:
     """Drive an ArduPilot Rover in GUIDED through a :class:`MavlinkConnection`.
 
@@ -305,13 +299,13 @@ class ArduPilotRover:
             ("max_steer_rad", max_steer_rad),
             ("ack_timeout_s", ack_timeout_s),
         ):
-            if not _finite(v) or v <= 0:
+            if not all_finite(v) or v <= 0:
                 raise LinkConfigError(f"{name} must be a positive number, got {v!r}")
         if max_steer_rad >= math.pi / 2:
             raise LinkConfigError(f"max_steer_rad must be below pi/2, got {max_steer_rad!r}")
         if not (max_speed_m_s > 0):
             raise LinkConfigError(f"max_speed_m_s must be positive, got {max_speed_m_s!r}")
-        if not _finite(reason_grace_s) or reason_grace_s < 0:
+        if not all_finite(reason_grace_s) or reason_grace_s < 0:
             raise LinkConfigError(f"reason_grace_s must be >= 0, got {reason_grace_s!r}")
         self.conn = conn
         self.wheelbase_m = float(wheelbase_m)
@@ -497,17 +491,17 @@ class ArduPilotRover:
         (within :data:`RATE_TOLERANCE`); optional messages are only reported.
         """
         rates = DEFAULT_MESSAGE_RATES_HZ if rates_hz is None else rates_hz
-        if not _finite(window_s) or window_s <= 0:
+        if not all_finite(window_s) or window_s <= 0:
             raise LinkConfigError(f"window_s must be > 0 s, got {window_s!r}")
         plan: list[tuple[str, int, float, float]] = []
         for name, hz in rates.items():
             msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
             if msg_id is None:
                 raise LinkConfigError(f"unknown MAVLink message {name!r}")
-            if not _finite(hz) or hz <= 0:
+            if not all_finite(hz) or hz <= 0:
                 raise LinkConfigError(f"rate for {name} must be > 0 Hz, got {hz!r}")
             floor = float(min_rates_hz.get(name, min(float(hz), 1.0)))
-            if not _finite(floor) or floor <= 0:
+            if not all_finite(floor) or floor <= 0:
                 raise LinkConfigError(f"minimum rate for {name} must be > 0 Hz, got {floor!r}")
             plan.append((name, int(msg_id), float(hz), min(floor, float(hz))))
         negotiated = [self._negotiate_rate(name, msg_id, hz, floor)
@@ -701,7 +695,7 @@ class ArduPilotRover:
 
     def set_wp_speed(self, wp_speed_m_s: float) -> None:
         """Use a known WP_SPEED without reading it (e.g. from a config that was checked)."""
-        if not _finite(wp_speed_m_s) or wp_speed_m_s <= 0:
+        if not all_finite(wp_speed_m_s) or wp_speed_m_s <= 0:
             raise LinkConfigError(f"wp_speed_m_s must be > 0, got {wp_speed_m_s!r}")
         self._wp_speed_m_s = float(wp_speed_m_s)
 
@@ -826,7 +820,7 @@ class ArduPilotRover:
         must not become a wild turn rate). A non-finite input sends :meth:`stop` instead and
         raises :class:`InvalidSetpoint`.
         """
-        if not _finite(delta_rad, speed_cmd_m_s, speed_est_m_s):
+        if not all_finite(delta_rad, speed_cmd_m_s, speed_est_m_s):
             what = (
                 f"non-finite setpoint (delta={delta_rad!r} rad, speed_cmd={speed_cmd_m_s!r} m/s, "
                 f"speed_est={speed_est_m_s!r} m/s)"

@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass
 
 from lqd_hil.model import wrap_angle as _wrap
+from lqd_hil.numeric import require_finite
 
 #: Wheelbase l_a of the reference rover (m), docs/frames.md.
 DEFAULT_WHEELBASE_M = 0.335
@@ -44,17 +45,9 @@ DEFAULT_MAX_STEER_RAD = math.radians(16.0)
 MIN_SPEED_FOR_STEERING_M_S = 1e-6
 
 
-
-def _finite(name: str, value: float) -> float:
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return _wrap(_finite("angle_rad", angle_rad))
+    """Wrap an angle to [-pi, pi) (:func:`lqd_hil.model.wrap_angle`), ValueError if not finite."""
+    return _wrap(require_finite("angle_rad", angle_rad))
 
 
 # --- headings and rates -------------------------------------------------------------------------
@@ -63,25 +56,26 @@ def wrap_angle(angle_rad: float) -> float:
 def yaw_ned_to_dock_heading(yaw_ned_rad: float, dock_azimuth_ned_rad: float) -> float:
     """Dock-frame heading ``psi = wrap(alpha - yaw_ned)`` (rad, counter-clockwise from +x)."""
     return wrap_angle(
-        _finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad) - _finite("yaw_ned_rad", yaw_ned_rad)
+        require_finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
+        - require_finite("yaw_ned_rad", yaw_ned_rad)
     )
 
 
 def dock_heading_to_yaw_ned(psi_rad: float, dock_azimuth_ned_rad: float) -> float:
     """NED yaw ``wrap(alpha - psi)`` (rad, clockwise from north); inverse of the above."""
     return wrap_angle(
-        _finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad) - _finite("psi_rad", psi_rad)
+        require_finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad) - require_finite("psi_rad", psi_rad)
     )
 
 
 def yaw_rate_ned_to_dock(yaw_rate_ned_rad_s: float) -> float:
     """Dock-frame turn rate ``psi_dot = -yaw_rate_ned`` (rad/s)."""
-    return -_finite("yaw_rate_ned_rad_s", yaw_rate_ned_rad_s)
+    return -require_finite("yaw_rate_ned_rad_s", yaw_rate_ned_rad_s)
 
 
 def dock_yaw_rate_to_ned(psi_dot_rad_s: float) -> float:
     """NED turn rate ``yaw_rate_ned = -psi_dot`` (rad/s, clockwise positive)."""
-    return -_finite("psi_dot_rad_s", psi_dot_rad_s)
+    return -require_finite("psi_dot_rad_s", psi_dot_rad_s)
 
 
 # --- positions ----------------------------------------------------------------------------------
@@ -94,9 +88,9 @@ def ned_offset_to_dock_xy(
 
     ``x = dn cos(alpha) + de sin(alpha)``, ``y = dn sin(alpha) - de cos(alpha)``.
     """
-    dn = _finite("d_north_m", d_north_m)
-    de = _finite("d_east_m", d_east_m)
-    a = _finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
+    dn = require_finite("d_north_m", d_north_m)
+    de = require_finite("d_east_m", d_east_m)
+    a = require_finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
     c, s = math.cos(a), math.sin(a)
     return dn * c + de * s, dn * s - de * c
 
@@ -105,24 +99,24 @@ def dock_xy_to_ned_offset(
     x_m: float, y_m: float, dock_azimuth_ned_rad: float
 ) -> tuple[float, float]:
     """NED offset ``(dn, de)`` from the pylon of a dock-frame point; the map is its own inverse."""
-    x = _finite("x_m", x_m)
-    y = _finite("y_m", y_m)
-    a = _finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
+    x = require_finite("x_m", x_m)
+    y = require_finite("y_m", y_m)
+    a = require_finite("dock_azimuth_ned_rad", dock_azimuth_ned_rad)
     c, s = math.cos(a), math.sin(a)
     return x * c + y * s, x * s - y * c
 
 
 def dock_xy_to_polar(x_m: float, y_m: float) -> tuple[float, float]:
     """``(rho, beta)`` of a vehicle at dock-frame ``p = (x, y) = -rho [cos beta, sin beta]``."""
-    x = _finite("x_m", x_m)
-    y = _finite("y_m", y_m)
+    x = require_finite("x_m", x_m)
+    y = require_finite("y_m", y_m)
     return math.hypot(x, y), math.atan2(-y, -x)
 
 
 def polar_to_dock_xy(rho_m: float, beta_rad: float) -> tuple[float, float]:
     """Dock-frame ``(x, y) = -rho [cos beta, sin beta]``."""
-    rho = _finite("rho_m", rho_m)
-    beta = _finite("beta_rad", beta_rad)
+    rho = require_finite("rho_m", rho_m)
+    beta = require_finite("beta_rad", beta_rad)
     return -rho * math.cos(beta), -rho * math.sin(beta)
 
 
@@ -149,8 +143,8 @@ def ned_to_dock_pose(
     dock_azimuth_ned_rad: float,
 ) -> DockPose:
     """The dock-frame pose of a vehicle (front-axle point) given in NED."""
-    dn = _finite("vehicle_north_m", vehicle_north_m) - _finite("pylon_north_m", pylon_north_m)
-    de = _finite("vehicle_east_m", vehicle_east_m) - _finite("pylon_east_m", pylon_east_m)
+    dn = require_finite("vehicle_north_m", vehicle_north_m) - require_finite("pylon_north_m", pylon_north_m)
+    de = require_finite("vehicle_east_m", vehicle_east_m) - require_finite("pylon_east_m", pylon_east_m)
     x, y = ned_offset_to_dock_xy(dn, de, dock_azimuth_ned_rad)
     rho, beta = dock_xy_to_polar(x, y)
     return DockPose(rho, beta, yaw_ned_to_dock_heading(yaw_ned_rad, dock_azimuth_ned_rad))
@@ -163,8 +157,8 @@ def dock_pose_to_ned(
     x, y = polar_to_dock_xy(pose.rho_m, pose.beta_rad)
     dn, de = dock_xy_to_ned_offset(x, y, dock_azimuth_ned_rad)
     return (
-        _finite("pylon_north_m", pylon_north_m) + dn,
-        _finite("pylon_east_m", pylon_east_m) + de,
+        require_finite("pylon_north_m", pylon_north_m) + dn,
+        require_finite("pylon_east_m", pylon_east_m) + de,
         dock_heading_to_yaw_ned(pose.psi_rad, dock_azimuth_ned_rad),
     )
 
@@ -174,8 +168,8 @@ def azimuth_ned(
 ) -> float:
     """NED azimuth (rad, clockwise from north) of the line from one point to another."""
     return math.atan2(
-        _finite("to_east_m", to_east_m) - _finite("from_east_m", from_east_m),
-        _finite("to_north_m", to_north_m) - _finite("from_north_m", from_north_m),
+        require_finite("to_east_m", to_east_m) - require_finite("from_east_m", from_east_m),
+        require_finite("to_north_m", to_north_m) - require_finite("from_north_m", from_north_m),
     )
 
 
@@ -188,7 +182,7 @@ def bearing_left_from_ned(
 ) -> float:
     """Camera bearing of the pylon from NED truth: ``wrap(yaw_ned - azimuth)``, positive = left."""
     az = azimuth_ned(cam_north_m, cam_east_m, pylon_north_m, pylon_east_m)
-    return wrap_angle(_finite("yaw_ned_rad", yaw_ned_rad) - az)
+    return wrap_angle(require_finite("yaw_ned_rad", yaw_ned_rad) - az)
 
 
 def line_of_sight_azimuth_ned(yaw_ned_rad: float, bearing_left_rad: float) -> float:
@@ -198,7 +192,7 @@ def line_of_sight_azimuth_ned(yaw_ned_rad: float, bearing_left_rad: float) -> fl
     fix one (docs/ardupilot.md: the line of sight, not the start heading).
     """
     return wrap_angle(
-        _finite("yaw_ned_rad", yaw_ned_rad) - _finite("bearing_left_rad", bearing_left_rad)
+        require_finite("yaw_ned_rad", yaw_ned_rad) - require_finite("bearing_left_rad", bearing_left_rad)
     )
 
 
@@ -206,7 +200,7 @@ def line_of_sight_azimuth_ned(yaw_ned_rad: float, bearing_left_rad: float) -> fl
 
 
 def _positive(name: str, value: float) -> float:
-    v = _finite(name, value)
+    v = require_finite(name, value)
     if v <= 0.0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
     return v
@@ -216,10 +210,10 @@ def yaw_rate_from_steering(
     delta_rad: float, speed_m_s: float, wheelbase_m: float = DEFAULT_WHEELBASE_M
 ) -> float:
     """NED turn rate ``+(V / l_a) tan(delta)`` (rad/s, clockwise positive) of a steering angle."""
-    delta = _finite("delta_rad", delta_rad)
+    delta = require_finite("delta_rad", delta_rad)
     if abs(delta) >= math.pi / 2:
         raise ValueError(f"delta_rad must be inside (-pi/2, pi/2), got {delta_rad!r}")
-    return _finite("speed_m_s", speed_m_s) / _positive("wheelbase_m", wheelbase_m) * math.tan(delta)
+    return require_finite("speed_m_s", speed_m_s) / _positive("wheelbase_m", wheelbase_m) * math.tan(delta)
 
 
 def steering_from_yaw_rate(
@@ -230,20 +224,20 @@ def steering_from_yaw_rate(
     Raises ValueError when ``|V|`` is below :data:`MIN_SPEED_FOR_STEERING_M_S`: a car-like vehicle
     at rest has no turn rate to invert.
     """
-    v = _finite("speed_m_s", speed_m_s)
+    v = require_finite("speed_m_s", speed_m_s)
     if abs(v) < MIN_SPEED_FOR_STEERING_M_S:
         raise ValueError(f"speed_m_s too small to infer a steering angle: {speed_m_s!r}")
-    r = _finite("yaw_rate_ned_rad_s", yaw_rate_ned_rad_s)
+    r = require_finite("yaw_rate_ned_rad_s", yaw_rate_ned_rad_s)
     return math.atan(r * _positive("wheelbase_m", wheelbase_m) / v)
 
 
 def thrust_from_speed(speed_m_s: float, wp_speed_m_s: float) -> float:
     """SET_ATTITUDE_TARGET thrust ``speed / WP_SPEED`` clamped to [-1, 1]."""
-    t = _finite("speed_m_s", speed_m_s) / _positive("wp_speed_m_s", wp_speed_m_s)
+    t = require_finite("speed_m_s", speed_m_s) / _positive("wp_speed_m_s", wp_speed_m_s)
     return min(1.0, max(-1.0, t))
 
 
 def speed_from_thrust(thrust: float, wp_speed_m_s: float) -> float:
     """Target speed (m/s) ArduPilot Rover makes of a thrust: ``clamp(thrust, -1, 1) * WP_SPEED``."""
-    t = min(1.0, max(-1.0, _finite("thrust", thrust)))
+    t = min(1.0, max(-1.0, require_finite("thrust", thrust)))
     return t * _positive("wp_speed_m_s", wp_speed_m_s)

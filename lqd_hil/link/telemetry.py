@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 from lqd_hil.model import wrap_angle
+from lqd_hil.numeric import all_finite
 
 T = TypeVar("T")
 
@@ -343,27 +344,23 @@ def is_vehicle_heartbeat(msg: Any) -> bool:
     )
 
 
-def _all_finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
 def _attitude(m: Any) -> Attitude | None:
     vals = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
-    if not _all_finite(*vals):
+    if not all_finite(*vals):
         return None
     r, p, y, rr, pr, yr = (float(v) for v in vals)
     return Attitude(r, p, y, rr, pr, yr, int(m.time_boot_ms))
 
 
 def _vfr_hud(m: Any) -> VfrHud | None:
-    if not _all_finite(m.groundspeed):
+    if not all_finite(m.groundspeed):
         return None
     return VfrHud(float(m.groundspeed), int(m.throttle), int(m.heading))
 
 
 def _local(m: Any) -> LocalPositionNed | None:
     vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
-    if not _all_finite(*vals):
+    if not all_finite(*vals):
         return None
     n, e, d, vn, ve, vd = (float(v) for v in vals)
     return LocalPositionNed(n, e, d, vn, ve, vd, int(m.time_boot_ms))
@@ -391,7 +388,7 @@ def _system_time(m: Any) -> SystemTime:
 def _wheel(m: Any) -> WheelDistance | None:
     n = max(0, min(int(m.count), len(m.distance)))
     d = tuple(float(v) for v in m.distance[:n])
-    if not _all_finite(*d):
+    if not all_finite(*d):
         return None
     return WheelDistance(int(m.time_usec), d)
 

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lqd_hil.numeric import all_finite
 from lqd_hil.vision.errors import CameraModelError
 
 __all__ = ["CameraModel", "load_camera_yaml"]
@@ -53,7 +54,7 @@ class CameraModel:
         if len(self.dist) not in _DIST_LENGTHS:
             raise CameraModelError(f"distortion needs one of {_DIST_LENGTHS} coefficients, "
                                    f"got {len(self.dist)}")
-        if not all(math.isfinite(d) for d in self.dist):
+        if not all_finite(*self.dist):
             raise CameraModelError("distortion coefficients must be finite")
 
     @classmethod

@@ -15,6 +15,7 @@ from sitl.physics import (
     PhysicsConfigError,
     VehicleConfig,
     VehicleState,
+    all_finite,
     noiseless,
     sense,
     step,
@@ -216,3 +217,9 @@ def test_wrap_pi_lands_in_minus_pi_to_pi() -> None:
         assert -math.pi <= w < math.pi
         assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
         assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+
+
+def test_all_finite() -> None:
+    assert all_finite() and all_finite(0, 1.5, -1e308)
+    for bad in (math.nan, math.inf, -math.inf):
+        assert not all_finite(bad) and not all_finite(1.0, bad)
