@@ -42,7 +42,7 @@ import numpy as np
 from lqd_hil.config import Config
 from lqd_hil.model import wrap_angle
 from lqd_hil.runtime.runner import RunOutcome
-from lqd_hil.runtime.session import Emulator, emulator, run_docking
+from lqd_hil.runtime.session import EmulatorProcess, emulator, run_docking
 from lqd_hil.sim.closed_loop import Scenario
 from lqd_hil.sim.montecarlo import pin_blas_threads, run_many
 
@@ -70,12 +70,12 @@ def realism_start(first_seed: int, i: int) -> dict[str, Any]:
             "gyro_bias_deg_s": float(rng.uniform(-0.3, 0.3)), "tuning": "default"}
 
 
-def _truth(emu: Emulator) -> dict[str, Any]:
+def _truth(emu: EmulatorProcess) -> dict[str, Any]:
     with urllib.request.urlopen(f"http://127.0.0.1:{emu.camera_port}/truth", timeout=2) as r:
         return dict(json.loads(r.read()))
 
 
-def _at_rest(emu: Emulator, timeout_s: float = 5.0) -> dict[str, Any]:
+def _at_rest(emu: EmulatorProcess, timeout_s: float = 5.0) -> dict[str, Any]:
     """The emulator's truth once the rover has come to rest (|speed| < 0.02 m/s), or after
     ``timeout_s``: the run is judged where the rover ends up, not where it was when the runtime
     returned."""

@@ -181,8 +181,9 @@ def _report_inputs(runtime: Runtime, outcome: RunOutcome, conn: MavlinkConnectio
 
 
 @dataclass(frozen=True, slots=True)
-class Emulator:
-    """A running ``python -m sitl`` subprocess and where it listens."""
+class EmulatorProcess:
+    """A running ``python -m sitl`` subprocess and where it listens (the process; the emulator
+    inside it is ``sitl.emulator.Emulator``)."""
 
     proc: subprocess.Popen[bytes]
     tcp_port: int | None  # None with ``--firmware``: the firmware serves MAVLink on serial_pty
@@ -215,7 +216,7 @@ def _last_line(path: Path) -> str:
 
 
 @contextlib.contextmanager
-def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> Iterator[Emulator]:
+def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> Iterator[EmulatorProcess]:
     """Start the emulator on free ports with ``args``; stop it (SIGTERM, then kill) at exit.
 
     ``workdir`` receives its ready file, its record (``sitl-record.json``) and its log
@@ -243,7 +244,7 @@ def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> I
             time.sleep(0.02)
         info = json.loads(ready.read_text())
         tcp = info["tcp_port"]
-        yield Emulator(proc, None if tcp is None else int(tcp), int(info["camera_port"]),
+        yield EmulatorProcess(proc, None if tcp is None else int(tcp), int(info["camera_port"]),
                        info.get("serial_pty"), record)
     finally:
         if proc.poll() is None:

@@ -10,13 +10,13 @@ import pytest
 from e2e_helpers import Docking
 
 from lqd_hil.config import Config
-from lqd_hil.runtime.session import Emulator, emulator
+from lqd_hil.runtime.session import EmulatorProcess, emulator
 
 
 @pytest.fixture
 def start_docking(
     tmp_path: Path, request: pytest.FixtureRequest
-) -> Iterator[Callable[..., tuple[Emulator, Docking]]]:
+) -> Iterator[Callable[..., tuple[EmulatorProcess, Docking]]]:
     """``start_docking(sitl_args, cfg=None, serial=False, firmware=False, via=None)``: emulator up,
     runtime started. ``firmware=True``: the host firmware (built once per session) is the autopilot
     (``--firmware PATH``) and the runtime connects to its pty. ``via(emu)`` (optional) returns the
@@ -26,8 +26,8 @@ def start_docking(
 
     def start(
         args: list[str], cfg: Config | None = None, serial: bool = False, firmware: bool = False,
-        via: Callable[[Emulator], tuple[str, str]] | None = None,
-    ) -> tuple[Emulator, Docking]:
+        via: Callable[[EmulatorProcess], tuple[str, str]] | None = None,
+    ) -> tuple[EmulatorProcess, Docking]:
         workdir = tmp_path / f"sitl{len(stack)}"
         extra = ["--firmware", str(request.getfixturevalue("firmware_binary"))] if firmware else []
         serial = serial or firmware

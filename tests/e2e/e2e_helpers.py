@@ -17,7 +17,7 @@ from waiting import wait_for  # noqa: F401 (the tests here import it from this m
 
 from lqd_hil.config import Config
 from lqd_hil.runtime.runner import RunOutcome
-from lqd_hil.runtime.session import Emulator, run_docking
+from lqd_hil.runtime.session import EmulatorProcess, run_docking
 
 FAST_BOOT = ["--prearm-delay", "1", "--ekf-delay", "0.5"]
 
@@ -34,18 +34,18 @@ def sitl_args(true_range_m: float, seed: int, tuning: str = "tuned", *extra: str
     return [*profile, *FAST_BOOT, "--seed", str(seed), f"--start-north={5.0 - true_range_m}", *extra]
 
 
-def truth(emu: Emulator) -> dict[str, Any]:
+def truth(emu: EmulatorProcess) -> dict[str, Any]:
     with urllib.request.urlopen(f"http://127.0.0.1:{emu.camera_port}/truth", timeout=2) as r:
         return json.loads(r.read())
 
 
-def occlude(emu: Emulator, on: bool) -> None:
+def occlude(emu: EmulatorProcess, on: bool) -> None:
     url = f"http://127.0.0.1:{emu.camera_port}/occlude?on={int(on)}"
     with urllib.request.urlopen(url, timeout=2) as r:
         assert json.loads(r.read())["occluded"] is on
 
 
-def record(emu: Emulator) -> dict[str, Any]:
+def record(emu: EmulatorProcess) -> dict[str, Any]:
     """The emulator's record (written when it exits): stop it first."""
     if emu.proc.poll() is None:
         emu.proc.terminate()
@@ -57,7 +57,7 @@ def record(emu: Emulator) -> dict[str, Any]:
 class Docking:
     """A runtime running in a thread against an emulator."""
 
-    emu: Emulator
+    emu: EmulatorProcess
     cfg: Config
     log_path: Path
     stop: threading.Event = field(default_factory=threading.Event)

@@ -27,7 +27,7 @@ from faults import MavlinkProxy, MjpegRelay
 from lqd_hil.config import Config
 from lqd_hil.docking import Phase, Reason
 from lqd_hil.flightlog.reader import FlightLog
-from lqd_hil.runtime.session import Emulator, emulator
+from lqd_hil.runtime.session import EmulatorProcess, emulator
 
 pytestmark = pytest.mark.sitl
 
@@ -41,7 +41,7 @@ ATTITUDE, VFR_HUD, HEARTBEAT = 30, 74, 0
 class TruthMonitor:
     """Samples the emulator's /truth every 50 ms in a thread: (monotonic time, truth)."""
 
-    def __init__(self, emu: Emulator) -> None:
+    def __init__(self, emu: EmulatorProcess) -> None:
         self.emu = emu
         self.samples: list[tuple[float, dict[str, Any]]] = []
         self._stop = threading.Event()
@@ -126,7 +126,7 @@ def test_occluded_pylon_stops_the_rover_after_the_timeout(start_docking):
 
 
 def _via_proxy(cleanup: list[Any], holder: dict[str, Any]) -> Any:
-    def via(emu: Emulator) -> tuple[str, str]:
+    def via(emu: EmulatorProcess) -> tuple[str, str]:
         proxy = MavlinkProxy(emu.tcp_port)
         cleanup.append(proxy)
         holder["proxy"] = proxy
@@ -243,7 +243,7 @@ def test_bad_input_is_reported_and_never_leaves_the_rover_moving(start_docking, 
     held: dict[str, Any] = {}
     rng = np.random.default_rng(26)
 
-    def via(emu: Emulator) -> tuple[str, str]:
+    def via(emu: EmulatorProcess) -> tuple[str, str]:
         proxy = MavlinkProxy(emu.tcp_port)
         relay = MjpegRelay(emu.camera_url, seed=26)
         cleanup.extend([proxy, relay])
