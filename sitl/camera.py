@@ -28,11 +28,11 @@ from numpy.typing import NDArray
 from .physics import all_finite, wrap_pi
 
 __all__ = [
-    "CameraConfig",
     "PylonConfig",
     "Renderer",
     "SceneConfig",
     "SceneObject",
+    "SyntheticCameraConfig",
 ]
 
 _Z_NEAR_M = 0.05
@@ -60,7 +60,7 @@ def _colour(name: str, value: Colour) -> None:
 
 
 @dataclass(frozen=True, slots=True)
-class CameraConfig:
+class SyntheticCameraConfig:
     """Pinhole intrinsics and image effects of the synthetic camera.
 
     ``fx``/``fy``/``cx``/``cy`` default (``None``) to the values implied by ``hfov_rad`` and the
@@ -386,12 +386,12 @@ class Renderer:
 
     def __init__(
         self,
-        camera: CameraConfig | None = None,
+        camera: SyntheticCameraConfig | None = None,
         pylon: PylonConfig | None = None,
         scene: SceneConfig | None = None,
         seed: int = 0,
     ) -> None:
-        self.camera = camera if camera is not None else CameraConfig()
+        self.camera = camera if camera is not None else SyntheticCameraConfig()
         self.pylon = pylon if pylon is not None else PylonConfig()
         self.scene = scene if scene is not None else SceneConfig()
         self._rng = np.random.default_rng(seed)

@@ -251,7 +251,7 @@ def make_renderer(args: argparse.Namespace, scene: Any | None = None) -> Any | N
         log.warning("camera disabled: %s", exc)
         return None
     hfov = math.radians(args.camera_hfov_deg)
-    cam = camera.CameraConfig(**_config_kwargs(camera.CameraConfig, {
+    cam = camera.SyntheticCameraConfig(**_config_kwargs(camera.SyntheticCameraConfig, {
         "width": args.camera_width, "height": args.camera_height,
         "width_px": args.camera_width, "height_px": args.camera_height,
         "hfov_rad": hfov, "hfov_deg": args.camera_hfov_deg,

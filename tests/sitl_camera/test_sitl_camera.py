@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sitl.camera import CameraConfig, PylonConfig, Renderer, SceneConfig, SceneObject
+from sitl.camera import PylonConfig, Renderer, SceneConfig, SceneObject, SyntheticCameraConfig
 
 FX = 320 / math.tan(math.radians(30))
 CX, CY = 319.5, 239.5
@@ -86,7 +86,7 @@ def test_pylon_pixel_matches_projection_of_true_pose(measure_pylon) -> None:
 
 
 def test_default_intrinsics_follow_conventions() -> None:
-    cam = CameraConfig()
+    cam = SyntheticCameraConfig()
     assert cam.fx_px == pytest.approx(554.2563, abs=1e-4)
     assert cam.fy_px == cam.fx_px
     assert (cam.cx_px, cam.cy_px) == (319.5, 239.5)
@@ -168,7 +168,7 @@ def test_rendering_is_deterministic_and_varies_with_time() -> None:
 
 def test_configs_reject_bad_values() -> None:
     with pytest.raises(ValueError, match="hfov"):
-        CameraConfig(hfov_rad=4.0)
+        SyntheticCameraConfig(hfov_rad=4.0)
     with pytest.raises(ValueError, match="top_diameter"):
         PylonConfig(top_diameter_m=0.5)
     with pytest.raises(ValueError, match="occlusion"):
@@ -178,7 +178,7 @@ def test_configs_reject_bad_values() -> None:
 
 
 def test_custom_intrinsics_and_stripes() -> None:
-    cam = CameraConfig(width=320, height=240, fx=300.0, fy=310.0, cx=150.0, cy=125.0,
+    cam = SyntheticCameraConfig(width=320, height=240, fx=300.0, fy=310.0, cx=150.0, cy=125.0,
                        noise_sigma_dn=0.0, blur_sigma_px=1.0)
     r = Renderer(camera=cam, pylon=PylonConfig(stripe_bands=((0.5, 0.7),)), seed=0)
     img = r.render(0, 0, 0, 3.0, 0.3)

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sitl.camera import CameraConfig, Renderer, SceneConfig, SceneObject
+from sitl.camera import Renderer, SceneConfig, SceneObject, SyntheticCameraConfig
 
 PYLON_NE = (5.0, 0.0)
 
@@ -55,8 +55,8 @@ def _scene(rng: np.random.Generator, **kw: object) -> SceneConfig:
     )
 
 
-def _camera(rng: np.random.Generator) -> CameraConfig:
-    return CameraConfig(
+def _camera(rng: np.random.Generator) -> SyntheticCameraConfig:
+    return SyntheticCameraConfig(
         gain=float(rng.uniform(0.75, 1.3)),
         exposure_amplitude=0.15,
         noise_sigma_dn=float(rng.uniform(1.0, 4.0)),

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from lqd_hil.vision.detect_cli import detect_main
-from sitl.camera import CameraConfig, Renderer, SceneConfig
+from sitl.camera import Renderer, SceneConfig, SyntheticCameraConfig
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def images(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     cv2.imwrite(str(paths["left"]), r.render(0.0, 0.0, 0.2, 5.0, 0.0))  # pylon 0.2 rad left
     cv2.imwrite(str(paths["empty"]), r.render(0.0, 0.0, 0.0, 5.0, 0.0, occluded=True))
     paths["broken"].write_bytes(b"not an image at all")
-    big = Renderer(camera=CameraConfig(width=1280, height=720), scene=SceneConfig(clutter_count=0),
+    big = Renderer(camera=SyntheticCameraConfig(width=1280, height=720), scene=SceneConfig(clutter_count=0),
                    seed=1)
     cv2.imwrite(str(paths["big"]), big.render(1.0, 0.0, 0.1, 5.0, 0.0))
     return paths

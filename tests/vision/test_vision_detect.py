@@ -15,7 +15,7 @@ from lqd_hil.vision import (
     PylonDetector,
     VisionConfig,
 )
-from sitl.camera import CameraConfig, PylonConfig, Renderer, SceneConfig
+from sitl.camera import PylonConfig, Renderer, SceneConfig, SyntheticCameraConfig
 
 
 def _errors_deg(detector: PylonDetector, samples) -> np.ndarray:
@@ -113,7 +113,7 @@ def test_striped_cone_and_red_hue_wrap() -> None:
 
 
 def test_other_image_size_and_distorted_camera() -> None:
-    cam_cfg = CameraConfig(width=320, height=240, noise_sigma_dn=1.0)
+    cam_cfg = SyntheticCameraConfig(width=320, height=240, noise_sigma_dn=1.0)
     r = Renderer(camera=cam_cfg, scene=SceneConfig(clutter_count=3), seed=2)
     img = r.render(1.0, 0.3, 0.3, 5.0, 0.0)
     model = CameraModel.default(320, 240)
