@@ -22,7 +22,7 @@ from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
 from .http import DEFAULT_MAX_STREAMS
 from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
-from .physics import PhysicsConfigError, VehicleConfig, noiseless
+from .physics import PhysicsConfigError, RoverModel, noiseless
 from .profiles import DEFAULT_PROFILE, PROFILES, add_profiled, apply_profile
 from .world import CameraTiming
 
@@ -271,8 +271,8 @@ def camera_options(args: argparse.Namespace) -> dict[str, Any]:
             "fps": args.camera_fps, "max_streams": args.camera_max_streams}
 
 
-def _vehicle(args: argparse.Namespace, firmware: bool) -> VehicleConfig:
-    base = VehicleConfig()
+def _vehicle(args: argparse.Namespace, firmware: bool) -> RoverModel:
+    base = RoverModel()
     full_speed = args.drive_full_speed
     if full_speed is None:
         full_speed = FIRMWARE_DRIVE_FULL_SPEED_M_S if firmware else base.drive_full_speed_m_s

@@ -44,7 +44,7 @@ from .autopilot import (
 )
 from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
-from .physics import VehicleConfig, all_finite, course_rad, wrap_pi
+from .physics import RoverModel, all_finite, course_rad, wrap_pi
 from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
@@ -145,7 +145,7 @@ class EmulatorConfig:
     seed: int = 0
     signing_key: bytes | None = None
     boot: BootConfig = field(default_factory=BootConfig)
-    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    vehicle: RoverModel = field(default_factory=RoverModel)
     scene: Scene = field(default_factory=Scene)
     duration_s: float | None = None
     record_path: str | None = None

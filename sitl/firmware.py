@@ -36,7 +36,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .physics import VehicleConfig
+from .physics import RoverModel
 from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
@@ -63,7 +63,7 @@ class FirmwareConfig:
     #: parameters given to the firmware at boot (``--param NAME=VALUE``), in order
     params: tuple[tuple[str, float], ...] = ()
     sysid: int = 1
-    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    vehicle: RoverModel = field(default_factory=RoverModel)
     scene: Any = None
     seed: int = 0
     duration_s: float | None = None

@@ -51,7 +51,7 @@ def all_finite(*values: float) -> bool:
 
 
 @dataclass(frozen=True, slots=True)
-class VehicleConfig:
+class RoverModel:
     """Vehicle, drive and sensor model. Defaults: the project's rover (docs/frames.md)."""
 
     wheelbase_m: float = 0.335
@@ -142,7 +142,7 @@ class SensorReading:
     speed_m_s: float
 
 
-def step(state: VehicleState, cfg: VehicleConfig, steering: float, throttle: float, dt_s: float,
+def step(state: VehicleState, cfg: RoverModel, steering: float, throttle: float, dt_s: float,
          rng: np.random.Generator) -> VehicleState:
     """Advance the true state by ``dt_s`` under normalised ``steering`` and ``throttle`` (-1..1).
 
@@ -196,12 +196,12 @@ def step(state: VehicleState, cfg: VehicleConfig, steering: float, throttle: flo
     )
 
 
-def course_rad(state: VehicleState, cfg: VehicleConfig) -> float:
+def course_rad(state: VehicleState, cfg: RoverModel) -> float:
     """Direction of travel (NED, clockwise from north): the body heading plus the crab angle."""
     return wrap_pi(state.yaw_ned_rad + cfg.crab_rad)
 
 
-def sense(state: VehicleState, cfg: VehicleConfig, rng: np.random.Generator,
+def sense(state: VehicleState, cfg: RoverModel, rng: np.random.Generator,
           true_yaw_rate_rad_s: float | None = None) -> SensorReading:
     """Noisy compass, gyro and ground-speed readings of ``state``.
 
@@ -220,7 +220,7 @@ def sense(state: VehicleState, cfg: VehicleConfig, rng: np.random.Generator,
     return SensorReading(yaw_ned_rad=wrap_pi(yaw), yaw_rate_ned_rad_s=rate, speed_m_s=speed)
 
 
-def noiseless(cfg: VehicleConfig) -> VehicleConfig:
+def noiseless(cfg: RoverModel) -> RoverModel:
     """The same vehicle without process or sensor noise (for unit tests of the dynamics)."""
     return replace(cfg, yaw_noise_rad_sqrt_m=0.0, speed_noise_m_s_sqrt_s=0.0,
                    compass_noise_rad=0.0, gyro_noise_rad_s=0.0, speed_sensor_noise_m_s=0.0)

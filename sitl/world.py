@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .physics import SensorReading, VehicleConfig, VehicleState, sense, step, wrap_pi
+from .physics import RoverModel, SensorReading, VehicleState, sense, step, wrap_pi
 
 #: simulation tick, s: physics step (and the emulator's autopilot loop)
 TICK_S = 0.01
@@ -69,7 +69,7 @@ class World:
     """True state, seeded noise, camera hooks and the pose track. Not thread-safe except the
     camera hooks, which only read a state snapshot."""
 
-    def __init__(self, vehicle: VehicleConfig, scene: Any, seed: int, record_dt_s: float,
+    def __init__(self, vehicle: RoverModel, scene: Any, seed: int, record_dt_s: float,
                  ready_file: str | None, renderer: Any | None) -> None:
         self.vehicle = vehicle
         self.scene = scene

@@ -13,7 +13,7 @@ from sitl.autopilot import Autopilot, BootConfig, Mode
 from sitl.params import ParamError, ParamStore, parse_param_lines, profile_overrides
 from sitl.physics import (
     PhysicsConfigError,
-    VehicleConfig,
+    RoverModel,
     VehicleState,
     all_finite,
     noiseless,
@@ -26,11 +26,11 @@ DT = 0.01
 
 
 def closed_loop(profile: str, cmd: Callable[[float], tuple[float, float]], duration_s: float,
-                cfg: VehicleConfig | None = None, seed: int = 0) -> np.ndarray:
+                cfg: RoverModel | None = None, seed: int = 0) -> np.ndarray:
     """GUIDED turn-rate-and-speed loop; rows: t, commanded rate, true rate, true speed."""
     params = ParamStore(profile_overrides(profile))
     ap = Autopilot(params, BootConfig(prearm_delay_s=0.0, ekf_delay_s=0.0))
-    cfg = cfg or noiseless(VehicleConfig())
+    cfg = cfg or noiseless(RoverModel())
     rng = np.random.default_rng(seed)
     assert ap.arm(0.0) and ap.set_mode(Mode.GUIDED, 0.0)
     st = VehicleState()
@@ -95,7 +95,7 @@ def test_tuned_speed_overshoots_less_than_default() -> None:
 
 
 def test_positive_steering_turns_clockwise_about_the_front_axle() -> None:
-    cfg = noiseless(VehicleConfig())
+    cfg = noiseless(RoverModel())
     rng = np.random.default_rng(0)
     st = VehicleState(speed_m_s=0.5)
     for _ in range(100):
@@ -105,7 +105,7 @@ def test_positive_steering_turns_clockwise_about_the_front_axle() -> None:
 
 
 def test_yaw_rate_is_v_over_wheelbase_times_tan_delta() -> None:
-    cfg = noiseless(replace(VehicleConfig(), speed_tau_s=0.01))
+    cfg = noiseless(replace(RoverModel(), speed_tau_s=0.01))
     rng = np.random.default_rng(0)
     steer_out = 0.1
     thr = 0.03 + 0.3 / cfg.drive_full_speed_m_s * (1 - cfg.drive_deadband)
@@ -119,7 +119,7 @@ def test_yaw_rate_is_v_over_wheelbase_times_tan_delta() -> None:
 
 
 def test_steering_is_limited_to_16_degrees_and_slew_limited() -> None:
-    cfg = noiseless(replace(VehicleConfig(), steer_tau_s=0.0))
+    cfg = noiseless(replace(RoverModel(), steer_tau_s=0.0))
     rng = np.random.default_rng(0)
     st = step(VehicleState(), cfg, 1.0, 0.0, DT, rng)
     assert st.steer_rad == pytest.approx(cfg.steer_slew_rad_s * DT)
@@ -129,7 +129,7 @@ def test_steering_is_limited_to_16_degrees_and_slew_limited() -> None:
 
 
 def test_non_finite_inputs_are_ignored() -> None:
-    cfg = VehicleConfig()
+    cfg = RoverModel()
     rng = np.random.default_rng(0)
     st = step(VehicleState(), cfg, math.nan, math.inf, DT, rng)
     assert st.speed_m_s == 0.0 and st.steer_rad == 0.0
@@ -138,7 +138,7 @@ def test_non_finite_inputs_are_ignored() -> None:
 
 
 def test_same_seed_same_trajectory_different_seed_different() -> None:
-    cfg = VehicleConfig()
+    cfg = RoverModel()
     a = closed_loop("default", weave(2.0), 5.0, cfg=cfg, seed=3)
     b = closed_loop("default", weave(2.0), 5.0, cfg=cfg, seed=3)
     c = closed_loop("default", weave(2.0), 5.0, cfg=cfg, seed=4)
@@ -148,9 +148,9 @@ def test_same_seed_same_trajectory_different_seed_different() -> None:
 
 def test_bad_vehicle_config_is_refused() -> None:
     with pytest.raises(PhysicsConfigError, match="wheelbase_m"):
-        VehicleConfig(wheelbase_m=-1.0)
+        RoverModel(wheelbase_m=-1.0)
     with pytest.raises(PhysicsConfigError, match="drive_deadband"):
-        VehicleConfig(drive_deadband=0.7)
+        RoverModel(drive_deadband=0.7)
 
 
 def test_param_store_validates_and_rounds() -> None:
@@ -177,7 +177,7 @@ def test_param_file_lines() -> None:
 def test_guided_stops_three_seconds_after_last_setpoint() -> None:
     params = ParamStore()
     ap = Autopilot(params, BootConfig(0.0, 0.0))
-    cfg = noiseless(VehicleConfig())
+    cfg = noiseless(RoverModel())
     rng = np.random.default_rng(0)
     ap.arm(0.0)
     ap.set_mode(Mode.GUIDED, 0.0)
@@ -196,7 +196,7 @@ def test_guided_stops_three_seconds_after_last_setpoint() -> None:
 def test_gcs_failsafe_counts_only_mav_gcs_sysid() -> None:
     params = ParamStore({"FS_GCS_ENABLE": 1})
     ap = Autopilot(params, BootConfig(0.0, 0.0))
-    s = sense(VehicleState(), noiseless(VehicleConfig()), np.random.default_rng(0))
+    s = sense(VehicleState(), noiseless(RoverModel()), np.random.default_rng(0))
     ap.arm(0.0)
     ap.set_mode(Mode.GUIDED, 0.0)
     ap.gcs_heartbeat(255, 0.0)

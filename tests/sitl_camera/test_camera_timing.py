@@ -11,13 +11,13 @@ import pytest
 
 from sitl.camera import Renderer, SceneConfig
 from sitl.emulator import Scene
-from sitl.physics import VehicleConfig, VehicleState, noiseless
+from sitl.physics import RoverModel, VehicleState, noiseless
 from sitl.world import TICK_S, CameraTiming, World
 
 
 def _world(timing: CameraTiming) -> World:
     renderer = Renderer(scene=SceneConfig(clutter_radius_m=(9.0, 14.0)), seed=2)
-    world = World(noiseless(VehicleConfig()), Scene(), seed=0, record_dt_s=0.05, ready_file=None,
+    world = World(noiseless(RoverModel()), Scene(), seed=0, record_dt_s=0.05, ready_file=None,
                   renderer=renderer)
     world.set_camera_timing(timing)
     return world
