@@ -33,7 +33,7 @@ from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.sim.montecarlo import pin_blas_threads
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.errors import VisionError
-from lqd_hil.vision.frames import Frame
+from lqd_hil.vision.images import Frame
 from lqd_hil.vision.segmentation import PylonDetector
 from lqd_hil.vision.sources import FrameGrabber, SourceEvent, open_source
 

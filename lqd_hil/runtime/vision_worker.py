@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from lqd_hil.vision.errors import VisionError
-from lqd_hil.vision.frames import Frame
+from lqd_hil.vision.images import Frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 from lqd_hil.vision.sources import FrameGrabber
 

@@ -12,7 +12,7 @@ from lqd_hil.vision.errors import (
     VisionConfigError,
     VisionError,
 )
-from lqd_hil.vision.frames import Frame, estimate_exposure, same_image, validate_frame
+from lqd_hil.vision.images import Frame, estimate_exposure, same_image, validate_frame
 from lqd_hil.vision.latency import LatencyEstimate, estimate_latency
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 from lqd_hil.vision.sources import (

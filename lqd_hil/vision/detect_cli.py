@@ -17,7 +17,7 @@ from lqd_hil.config import ConfigError, ensure_folder, load_config
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.config import VisionConfig, load_vision_config
 from lqd_hil.vision.errors import InvalidFrameError, VisionError
-from lqd_hil.vision.frames import validate_frame
+from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 
 __all__ = ["build_parser", "detect_main", "draw_overlay"]

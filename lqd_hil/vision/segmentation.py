@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.config import VisionConfig
-from lqd_hil.vision.frames import validate_frame
+from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.pylon_geometry import range_from_height_px
 
 __all__ = ["Detection", "PylonDetector"]

@@ -11,7 +11,7 @@ Exposure time: OpenCV's ``CAP_PROP_POS_MSEC`` is a real capture time only for th
 of ``time.monotonic()``), which the UVC driver takes at the start of the exposure. For FFmpeg
 (stream URLs, video files) it is the frame's presentation time from the start of the stream, not
 a time on our clock; the others have none. So V4L2 frames use their timestamp (when plausible,
-:func:`~lqd_hil.vision.frames.estimate_exposure`), every other frame ``receive time -
+:func:`~lqd_hil.vision.images.estimate_exposure`), every other frame ``receive time -
 frame_latency_s``.
 
 :class:`FrameGrabber` reads a source in a thread and keeps only the newest frame; ``latest()``
@@ -42,7 +42,7 @@ from lqd_hil.vision.errors import (
     SourceLostError,
     SourceOpenError,
 )
-from lqd_hil.vision.frames import Frame, estimate_exposure, same_image, validate_frame
+from lqd_hil.vision.images import Frame, estimate_exposure, same_image, validate_frame
 
 __all__ = [
     "CaptureSource",
@@ -295,7 +295,7 @@ class FrameGrabber:
 
     ``latest()`` returns the newest valid frame (or None) at once. Bad frames are counted and
     reported, not published; so are repeats (an image identical to the previous one read, checked
-    with :func:`~lqd_hil.vision.frames.same_image`: the first copy stays, with its times). A live
+    with :func:`~lqd_hil.vision.images.same_image`: the first copy stays, with its times). A live
     source that is lost (or cannot be opened) is retried with back-off from ``retry_s`` up to
     ``max_retry_s``; a finite source ends with an "ended" event.
     ``on_event`` (optional) is called from the grabber thread for every event; the last 100

@@ -23,7 +23,7 @@ from lqd_hil.vision import (
     VisionConfig,
     VisionConfigError,
 )
-from lqd_hil.vision.frames import BACKEND_MAX_AGE_S, estimate_exposure, same_image
+from lqd_hil.vision.images import BACKEND_MAX_AGE_S, estimate_exposure, same_image
 from lqd_hil.vision.latency import estimate_latency
 from lqd_hil.vision.sources import CaptureSource, FrameGrabber, ImageFolderSource, open_source
 from sitl.camera import Renderer, SceneConfig

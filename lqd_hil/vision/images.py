@@ -1,4 +1,5 @@
-"""Frames as the runtime sees them: validation, the exposure-time estimate, repeat detection."""
+"""Camera images as the runtime sees them: validation, the exposure-time estimate, repeat detection
+(the coordinate frames are :mod:`lqd_hil.link.frames`)."""
 
 from __future__ import annotations
 
