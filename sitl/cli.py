@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .autopilot import BootConfig
+from .base import CameraTiming
 from .emulator import Emulator, EmulatorConfig, EmulatorConfigError, Scene
 from .firmware import FirmwareConfig, FirmwareError, FirmwareLoop
 from .http import DEFAULT_MAX_STREAMS
@@ -24,7 +25,6 @@ from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, TransportError
 from .params import ParamError, ParamStore, load_param_file, profile_overrides
 from .physics import PhysicsConfigError, RoverModel, noiseless
 from .profiles import DEFAULT_PROFILE, PROFILES, add_profiled, apply_profile
-from .world import CameraTiming
 
 log = logging.getLogger("sitl")
 

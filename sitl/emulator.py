@@ -42,10 +42,10 @@ from .autopilot import (
     GuidedSub,
     Mode,
 )
+from .base import TICK_S, EmulatorBase, write_json_atomic
 from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
 from .physics import RoverModel, all_finite, course_rad, wrap_pi
-from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
 
@@ -182,7 +182,7 @@ def quaternion_yaw(q: Any) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-class Emulator(World):
+class Emulator(EmulatorBase):
     """One emulated rover. ``run()`` blocks until ``stop()`` (or the duration) ends it."""
 
     def __init__(self, cfg: EmulatorConfig, params: ParamStore,

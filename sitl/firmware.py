@@ -36,8 +36,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from .base import TICK_S, EmulatorBase, write_json_atomic
 from .physics import RoverModel
-from .world import TICK_S, World, write_json_atomic
 
 log = logging.getLogger("sitl")
 
@@ -227,7 +227,7 @@ def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 3.0) -> int:
 
 
 # --- the loop -----------------------------------------------------------------------------------
-class FirmwareLoop(World):
+class FirmwareLoop(EmulatorBase):
     """Physics, sensors and camera for the firmware. Construct (starts the firmware and waits for
     its physics connection), then ``start_camera``, ``write_ready_file``, ``run()``."""
 

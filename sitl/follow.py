@@ -43,10 +43,10 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
+from .base import write_json_atomic
 from .camera import Renderer, SceneConfig
 from .http import CameraServer
 from .physics import wrap_pi
-from .world import write_json_atomic
 
 log = logging.getLogger("sitl.follow")
 

@@ -1,6 +1,6 @@
 """The realism profile: each effect measured on a real ArduPilot Rover SITL comes out of the
 emulator (docs/sitl.md, "Realism profile"). In-process, on the emulator's own 0.01 s ticks:
-the CLI's profile resolution, then the same World + Autopilot loop the emulator runs."""
+the CLI's profile resolution, then the same EmulatorBase + Autopilot loop the emulator runs."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from sitl.autopilot import Autopilot, Mode
+from sitl.base import TICK_S, EmulatorBase
 from sitl.cli import build, build_parser, parse_args
 from sitl.profiles import PROFILES, UNSET
-from sitl.world import TICK_S, World
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "ardupilot-rover-sitl"
 #: ATTITUDE/VFR_HUD were recorded at 25 Hz on the real SITL: the fits sample the emulator alike
@@ -30,16 +30,16 @@ AHRS_ACTIVE_TEXT = "AHRS: EKF3 active"
 PREARM_TEXT = "PreArm: AHRS: waiting for home"
 
 
-def vehicle(*argv: str) -> tuple[World, Autopilot]:
+def vehicle(*argv: str) -> tuple[EmulatorBase, Autopilot]:
     """The emulator's vehicle and autopilot as ``lqd-sitl ARGV`` configures them, armed, GUIDED."""
     cfg, params = build(parse_args(["--no-camera", "--ekf-delay", "0", *argv]))
-    world = World(cfg.vehicle, cfg.scene, cfg.seed, cfg.record_dt_s, None, None)
+    world = EmulatorBase(cfg.vehicle, cfg.scene, cfg.seed, cfg.record_dt_s, None, None)
     ap = Autopilot(params, cfg.boot)
     assert ap.arm(0.0, force=True) and ap.set_mode(Mode.GUIDED, 0.0)
     return world, ap
 
 
-def drive(world: World, ap: Autopilot, cmd: Command, duration_s: float) -> np.ndarray:
+def drive(world: EmulatorBase, ap: Autopilot, cmd: Command, duration_s: float) -> np.ndarray:
     """Rows per tick: t, commanded rate, ATTITUDE yaw, yawspeed, VFR_HUD speed, true north,
     east, yaw, yaw rate, speed."""
     rows = []
@@ -244,7 +244,7 @@ def test_realism_start_up_refuses_arming_with_ardupilots_texts() -> None:
     assert _arm_texts(ap, 29.9) == (False, [ARM_AHRS_TEXT])
     t, announced = 0.0, []
     while t < 31.0 and not announced:
-        ap.update(t, TICK_S, World(cfg.vehicle, cfg.scene, 0, 0.05, None, None).sensor, 0, 0)
+        ap.update(t, TICK_S, EmulatorBase(cfg.vehicle, cfg.scene, 0, 0.05, None, None).sensor, 0, 0)
         announced = [e for e in ap.drain_events() if e.text == AHRS_ACTIVE_TEXT]
         t += 0.5
     assert announced and announced[0].t_s == pytest.approx(30.0)

@@ -1,5 +1,5 @@
 """The emulator's camera timing: a frame shows the pose from ``latency_s`` ago, frames are taken
-``render_hz`` times a second and repeated byte for byte in between (sitl.world.CameraTiming)."""
+``render_hz`` times a second and repeated byte for byte in between (sitl.base.CameraTiming)."""
 
 from __future__ import annotations
 
@@ -9,21 +9,21 @@ import cv2
 import numpy as np
 import pytest
 
+from sitl.base import TICK_S, CameraTiming, EmulatorBase
 from sitl.camera import Renderer, SceneConfig
 from sitl.emulator import Scene
 from sitl.physics import RoverModel, VehicleState, noiseless
-from sitl.world import TICK_S, CameraTiming, World
 
 
-def _world(timing: CameraTiming) -> World:
+def _world(timing: CameraTiming) -> EmulatorBase:
     renderer = Renderer(scene=SceneConfig(clutter_radius_m=(9.0, 14.0)), seed=2)
-    world = World(noiseless(RoverModel()), Scene(), seed=0, record_dt_s=0.05, ready_file=None,
+    world = EmulatorBase(noiseless(RoverModel()), Scene(), seed=0, record_dt_s=0.05, ready_file=None,
                   renderer=renderer)
     world.set_camera_timing(timing)
     return world
 
 
-def _drive(world: World, ticks: int, poses: list[VehicleState]) -> None:
+def _drive(world: EmulatorBase, ticks: int, poses: list[VehicleState]) -> None:
     """Full steering at about 0.9 m/s: the heading turns at ~0.7 rad/s, so the pylon moves across
     the image by ~7 px per tick."""
     for _ in range(ticks):
@@ -31,7 +31,7 @@ def _drive(world: World, ticks: int, poses: list[VehicleState]) -> None:
         poses.append(world.state)
 
 
-def _axis_column(world: World, jpeg: bytes, measure_pylon) -> float:
+def _axis_column(world: EmulatorBase, jpeg: bytes, measure_pylon) -> float:
     """The pylon's axis column measured in the decoded frame (angular centre of its extent)."""
     img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     blob = measure_pylon(img)
@@ -43,7 +43,7 @@ def _axis_column(world: World, jpeg: bytes, measure_pylon) -> float:
     return cx + fx * math.tan(0.5 * (a0 + a1))
 
 
-def _projected_column(world: World, pose: VehicleState) -> float:
+def _projected_column(world: EmulatorBase, pose: VehicleState) -> float:
     sc = world.scene
     u, _ = world.renderer.project_pylon(pose.north_m, pose.east_m, pose.yaw_ned_rad,
                                         sc.pylon_north_m, sc.pylon_east_m)

@@ -1,10 +1,10 @@
 """What every emulator mode shares: the true vehicle state, its physics clock, the synthetic camera
 hooks (/frame.jpg, /truth, /occlude) and the true-pose track of the run record.
 
-Two vehicles build on it: :class:`sitl.emulator.Emulator` (the emulator's own ArduPilot-like
-autopilot behind MAVLink) and :class:`sitl.firmware.FirmwareLoop` (the host build of the C
-firmware as the autopilot, the emulator only its physics and camera). Subclasses say who drives
-the actuators and add their status to /truth and to each track sample.
+:class:`EmulatorBase` holds it. Two vehicles build on it: :class:`sitl.emulator.Emulator` (the
+emulator's own ArduPilot-like autopilot behind MAVLink) and :class:`sitl.firmware.FirmwareLoop`
+(the host build of the C firmware as the autopilot, the emulator only its physics and camera).
+Subclasses say who drives the actuators and add their status to /truth and to each track sample.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class CameraTiming:
         return taken, taken - self.latency_s
 
 
-class World:
+class EmulatorBase:
     """True state, seeded noise, camera hooks and the pose track. Not thread-safe except the
     camera hooks, which only read a state snapshot."""
 
