@@ -18,6 +18,9 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from lqd_hil.model import wrap_angle
+from lqd_hil.numeric import all_finite
+
 
 @dataclass(frozen=True, slots=True)
 class Observation:
@@ -110,13 +113,13 @@ class TravelOffsetTracker:
         self._yaw: list[float] = []  # unwrapped
 
     def add(self, t_s: float, north_m: float, east_m: float, yaw_ned_rad: float) -> None:
-        if not all(math.isfinite(v) for v in (t_s, north_m, east_m, yaw_ned_rad)):
+        if not all_finite(t_s, north_m, east_m, yaw_ned_rad):
             return
         if self._t and t_s <= self._t[-1]:
             return
         if self._yaw:
             prev = self._yaw[-1]
-            yaw_ned_rad = prev + math.remainder(yaw_ned_rad - prev, 2.0 * math.pi)
+            yaw_ned_rad = prev + wrap_angle(yaw_ned_rad - prev)
         self._t.append(t_s)
         self._n.append(north_m)
         self._e.append(east_m)
@@ -139,5 +142,5 @@ class TravelOffsetTracker:
             if dn * dn + de * de >= self.chord_m * self.chord_m:
                 course = math.atan2(de, dn)
                 yaw = sum(self._yaw[i:]) / (len(self._yaw) - i)
-                return math.remainder(yaw - course, 2.0 * math.pi)
+                return wrap_angle(yaw - course)
         return None

@@ -36,8 +36,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from .physics import VehicleConfig
-from .world import TICK_S, World, write_json_atomic
+from .base import TICK_S, EmulatorBase, write_json_atomic
+from .physics import RoverModel
 
 log = logging.getLogger("sitl")
 
@@ -63,7 +63,7 @@ class FirmwareConfig:
     #: parameters given to the firmware at boot (``--param NAME=VALUE``), in order
     params: tuple[tuple[str, float], ...] = ()
     sysid: int = 1
-    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    vehicle: RoverModel = field(default_factory=RoverModel)
     scene: Any = None
     seed: int = 0
     duration_s: float | None = None
@@ -227,7 +227,7 @@ def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 3.0) -> int:
 
 
 # --- the loop -----------------------------------------------------------------------------------
-class FirmwareLoop(World):
+class FirmwareLoop(EmulatorBase):
     """Physics, sensors and camera for the firmware. Construct (starts the firmware and waits for
     its physics connection), then ``start_camera``, ``write_ready_file``, ``run()``."""
 

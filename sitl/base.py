@@ -1,10 +1,10 @@
 """What every emulator mode shares: the true vehicle state, its physics clock, the synthetic camera
 hooks (/frame.jpg, /truth, /occlude) and the true-pose track of the run record.
 
-Two vehicles build on it: :class:`sitl.emulator.Emulator` (the emulator's own ArduPilot-like
-autopilot behind MAVLink) and :class:`sitl.firmware.FirmwareLoop` (the host build of the C
-firmware as the autopilot, the emulator only its physics and camera). Subclasses say who drives
-the actuators and add their status to /truth and to each track sample.
+:class:`EmulatorBase` holds it. Two vehicles build on it: :class:`sitl.emulator.Emulator` (the
+emulator's own ArduPilot-like autopilot behind MAVLink) and :class:`sitl.firmware.FirmwareLoop`
+(the host build of the C firmware as the autopilot, the emulator only its physics and camera).
+Subclasses say who drives the actuators and add their status to /truth and to each track sample.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .physics import SensorReading, VehicleConfig, VehicleState, sense, step, wrap_pi
+from .physics import RoverModel, SensorReading, VehicleState, sense, step, wrap_pi
 
 #: simulation tick, s: physics step (and the emulator's autopilot loop)
 TICK_S = 0.01
@@ -65,11 +65,11 @@ class CameraTiming:
         return taken, taken - self.latency_s
 
 
-class World:
+class EmulatorBase:
     """True state, seeded noise, camera hooks and the pose track. Not thread-safe except the
     camera hooks, which only read a state snapshot."""
 
-    def __init__(self, vehicle: VehicleConfig, scene: Any, seed: int, record_dt_s: float,
+    def __init__(self, vehicle: RoverModel, scene: Any, seed: int, record_dt_s: float,
                  ready_file: str | None, renderer: Any | None) -> None:
         self.vehicle = vehicle
         self.scene = scene
