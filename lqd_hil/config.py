@@ -92,6 +92,9 @@ RANGES: dict[str, Range] = {
     "estimator.hybrid_max_relative_sd": Range(0.0, 10.0, lo_open=True),
     "camera.mount_yaw_deg": Range(-45.0, 45.0),
     "estimator.travel_offset_deg": Range(-30.0, 30.0),
+    "estimator.ukf_alpha": Range(0.0, 10.0, lo_open=True),
+    "estimator.ukf_beta": Range(0.0, 10.0),
+    "estimator.ukf_kappa": Range(-10.0, 10.0),
     "estimator.travel_offset_sd_deg": Range(0.0, 30.0, lo_open=True),
     "estimator.travel_offset_drift_deg": Range(0.0, 10.0),
     "estimator.gyro_bias_sd_deg_s": Range(0.0, 30.0, lo_open=True),
@@ -218,7 +221,15 @@ class EstimatorConfig:
     pylon does not touch the image border: standard deviation ``size_range_relative_sd`` times
     the range, gated out beyond ``size_range_gate_sd`` standard deviations of its innovation
     (0: no gate). See docs/size_range.md.
+
+    ``kind`` chooses the filter behind the one estimator interface
+    (:mod:`lqd_hil.estimation.estimator`): ``"srekf"`` the square-root EKF (the default),
+    ``"srukf"`` the square-root unscented filter (:mod:`lqd_hil.estimation.srukf`) with the
+    scaled unscented transform's ``ukf_alpha`` (spread), ``ukf_beta`` (2: Gaussian prior) and
+    ``ukf_kappa``; both run every option above (coordinate, size range, auxiliary states).
     """
+
+    kind: Literal["srekf", "srukf"] = "srekf"
 
     process_noise: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 1e-5)
     measurement_noise: tuple[float, ...] = (0.0012, 3.0462e-6, 1e-4)
@@ -240,6 +251,9 @@ class EstimatorConfig:
     gyro_bias_drift_deg_s: float = 0.005
     track_offset_sd_deg: float = 2.0
     use_track_offset: bool = True
+    ukf_alpha: float = 1.0
+    ukf_beta: float = 2.0
+    ukf_kappa: float = 0.0
 
     def __post_init__(self) -> None:
         _diag_pd("estimator.process_noise", self.process_noise, 4, semi=True)

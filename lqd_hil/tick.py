@@ -1,6 +1,7 @@
 """One control tick: estimator update, supervisor, controller; the same code in every use.
 
-:class:`DockingCore` composes the square-root EKF, the docking supervisor and the controller (LQD or
+:class:`DockingCore` composes the estimator (``estimator.kind``: the square-root EKF or UKF behind
+one interface, :mod:`lqd_hil.estimation.estimator`), the docking supervisor and the controller (LQD or
 CE) into the step that the offline simulator, the live runtime and log replay all call. It owns no
 clock and no I/O: the caller passes the tick's time and measurements, so the same inputs give the
 same commands bit for bit.
@@ -45,7 +46,7 @@ from lqd_hil.config import Config
 from lqd_hil.control.controllers import Controller, ControlOutput, make_controller
 from lqd_hil.docking import Phase, Reason, SupervisorState, abort, start, supervise
 from lqd_hil.estimation.estimate import Estimate
-from lqd_hil.estimation.srekf import NO_UPDATE, EstimatorError, SquareRootEKF, UpdateInfo
+from lqd_hil.estimation.estimator import NO_UPDATE, Estimator, EstimatorError, UpdateInfo, make_estimator
 from lqd_hil.model import wrap_angle
 from lqd_hil.observation import Observation
 from lqd_hil.plausibility import TelemetryCheck, dock_contradicted
@@ -132,9 +133,9 @@ class DockingCore:
 
     def __init__(self, cfg: Config, x0: np.ndarray, t0_s: float = 0.0, phase: Phase = Phase.APPROACH) -> None:
         self.cfg = cfg
-        self.ekf = SquareRootEKF.from_config(cfg)
+        self.estimator: Estimator = make_estimator(cfg)
         self.controller: Controller = make_controller(cfg)
-        self.estimate = self.ekf.initial(np.asarray(x0, dtype=float),
+        self.estimate = self.estimator.initial(np.asarray(x0, dtype=float),
                                          np.asarray(cfg.estimator.initial_covariance), t0_s)
         self.state: SupervisorState = start(t0_s, phase)
         self.u: np.ndarray = STOP
@@ -150,6 +151,11 @@ class DockingCore:
         self._u_max = np.array([cfg.vehicle.max_steer_rad, cfg.vehicle.design_speed_m_s])
 
     @property
+    def ekf(self) -> Estimator:
+        """The estimator under its earlier name (the runtime and replay read ``ekf.aux``)."""
+        return self.estimator
+
+    @property
     def phase(self) -> Phase:
         return self.state.phase
 
@@ -157,7 +163,7 @@ class DockingCore:
         """Enter APPROACH at ``t_s`` (the live runtime's target acquisition), optionally re-seeding
         the filter's prior mean."""
         if x0 is not None:
-            self.estimate = self.ekf.initial(np.asarray(x0, dtype=float),
+            self.estimate = self.estimator.initial(np.asarray(x0, dtype=float),
                                              np.asarray(self.cfg.estimator.initial_covariance), t_s)
         self.estimate = dataclasses.replace(self.estimate, t_s=t_s)
         self.state = start(t_s, Phase.APPROACH)
@@ -224,7 +230,7 @@ class DockingCore:
             dt = t_s - est.t_s
             if dt > 0.0:
                 rate_ok = self.yaw_check.update(t_s, obs.heading_rad, obs.yaw_rate_rad_s)
-                est = self.ekf.predict(est, self.u, dt,
+                est = self.estimator.predict(est, self.u, dt,
                                        obs.yaw_rate_rad_s if (rc.use_measured_yaw_rate and rate_ok)
                                        else None,
                                        obs.speed_m_s if rc.use_measured_speed else None)
@@ -235,7 +241,7 @@ class DockingCore:
             if z[0] is None:
                 range_m = None
             track = obs.track_offset_rad if cfg.estimator.use_track_offset else None
-            est, info = self.ekf.update(est, z, range_m, track)
+            est, info = self.estimator.update(est, z, range_m, track)
         except EstimatorError:
             self.abort(t_s, Reason.ESTIMATOR_FAILURE)
             info = NO_UPDATE

@@ -45,7 +45,10 @@ class Estimate:
     positive diagonal; ``t_s`` the time it refers to; ``camera_in_view`` whether the estimated line
     of sight is inside the camera's half-view angle (the controller's model of the
     information it will get). ``aux`` (k,) and ``S_aux`` (k, 4 + k): the auxiliary states and the
-    last k rows of the full lower-triangular square root (empty when the filter runs none)."""
+    last k rows of the full lower-triangular square root (empty when the filter runs none).
+    ``native``: the filter's own mean (n,) and lower-triangular square root (n, n) where they are
+    not an exact re-parameterisation of the reported ones (the unscented filter on w = 1/rho
+    reports rho through a sigma-point transform, which has no exact inverse); None otherwise."""
 
     x: np.ndarray
     S: np.ndarray
@@ -53,6 +56,7 @@ class Estimate:
     camera_in_view: bool = True
     aux: np.ndarray = field(default_factory=lambda: _NO_AUX)
     S_aux: np.ndarray = field(default_factory=lambda: _NO_AUX_S)
+    native: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def P(self) -> np.ndarray:
@@ -84,10 +88,11 @@ class Estimate:
         return y, s
 
     @classmethod
-    def from_full(cls, y: np.ndarray, s: np.ndarray, t_s: float, camera_in_view: bool) -> Estimate:
+    def from_full(cls, y: np.ndarray, s: np.ndarray, t_s: float, camera_in_view: bool,
+                  native: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
         """The inverse of :meth:`full` (copies; S's upper triangle must be zero)."""
         return cls(x=y[:4].copy(), S=s[:4, :4].copy(), t_s=t_s, camera_in_view=camera_in_view,
-                   aux=y[4:].copy(), S_aux=s[4:, :].copy())
+                   aux=y[4:].copy(), S_aux=s[4:, :].copy(), native=native)
 
     def aux_sd(self) -> np.ndarray:
         """Standard deviations (k,) of the auxiliary states."""

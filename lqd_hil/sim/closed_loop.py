@@ -224,7 +224,7 @@ def run_once(
                 range_err_at[tt] = abs(float(est.x[0]) - pose.range_m)
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
-            writer.write_tick(tick_record(k, res, float(t), obs=obs, aux_names=core.ekf.aux, truth={
+            writer.write_tick(tick_record(k, res, float(t), obs=obs, aux_names=core.estimator.aux, truth={
                 "rho_m": pose.range_m, "beta_rad": pose.bearing_rad, "psi_rad": pose.theta_rad,
                 "speed_m_s": pose.speed_m_s, "north_m": pose.x_m, "east_m": -pose.y_m,
                 "yaw_ned_rad": -pose.theta_rad}))

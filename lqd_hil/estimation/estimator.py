@@ -1,0 +1,483 @@
+"""The estimator interface that :class:`~lqd_hil.tick.DockingCore` uses, and what its filters share.
+
+Two filters sit behind it, chosen by ``estimator.kind`` (:func:`make_estimator`):
+
+* ``"srekf"``: :class:`~lqd_hil.estimation.srekf.SquareRootEKF`, the paper's filter (eqs. 22-23)
+  in square-root form;
+* ``"srukf"``: :class:`~lqd_hil.estimation.srukf.SquareRootUKF`, a square-root unscented filter.
+
+Both run on the same state ``[rho, beta, psi, V]`` plus the enabled auxiliary states (travel
+offset o, gyro bias b; docs/estimation.md), in range or inverse-range coordinates, with the same
+process-noise densities and the same measurement rows; they differ only in how the mean and
+the square root are propagated. The interface (:class:`Estimator`):
+
+* ``initial(x0, p0_diag, t_s)``: the prior as an :class:`Estimate`;
+* ``predict(est, u, dt_s, yaw_rate_dock_rad_s, speed_m_s)``: propagate over ``dt_s`` with the
+  command ``u = [delta, V_c]`` held and, when given, the measured turn rate (rad/s, dock frame,
+  counter-clockwise) and ground speed (m/s) driving the heading and the range/bearing;
+* ``update(est, z, range_m, track_offset_rad)``: the measurement rows ``z = [beta - psi, psi, V]``
+  (None: not measured), the size-based range (m) and the measured travel offset (rad), returning
+  the new estimate and an :class:`UpdateInfo`;
+* ``in_view(x, aux)``: whether the estimated line of sight is inside the camera's half-view;
+  ``offset(est)``: the estimated travel offset; ``aux``: the auxiliary state names.
+
+Every estimate they return has a lower-triangular S with positive diagonal, so the controller's
+lambda (eq. 17) is the leading 4 x 4 block whichever filter runs.
+
+:class:`FilterModel` holds what both filters share: the parameters from the config, the
+auxiliary-state bookkeeping, the process model with the measured inputs (:meth:`FilterModel.field`,
+:meth:`FilterModel.noise_density`) and the square-root measurement update
+(:meth:`FilterModel.sqrt_update`), which is exact for both because every measurement row is
+linear in the coordinate the filter runs on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from lqd_hil.config import Config
+from lqd_hil.estimation import inverse_range as inv
+from lqd_hil.estimation.estimate import Estimate
+from lqd_hil.model import DockingModel, H, wrap_angle
+
+_ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
+
+#: Random-walk density of the speed state ((m/s)^2/s) when the measured speed drives the
+#: prediction: large against the speed measurement's variance, so the estimate is the measurement.
+MEASURED_SPEED_WALK = 0.1
+
+#: Names of the auxiliary states, in the order they follow [rho, beta, psi, V] when enabled.
+TRAVEL_OFFSET = "travel_offset"
+GYRO_BIAS = "gyro_bias"
+
+Field = Callable[[np.ndarray, np.ndarray], np.ndarray]
+Measurement = tuple[float | None, float | None, float | None]
+
+
+class EstimatorError(RuntimeError):
+    """The filter cannot continue (a non-finite state or a singular square root)."""
+
+
+def tria(a: np.ndarray) -> np.ndarray:
+    """Lower-triangular L with positive diagonal and L L^T = a a^T (a is n x k, k >= n)."""
+    r: np.ndarray = np.linalg.qr(a.T, mode="r")  # type: ignore[assignment]
+    n = a.shape[0]
+    l_mat = r[:n, :n].T
+    signs = np.sign(np.diag(l_mat))
+    signs[signs == 0.0] = 1.0
+    return l_mat * signs  # flip columns so the diagonal is positive
+
+
+@dataclass(frozen=True, slots=True)
+class UpdateInfo:
+    """What one measurement update used: the rows applied, those rejected, the innovation.
+
+    The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
+    was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
+    valid range was given). ``track_used``: the track-offset row was applied."""
+
+    used: tuple[bool, bool, bool]
+    rejected: int
+    innovation: tuple[float | None, float | None, float | None]
+    range_used: bool = False
+    range_gated: bool = False
+    range_innovation_m: float | None = None
+    track_used: bool = False
+
+
+NO_UPDATE = UpdateInfo((False, False, False), 0, (None, None, None))
+
+
+class Estimator(Protocol):
+    """What :class:`~lqd_hil.tick.DockingCore` calls (see the module documentation)."""
+
+    @property
+    def aux(self) -> tuple[str, ...]: ...
+
+    def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0,
+                aux0: np.ndarray | None = None) -> Estimate: ...
+
+    def predict(self, est: Estimate, u: np.ndarray, dt_s: float,
+                yaw_rate_dock_rad_s: float | None = None,
+                speed_m_s: float | None = None) -> Estimate: ...
+
+    def update(self, est: Estimate, z: Measurement, range_m: float | None = None,
+               track_offset_rad: float | None = None) -> tuple[Estimate, UpdateInfo]: ...
+
+    def in_view(self, x: np.ndarray, aux: np.ndarray | None = None) -> bool: ...
+
+    def offset(self, est: Estimate) -> float: ...
+
+
+def make_estimator(cfg: Config) -> Estimator:
+    """The filter ``estimator.kind`` names, built from the config."""
+    from lqd_hil.estimation.srekf import SquareRootEKF
+    from lqd_hil.estimation.srukf import SquareRootUKF
+
+    kinds: dict[str, Any] = {"srekf": SquareRootEKF, "srukf": SquareRootUKF}
+    est: Estimator = kinds[cfg.estimator.kind].from_config(cfg)
+    return est
+
+
+@dataclass(frozen=True, slots=True)
+class FilterModel:
+    """The filters' fixed parameters: model, process noise density Q_e (4,) per second, per-sample
+    measurement standard deviations (3,), the camera half-view angle (rad); ``inverse_range``: run
+    on w = 1/rho instead of rho while the estimated range is below ``inverse_below_m`` (inf:
+    always, 0: never) and its standard deviation below ``inverse_max_relative_sd`` times the range
+    (the estimate is reported in rho either way). ``range_relative_sd``: relative standard
+    deviation of a size-based range measurement; ``range_gate_sd``: its innovation gate in
+    standard deviations (inf: no gate). ``aux``: names of the auxiliary states (``TRAVEL_OFFSET``,
+    ``GYRO_BIAS``), ``aux_prior_sd`` and ``aux_prior_mean`` their prior standard deviations and
+    means (rad, rad/s), ``aux_noise`` their random-walk densities (rad^2/s, rad^2/s^3);
+    ``track_offset_sd_rad`` the per-sample standard deviation of a measured travel offset (the
+    autopilot's track)."""
+
+    model: DockingModel
+    process_noise: np.ndarray
+    measurement_sd: np.ndarray
+    half_view_rad: float
+    inverse_below_m: float = 0.0
+    inverse_max_relative_sd: float = math.inf
+    range_relative_sd: float = 0.15
+    range_gate_sd: float = math.inf
+    aux: tuple[str, ...] = ()
+    aux_prior_sd: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    aux_prior_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    aux_noise: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    track_offset_sd_rad: float = math.radians(2.0)
+
+    @staticmethod
+    def config_kwargs(cfg: Config) -> dict[str, Any]:
+        """The constructor's arguments from the config (the fields above)."""
+        ec = cfg.estimator
+        aux: list[str] = []
+        prior: list[float] = []
+        mean: list[float] = []
+        noise: list[float] = []
+        if ec.travel_offset:
+            aux.append(TRAVEL_OFFSET)
+            mean.append(math.radians(ec.travel_offset_deg))
+            prior.append(math.radians(ec.travel_offset_sd_deg))
+            noise.append(math.radians(ec.travel_offset_drift_deg) ** 2)
+        if ec.gyro_bias:
+            aux.append(GYRO_BIAS)
+            mean.append(0.0)
+            prior.append(math.radians(ec.gyro_bias_sd_deg_s))
+            noise.append(math.radians(ec.gyro_bias_drift_deg_s) ** 2)
+        return {
+            "model": DockingModel.from_config(cfg),
+            "process_noise": np.asarray(ec.process_noise, dtype=float),
+            "measurement_sd": np.sqrt(np.asarray(ec.measurement_noise, dtype=float)),
+            "half_view_rad": cfg.camera.half_view_rad,
+            "inverse_below_m": {"range": 0.0, "inverse_range": math.inf,
+                                "hybrid": ec.hybrid_switch_range_m}[ec.parameterisation],
+            "inverse_max_relative_sd": (ec.hybrid_max_relative_sd
+                                        if ec.parameterisation == "hybrid" else math.inf),
+            "range_relative_sd": ec.size_range_relative_sd,
+            "range_gate_sd": ec.size_range_gate_sd or math.inf,
+            "aux": tuple(aux),
+            "aux_prior_sd": np.asarray(prior, dtype=float),
+            "aux_prior_mean": np.asarray(mean, dtype=float),
+            "aux_noise": np.asarray(noise, dtype=float),
+            "track_offset_sd_rad": math.radians(ec.track_offset_sd_deg),
+        }
+
+    # ---- indices --------------------------------------------------------------------------------
+    def _index(self, name: str) -> int | None:
+        return 4 + self.aux.index(name) if name in self.aux else None
+
+    @property
+    def n(self) -> int:
+        return 4 + len(self.aux)
+
+    def initial(self, x0: np.ndarray, p0_diag: np.ndarray, t_s: float = 0.0,
+                aux0: np.ndarray | None = None) -> Estimate:
+        """Prior N(x0, diag(p0_diag)) as an Estimate with S = sqrt(P0); the auxiliary states
+        start at ``aux0`` (default: their prior means, ``estimator.travel_offset_deg`` and 0)
+        with their prior standard deviations."""
+        x = np.asarray(x0, dtype=float).copy()
+        s0 = np.diag(np.sqrt(np.asarray(p0_diag, dtype=float)))
+        k = len(self.aux)
+        if k == 0:
+            return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x))
+        if aux0 is not None:
+            a0 = np.asarray(aux0, dtype=float).copy()
+        elif self.aux_prior_mean.shape == (k,):
+            a0 = self.aux_prior_mean.copy()
+        else:
+            a0 = np.zeros(k)
+        s_aux = np.zeros((k, 4 + k))
+        s_aux[:, 4:] = np.diag(self.aux_prior_sd)
+        return Estimate(x=x, S=s0, t_s=t_s, camera_in_view=self.in_view(x, a0), aux=a0, S_aux=s_aux)
+
+    def offset(self, est: Estimate) -> float:
+        """The estimated travel offset o (rad; 0 when the filter does not estimate it)."""
+        i = self._index(TRAVEL_OFFSET)
+        return 0.0 if i is None else float(est.aux[i - 4])
+
+    def in_view(self, x: np.ndarray, aux: np.ndarray | None = None) -> bool:
+        """Whether the estimated line of sight lies inside the camera's half-view angle (the
+        camera looks along psi - o)."""
+        i = self._index(TRAVEL_OFFSET)
+        o = 0.0 if (i is None or aux is None or aux.shape[0] == 0) else float(aux[i - 4])
+        return abs(wrap_angle(x[1] - x[2] + o)) < self.half_view_rad
+
+    def _from_full(self, y: np.ndarray, s: np.ndarray, t_s: float,
+                   native: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
+        if y.shape[0] == 4:
+            return Estimate(x=y, S=s, t_s=t_s, camera_in_view=self.in_view(y), native=native)
+        return Estimate.from_full(y, s, t_s, self.in_view(y[:4], y[4:]), native)
+
+    def _use_inverse(self, est: Estimate) -> bool:
+        """Whether this step runs on 1/rho (S[0, 0] is sigma_rho: row 0 of S has one entry)."""
+        rho = float(est.x[0])
+        return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
+
+    # ---- process model --------------------------------------------------------------------------
+    def _base_model(self, use_inv: bool) -> tuple[Field, Field]:
+        """Eq. 34's f and F on the 4 paper states, in rho or in w = 1/rho."""
+        m = self.model
+        if not use_inv:
+            return m.f, m.jac_x
+        w_max = 1.0 / m.rho_floor_m
+
+        def f(yy: np.ndarray, u: np.ndarray) -> np.ndarray:
+            return inv.f_inverse(yy, u, m.wheelbase_m, m.speed_time_constant_s)
+
+        def jac(yy: np.ndarray, u: np.ndarray) -> np.ndarray:
+            return inv.jac_inverse(yy, u, m.wheelbase_m, m.speed_time_constant_s, w_max)
+
+        return f, jac
+
+    def field(self, n: int, use_inv: bool, yaw_rate_dock_rad_s: float | None,
+              speed_m_s: float | None) -> tuple[Field, Field]:
+        """The process model on the full state (n,) with the measured inputs: ``f(y, u)`` (n,)
+        and its Jacobian ``F(y, u)`` (n, n), in the step's coordinate.
+
+        With a measured turn rate r (rad/s) the heading follows it, ``psi_dot = r - b`` (b the
+        gyro-bias state when the filter runs one), instead of the steering model; with a measured
+        ground speed the range and bearing move with it instead of with the speed state, and the
+        speed state holds (a random walk, :meth:`noise_density`). The auxiliary states are random
+        walks (zero drift)."""
+        fx_base, jac = self._base_model(use_inv)
+        r = None if yaw_rate_dock_rad_s is None else float(yaw_rate_dock_rad_s)
+        v_in = None if speed_m_s is None else float(speed_m_s)
+        i_b = self._index(GYRO_BIAS) if r is not None else None
+
+        def kinematic(y: np.ndarray) -> np.ndarray:
+            """The first four states with the measured speed in place of the speed state."""
+            yk = y[:4]
+            if v_in is None:
+                return yk
+            yk = yk.copy()
+            yk[3] = v_in
+            return yk
+
+        fx: Field
+        if n == 4 and r is None and v_in is None:
+            fx = fx_base
+        else:
+            def fx(y: np.ndarray, u: np.ndarray) -> np.ndarray:
+                d4 = fx_base(kinematic(y), u)
+                if v_in is not None:
+                    d4[3] = 0.0  # the speed state holds: the measurement, not V_c, moves it
+                if r is not None:
+                    d4[2] = r if i_b is None else r - y[i_b]
+                if n == 4:
+                    return d4
+                d = np.zeros(n)
+                d[:4] = d4
+                return d
+
+        def fjac(y: np.ndarray, u: np.ndarray) -> np.ndarray:
+            f4 = jac(kinematic(y), u)
+            if v_in is not None:
+                f4[:3, 3] = 0.0
+                f4[3, :] = 0.0
+            if r is not None:
+                f4[2, :] = 0.0
+            if n == 4:
+                return f4
+            f_jac = np.zeros((n, n))
+            f_jac[:4, :4] = f4
+            if i_b is not None:
+                f_jac[2, i_b] = -1.0
+            return f_jac
+
+        return fx, fjac
+
+    def noise_density(self, x: np.ndarray, use_inv: bool, speed_m_s: float | None) -> np.ndarray:
+        """The diagonal process noise density Q (n,) per second at the prior mean ``x`` (step
+        coordinate): ``process_noise`` (mapped to w by (dw/drho)^2 = w^4 in inverse range), the
+        speed entry at least ``MEASURED_SPEED_WALK`` when the measured speed drives the
+        prediction, then the auxiliary random walks."""
+        if use_inv:
+            q4 = inv.process_noise_inverse(self.process_noise, float(x[0]), 1.0 / self.model.rho_floor_m)
+        else:
+            q4 = self.process_noise
+        if speed_m_s is not None:
+            q4 = q4.copy()
+            q4[3] = max(q4[3], MEASURED_SPEED_WALK)
+        if x.shape[0] == 4:
+            return q4
+        return np.concatenate((q4, self.aux_noise))
+
+    # ---- measurement update ---------------------------------------------------------------------
+    def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:
+        """A measurement row on the full state: ``base`` (4,) plus ``offset_sign`` on o."""
+        n = self.n
+        if n == 4:
+            return base
+        row = np.zeros(n)
+        row[:4] = base
+        i = self._index(TRAVEL_OFFSET)
+        if i is not None:
+            row[i] = offset_sign
+        return row
+
+    def _gated(self, range_m: float, x: np.ndarray, s: np.ndarray, use_inv: bool) -> bool:
+        """Whether a size-based range lies beyond the gate. The test runs on log range,
+        ``|ln(range_m / rho_hat)| > gate * sqrt((sigma_rho / rho_hat)^2 + rel^2)``, whatever the
+        step's coordinate: ln rho = -ln w, so both parameterisations gate the same readings, and a
+        blob three times too tall is as implausible as one three times too short. (A test on rho
+        or on w alone would not be: the 30 % prior at 5 m, linearised in w, calls a true 2.4 m
+        nearly impossible and would lock the size range out for the whole run.)"""
+        if use_inv:
+            rho_hat = 1.0 / float(x[0])
+            rel_prior = float(s[0, 0]) / float(x[0])
+        else:
+            rho_hat = max(float(x[0]), self.model.rho_floor_m)
+            rel_prior = float(s[0, 0]) / rho_hat
+        nu_log = math.log(range_m / rho_hat)
+        return nu_log * nu_log > self.range_gate_sd**2 * (rel_prior**2 + self.range_relative_sd**2)
+
+    def sqrt_update(
+        self,
+        x: np.ndarray,
+        s_in: np.ndarray,
+        use_inv: bool,
+        rho_hat: float,
+        z: Measurement,
+        range_m: float | None = None,
+        track_offset_rad: float | None = None,
+    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, UpdateInfo]:
+        """Square-root measurement update of the mean ``x`` (n,) and lower-triangular square root
+        ``s_in`` (n, n) in the step's coordinate (w = 1/rho in row 0 when ``use_inv``), with
+        z = [beta - psi, psi, V] (eq. 36); None = not measured. ``rho_hat`` (m) is the reported
+        range estimate, for the range innovation in :class:`UpdateInfo`. Returns the new mean and
+        square root (None when no row applies) and what was used.
+
+        With the travel-offset state the rows are ``beta - psi + o`` (camera) and ``psi - o``
+        (compass); ``track_offset_rad`` (optional) measures o itself (the autopilot's track
+        against its body heading, :class:`~lqd_hil.observation.TravelOffsetTracker`), with
+        standard deviation ``track_offset_sd_rad``; it is ignored without the offset state.
+
+        The camera row is used only while the measured bearing is inside the half-view angle.
+        ``range_m`` (optional) is a range measured from the pylon's apparent size; its row is
+        ``rho`` with standard deviation ``range_relative_sd * rho_hat`` when the step runs on rho,
+        and ``w`` with ``w_meas = 1 / range_m`` and standard deviation ``range_relative_sd * w_hat``
+        when it runs on w = 1/rho. Both rows are linear in their coordinate, so the one QR update
+        below serves all rows with no linearisation error (for the unscented filter too: the
+        unscented transform of a linear map is exact); the inverse form is also the natural
+        one for a size measurement, whose pixel-height error is additive in 1/rho
+        (``w_meas = height_px cos(bearing) / (fy * pylon_height)``). The standard deviation is
+        taken at the prior mean, not at the measurement (which would weight short readings more
+        and bias the estimate short). The row is gated out when its innovation in log range exceeds
+        ``range_gate_sd`` times its prior standard deviation (:meth:`_gated`).
+
+        Pre-array ``[[R^1/2, H S], [0, S]]`` is triangularised; its lower-right block is the new S,
+        the lower-left ``K_bar`` gives the mean correction ``K_bar R_e^-1/2 nu`` with the wrapped
+        innovation nu (eq. 22's gain in square-root form).
+        """
+        used: list[bool] = []
+        rejected = 0
+        nu_all: list[float | None] = []
+        n = x.shape[0]
+        h_rows: list[np.ndarray] = []
+        sds: list[float] = []
+        nus: list[float] = []
+        signs = (1.0, -1.0, 0.0)  # how o enters the camera, compass and speed rows
+        for i in range(3):
+            zi = z[i]
+            if zi is None:
+                used.append(False)
+                nu_all.append(None)
+                continue
+            zf = float(zi)
+            if not math.isfinite(zf):
+                rejected += 1
+            if not math.isfinite(zf) or (i == 0 and abs(zf) >= self.half_view_rad):
+                used.append(False)
+                nu_all.append(None)
+                continue
+            row = self._row(H[i], signs[i])
+            nu = zf - float(row @ x)
+            if _ANGLE_ROWS[i]:
+                nu = wrap_angle(nu)
+            h_rows.append(row)
+            sds.append(float(self.measurement_sd[i]))
+            nus.append(nu)
+            used.append(True)
+            nu_all.append(nu)
+        track_used = False
+        i_off = self._index(TRAVEL_OFFSET)
+        if track_offset_rad is not None and i_off is not None:
+            c = float(track_offset_rad)
+            if not math.isfinite(c):
+                rejected += 1
+            else:
+                row = np.zeros(n)
+                row[i_off] = 1.0
+                h_rows.append(row)
+                sds.append(self.track_offset_sd_rad)
+                nus.append(wrap_angle(c - float(x[i_off])))
+                track_used = True
+        range_used = range_gated = False
+        range_nu: float | None = None
+        if range_m is not None:
+            r = float(range_m)
+            if not (math.isfinite(r) and r > 0.0):
+                rejected += 1
+            else:
+                range_nu = r - rho_hat
+                if use_inv:
+                    meas, mean = 1.0 / r, float(x[0])
+                else:
+                    meas, mean = r, max(float(x[0]), self.model.rho_floor_m)
+                sd = self.range_relative_sd * mean
+                nu = meas - float(x[0])
+                if self._gated(r, x, s_in, use_inv):
+                    range_gated = True
+                else:
+                    row = np.zeros(n)
+                    row[0] = 1.0
+                    h_rows.append(row)
+                    sds.append(sd)
+                    nus.append(nu)
+                    range_used = True
+        info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
+                          range_used, range_gated, range_nu, track_used)
+        if not h_rows:
+            return None, info
+        m_rows = len(h_rows)
+        hm = np.vstack(h_rows)
+        pre = np.zeros((m_rows + n, m_rows + n))
+        pre[:m_rows, :m_rows] = np.diag(sds)
+        pre[:m_rows, m_rows:] = hm @ s_in
+        pre[m_rows:, m_rows:] = s_in
+        post = tria(pre)
+        re_sqrt = post[:m_rows, :m_rows]
+        k_bar = post[m_rows:, :m_rows]
+        s_new = post[m_rows:, m_rows:]
+        # x+ = x + K_bar Re^-1/2 nu, with Re^1/2 lower-triangular: solve instead of inverting.
+        w = np.linalg.solve(re_sqrt, np.asarray(nus))
+        x_new = x + k_bar @ w
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
+            raise EstimatorError("measurement update produced a non-finite state")
+        return (x_new, s_new), info
