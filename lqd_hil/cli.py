@@ -76,6 +76,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _load(args, controller={"kind": args.controller})
     if args.pn is not None:
         cfg = cfg.replace(controller={"pn_feedforward": args.pn == "on"})
+    if args.estimator is not None:
+        cfg = cfg.replace(estimator={"kind": args.estimator})
     scenario = Scenario.named(args.scenario)
     if args.pylon_height_error:
         if not cfg.estimator.size_range:
@@ -312,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")
+    s.add_argument("--estimator", choices=("srekf", "srukf"), default=None,
+                   help="override estimator.kind: square-root EKF or UKF")
     s.add_argument("--pylon-height-error", type=float, default=0.0, metavar="E",
                    help="with estimator.size_range: the configured pylon height is the true one "
                    "times (1 + E), e.g. 0.2 = 20 %% too high (simulation only)")

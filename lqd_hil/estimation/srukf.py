@@ -1,0 +1,254 @@
+"""Square-root unscented Kalman filter for the docking model (``estimator.kind = "srukf"``).
+
+The paper's filter is a first-order (extended) one; it names a square-root unscented filter as
+its next step. This one follows the square-root UKF of van der Merwe and Wan (2001) on the same
+state, coordinates, process noise and measurement rows as the square-root EKF
+(:class:`~lqd_hil.estimation.estimator.FilterModel`), and hands the controller the same
+lower-triangular S.
+
+**Sigma points** (scaled unscented transform, n states): with ``lam = alpha^2 (n + kappa) - n``
+and ``gamma = sqrt(n + lam)``, the 2n + 1 points of a mean x (n,) and square root S (n, n) are
+``X_0 = x``, ``X_i = x + gamma S[:, i-1]``, ``X_{n+i} = x - gamma S[:, i-1]``, with weights
+``Wm_0 = lam / (n + lam)``, ``Wc_0 = Wm_0 + 1 - alpha^2 + beta``,
+``Wm_i = Wc_i = 1 / (2 (n + lam))`` (:class:`SigmaWeights`).
+
+**Unscented transform in square-root form** (:func:`unscented_sqrt`) of sigma points
+Y_i = g(X_i) with additive noise N (N N^T the noise covariance)::
+
+    y_bar = sum_i Wm_i Y_i
+    S_y   = tria([sqrt(Wc_1) (Y_1 - y_bar), ..., sqrt(Wc_2n) (Y_2n - y_bar), N])   (QR)
+    S_y   = cholupdate(S_y, sqrt(|Wc_0|) (Y_0 - y_bar), sign(Wc_0))
+
+so ``S_y S_y^T = sum_i Wc_i (Y_i - y_bar)(Y_i - y_bar)^T + N N^T``; the zeroth weight may be
+negative, hence the rank-one update or downdate (:func:`chol_update`).
+
+**Prediction** (:meth:`SquareRootUKF.predict`): g is one RK4 step over dt of the process model
+with the measured inputs (:meth:`~lqd_hil.estimation.estimator.FilterModel.field`, the same
+model the EKF integrates) applied to every sigma point, and ``N = diag(sqrt(Q dt))`` with the
+EKF's density Q at the prior mean (units of the state squared per second).
+
+**Measurement update**: every row (camera ``beta - psi + o``, compass ``psi - o``, speed, track
+offset, size range) is linear in the coordinate the filter runs on, and the unscented transform
+of a linear map is exact (its sigma-point mean and covariance are ``H x`` and ``H P H^T``), so
+the update is the EKF's square-root QR update
+(:meth:`~lqd_hil.estimation.estimator.FilterModel.sqrt_update`): identical to a textbook UKF
+update, without drawing sigma points.
+
+**Inverse range** (``estimator.parameterisation = "inverse_range"``, or ``"hybrid"`` below its
+switch range): the filter runs on y = [w = 1/rho, beta, psi, V, aux] and keeps that mean and
+square root in :attr:`Estimate.native`. The controller's [rho, beta, psi, V] and S are the
+unscented transform of y through ``rho = 1 / w`` (no additive noise), which replaces the
+first-order map ``sigma_rho = sigma_w / w^2`` of the EKF: its mean is ``E[1/w]`` over the sigma
+points, not ``1 / w_hat``. w is clipped at ``MIN_INVERSE_RANGE`` (100 m) in that transform and
+in the mean after an update, as in the EKF. An estimate that arrives without the native pair
+(the prior, a switch from range to inverse range) is mapped to w as the EKF maps it
+(:func:`~lqd_hil.estimation.inverse_range.to_inverse`, ``sigma_w = sigma_rho / rho^2``): the
+configured prior in rho is read as the EKF reads it, so both filters start from the same belief
+in w. (Its sigma-point image in rho then has a mean above ``1 / w_hat``: a Gaussian in w is
+skewed towards long ranges in rho.)
+
+Angles are not wrapped inside the sigma-point set: the spread in beta and psi is a few degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from lqd_hil.config import Config, ConfigError
+from lqd_hil.estimation import inverse_range as inv
+from lqd_hil.estimation.estimate import Estimate
+from lqd_hil.estimation.estimator import (
+    EstimatorError,
+    Field,
+    FilterModel,
+    Measurement,
+    UpdateInfo,
+    tria,
+)
+from lqd_hil.estimation.inverse_range import MIN_INVERSE_RANGE
+
+__all__ = ["SigmaWeights", "SquareRootUKF", "chol_update", "sigma_points", "unscented_sqrt"]
+
+
+@dataclass(frozen=True, slots=True)
+class SigmaWeights:
+    """Weights of the scaled unscented transform for ``n`` states: ``gamma`` (the spread,
+    sqrt(n + lam)), ``wm`` and ``wc`` (2n + 1,), the mean and covariance weights."""
+
+    n: int
+    gamma: float
+    wm: np.ndarray
+    wc: np.ndarray
+
+    @staticmethod
+    @lru_cache(maxsize=32)
+    def make(n: int, alpha: float, beta: float, kappa: float) -> SigmaWeights:
+        """``lam = alpha^2 (n + kappa) - n``; needs ``n + lam = alpha^2 (n + kappa) > 0``."""
+        c = alpha * alpha * (n + kappa)
+        if not (math.isfinite(c) and c > 0.0):
+            raise ValueError(f"alpha^2 (n + kappa) must be > 0 (n = {n}, alpha = {alpha}, kappa = {kappa})")
+        lam = c - n
+        wm = np.full(2 * n + 1, 0.5 / c)
+        wc = wm.copy()
+        wm[0] = lam / c
+        wc[0] = lam / c + 1.0 - alpha * alpha + beta
+        wm.setflags(write=False)
+        wc.setflags(write=False)
+        return SigmaWeights(n, math.sqrt(c), wm, wc)
+
+
+def sigma_points(x: np.ndarray, s: np.ndarray, gamma: float) -> np.ndarray:
+    """The 2n + 1 sigma points (n, 2n + 1) as columns: ``[x, x + gamma S, x - gamma S]``."""
+    gs = gamma * s
+    return np.hstack((x[:, None], x[:, None] + gs, x[:, None] - gs))
+
+
+def chol_update(l_mat: np.ndarray, v: np.ndarray, sign: float = 1.0) -> np.ndarray:
+    """Rank-one update (``sign`` > 0) or downdate (``sign`` < 0) of a Cholesky factor: the
+    lower-triangular L' with positive diagonal and ``L' L'^T = L L^T + sign v v^T``, for L (n, n)
+    lower-triangular with positive diagonal and v (n,). O(n^2) rotations, no refactorisation.
+    Raises :class:`EstimatorError` when a downdate would leave the matrix not positive definite."""
+    lo = np.array(l_mat, dtype=float)  # a copy
+    w = np.array(v, dtype=float)
+    sgn = 1.0 if sign >= 0.0 else -1.0
+    n = lo.shape[0]
+    for k in range(n):
+        lkk = lo[k, k]
+        if not lkk > 0.0:
+            raise EstimatorError("Cholesky factor with a non-positive diagonal")
+        r2 = lkk * lkk + sgn * w[k] * w[k]
+        if not r2 > 0.0:
+            raise EstimatorError("Cholesky downdate lost positive definiteness")
+        r = math.sqrt(r2)
+        c = r / lkk
+        sk = w[k] / lkk
+        lo[k, k] = r
+        if k + 1 < n:
+            lo[k + 1:, k] = (lo[k + 1:, k] + sgn * sk * w[k + 1:]) / c
+            w[k + 1:] = c * w[k + 1:] - sk * lo[k + 1:, k]
+    return lo
+
+
+def unscented_sqrt(y_sigma: np.ndarray, weights: SigmaWeights,
+                   noise_sqrt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (m,) and lower-triangular square root (m, m) of transformed sigma points
+    ``y_sigma`` (m, 2n + 1), plus additive noise ``noise_sqrt`` (m, k) (its N N^T; None: none):
+    QR of the weighted deviations, then the zeroth deviation by :func:`chol_update` with the sign
+    of ``Wc_0`` (module documentation)."""
+    mean = y_sigma @ weights.wm
+    dev = y_sigma - mean[:, None]
+    a = dev[:, 1:] * math.sqrt(float(weights.wc[1]))
+    if noise_sqrt is not None:
+        a = np.hstack((a, noise_sqrt))
+    s = tria(a)
+    wc0 = float(weights.wc[0])
+    if wc0 != 0.0:
+        s = chol_update(s, math.sqrt(abs(wc0)) * dev[:, 0], wc0)
+    return mean, s
+
+
+def _rk4_columns(fx: Field, x_sigma: np.ndarray, u: np.ndarray, dt_s: float) -> np.ndarray:
+    """One RK4 step of ``x_dot = fx(x, u)`` for every column of ``x_sigma``."""
+    out = np.empty_like(x_sigma)
+    for j in range(x_sigma.shape[1]):
+        x = x_sigma[:, j]
+        k1 = fx(x, u)
+        k2 = fx(x + 0.5 * dt_s * k1, u)
+        k3 = fx(x + 0.5 * dt_s * k2, u)
+        k4 = fx(x + dt_s * k3, u)
+        out[:, j] = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class SquareRootUKF(FilterModel):
+    """The square-root UKF on the parameters of :class:`FilterModel`, with the scaled unscented
+    transform's ``alpha`` (spread of the sigma points), ``beta`` (2: optimal for a Gaussian
+    prior) and ``kappa`` (``estimator.ukf_alpha``, ``ukf_beta``, ``ukf_kappa``)."""
+
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+
+    def __post_init__(self) -> None:
+        try:
+            self.weights()
+        except ValueError as exc:
+            raise ConfigError("estimator.ukf_kappa", str(exc)) from None
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> SquareRootUKF:
+        ec = cfg.estimator
+        return cls(**FilterModel.config_kwargs(cfg), alpha=ec.ukf_alpha, beta=ec.ukf_beta,
+                   kappa=ec.ukf_kappa)
+
+    def weights(self) -> SigmaWeights:
+        """The sigma-point weights for this filter's n states."""
+        return SigmaWeights.make(self.n, self.alpha, self.beta, self.kappa)
+
+    # ---- coordinates ----------------------------------------------------------------------------
+    def native(self, est: Estimate) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The mean, square root and coordinate (True: w = 1/rho) this step runs on."""
+        use_inv = self._use_inverse(est)
+        if not use_inv:
+            y, s = est.full()
+            return y, s, False
+        if est.native is not None:
+            return est.native[0], est.native[1], True
+        y, s = est.full()
+        w, s_w = inv.to_inverse(y, s)
+        return w, s_w, True
+
+    def _report(self, x: np.ndarray, s: np.ndarray, use_inv: bool, t_s: float) -> Estimate:
+        """The estimate in [rho, beta, psi, V, aux] from the step's mean and square root."""
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(s))):
+            raise EstimatorError("the unscented filter produced a non-finite state")
+        if not use_inv:
+            return self._from_full(x, s, t_s)
+        x = x.copy()
+        x[0] = max(float(x[0]), MIN_INVERSE_RANGE)
+        pts = sigma_points(x, s, self.weights().gamma)
+        pts[0] = 1.0 / np.maximum(pts[0], MIN_INVERSE_RANGE)
+        y, s_y = unscented_sqrt(pts, self.weights())
+        return self._from_full(y, s_y, t_s, native=(x, s))
+
+    # ---- the interface --------------------------------------------------------------------------
+    def predict(
+        self,
+        est: Estimate,
+        u: np.ndarray,
+        dt_s: float,
+        yaw_rate_dock_rad_s: float | None = None,
+        speed_m_s: float | None = None,
+    ) -> Estimate:
+        """Propagate over ``dt_s`` (s) with ``u = [delta (rad), V_c (m/s)]`` held: every sigma
+        point by one RK4 step of the process model with the measured turn rate (rad/s) and
+        ground speed (m/s) when given (as the EKF, :meth:`FilterModel.field`), then the
+        square-root unscented transform with ``N = diag(sqrt(Q dt))``."""
+        x, s, use_inv = self.native(est)
+        n = x.shape[0]
+        wts = self.weights()
+        fx, _ = self.field(n, use_inv, yaw_rate_dock_rad_s, speed_m_s)
+        q = self.noise_density(x, use_inv, speed_m_s)
+        pts = _rk4_columns(fx, sigma_points(x, s, wts.gamma), u, dt_s)
+        x_new, s_new = unscented_sqrt(pts, wts, np.diag(np.sqrt(q * dt_s)))
+        return self._report(x_new, s_new, use_inv, est.t_s + dt_s)
+
+    def update(
+        self,
+        est: Estimate,
+        z: Measurement,
+        range_m: float | None = None,
+        track_offset_rad: float | None = None,
+    ) -> tuple[Estimate, UpdateInfo]:
+        """The linear rows' square-root update (:meth:`FilterModel.sqrt_update`, exact for the
+        unscented filter) in the step's coordinate; the estimate unchanged when no row applies."""
+        x, s, use_inv = self.native(est)
+        post, info = self.sqrt_update(x, s, use_inv, float(est.x[0]), z, range_m, track_offset_rad)
+        if post is None:
+            return est, info
+        return self._report(post[0], post[1], use_inv, est.t_s), info
