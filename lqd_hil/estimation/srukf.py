@@ -45,7 +45,9 @@ in the mean after an update, as in the EKF. An estimate that arrives without the
 (:func:`~lqd_hil.estimation.inverse_range.to_inverse`, ``sigma_w = sigma_rho / rho^2``): the
 configured prior in rho is read as the EKF reads it, so both filters start from the same belief
 in w. (Its sigma-point image in rho then has a mean above ``1 / w_hat``: a Gaussian in w is
-skewed towards long ranges in rho.)
+skewed towards long ranges in rho.) With ``"hybrid"`` the switch is decided on ``1 / w_hat``
+while the filter runs on w (:meth:`SquareRootUKF._use_inverse`); a switch back to rho starts
+from the sigma-point estimate.
 
 Angles are not wrapped inside the sigma-point set: the spread in beta and psi is a few degrees.
 """
@@ -191,6 +193,18 @@ class SquareRootUKF(FilterModel):
         return SigmaWeights.make(self.n, self.alpha, self.beta, self.kappa)
 
     # ---- coordinates ----------------------------------------------------------------------------
+    def _use_inverse(self, est: Estimate) -> bool:
+        """As the EKF decides, but on an estimate in w from its own ``1 / w_hat`` and
+        ``sigma_w / w_hat^2`` (the first-order image, which is what it entered w with): the
+        sigma-point mean E[1/w] lies above ``1 / w_hat``, and deciding on it would switch back
+        to rho at once and ratchet the range up at every switch."""
+        if est.native is None:
+            return FilterModel._use_inverse(self, est)
+        w = float(est.native[0][0])
+        rho = 1.0 / w
+        return rho < self.inverse_below_m and float(est.native[1][0, 0]) / (w * w) < (
+            self.inverse_max_relative_sd * rho)
+
     def native(self, est: Estimate) -> tuple[np.ndarray, np.ndarray, bool]:
         """The mean, square root and coordinate (True: w = 1/rho) this step runs on."""
         use_inv = self._use_inverse(est)
