@@ -312,6 +312,37 @@ class FilterModel:
 
         return fx, fjac
 
+    def field_columns(self, n: int, use_inv: bool, yaw_rate_dock_rad_s: float | None,
+                      speed_m_s: float | None) -> Field:
+        """:meth:`field`'s ``f`` for many states at once: ``f(Y, u)`` with Y (n, m) holding one
+        state per column (the unscented filter's sigma points), the same arithmetic with array
+        functions (tests check it against :meth:`field` column by column)."""
+        m = self.model
+        r = None if yaw_rate_dock_rad_s is None else float(yaw_rate_dock_rad_s)
+        v_in = None if speed_m_s is None else float(speed_m_s)
+        i_b = self._index(GYRO_BIAS) if r is not None else None
+        inv_l, inv_tv = 1.0 / m.wheelbase_m, 1.0 / m.speed_time_constant_s
+
+        def f(y: np.ndarray, u: np.ndarray) -> np.ndarray:
+            d = np.zeros_like(y)
+            e = y[1] - y[2]
+            v = y[3] if v_in is None else v_in
+            if use_inv:
+                d[0] = v * np.cos(e) * y[0] * y[0]
+                d[1] = v * y[0] * np.sin(e)
+            else:
+                d[0] = -v * np.cos(e)
+                d[1] = v / np.maximum(y[0], 1e-6) * np.sin(e)
+            if r is None:
+                d[2] = -v * inv_l * math.tan(float(u[0]))
+            else:
+                d[2] = r if i_b is None else r - y[i_b]
+            if v_in is None:
+                d[3] = -(y[3] - float(u[1])) * inv_tv
+            return d
+
+        return f
+
     def noise_density(self, x: np.ndarray, use_inv: bool, speed_m_s: float | None) -> np.ndarray:
         """The diagonal process noise density Q (n,) per second at the prior mean ``x`` (step
         coordinate): ``process_noise`` (mapped to w by (dw/drho)^2 = w^4 in inverse range), the

@@ -17,14 +17,15 @@ Y_i = g(X_i) with additive noise N (N N^T the noise covariance)::
 
     y_bar = sum_i Wm_i Y_i
     S_y   = tria([sqrt(Wc_1) (Y_1 - y_bar), ..., sqrt(Wc_2n) (Y_2n - y_bar), N])   (QR)
-    S_y   = cholupdate(S_y, sqrt(|Wc_0|) (Y_0 - y_bar), sign(Wc_0))
+    S_y   = cholupdate(S_y, sqrt(-Wc_0) (Y_0 - y_bar), -1)        (when Wc_0 < 0)
 
-so ``S_y S_y^T = sum_i Wc_i (Y_i - y_bar)(Y_i - y_bar)^T + N N^T``; the zeroth weight may be
-negative, hence the rank-one update or downdate (:func:`chol_update`).
+so ``S_y S_y^T = sum_i Wc_i (Y_i - y_bar)(Y_i - y_bar)^T + N N^T``. The zeroth weight is negative
+for small alpha (``alpha^2 (n + kappa) < n (alpha^2 - beta)`` roughly), hence the rank-one
+downdate (:func:`chol_update`); a positive one is simply one more column of the QR.
 
 **Prediction** (:meth:`SquareRootUKF.predict`): g is one RK4 step over dt of the process model
-with the measured inputs (:meth:`~lqd_hil.estimation.estimator.FilterModel.field`, the same
-model the EKF integrates) applied to every sigma point, and ``N = diag(sqrt(Q dt))`` with the
+with the measured inputs (:meth:`~lqd_hil.estimation.estimator.FilterModel.field_columns`, the
+model the EKF integrates, on all sigma points at once), and ``N = diag(sqrt(Q dt))`` with the
 EKF's density Q at the prior mean (units of the state squared per second).
 
 **Measurement update**: every row (camera ``beta - psi + o``, compass ``psi - o``, speed, track
@@ -143,27 +144,25 @@ def unscented_sqrt(y_sigma: np.ndarray, weights: SigmaWeights,
     of ``Wc_0`` (module documentation)."""
     mean = y_sigma @ weights.wm
     dev = y_sigma - mean[:, None]
-    a = dev[:, 1:] * math.sqrt(float(weights.wc[1]))
-    if noise_sqrt is not None:
-        a = np.hstack((a, noise_sqrt))
-    s = tria(a)
     wc0 = float(weights.wc[0])
-    if wc0 != 0.0:
-        s = chol_update(s, math.sqrt(abs(wc0)) * dev[:, 0], wc0)
+    cols = [dev[:, 1:] * math.sqrt(float(weights.wc[1]))]
+    if wc0 > 0.0:  # a positive zeroth weight is one more column of the QR
+        cols.append(math.sqrt(wc0) * dev[:, :1])
+    if noise_sqrt is not None:
+        cols.append(noise_sqrt)
+    s = tria(np.hstack(cols))
+    if wc0 < 0.0:
+        s = chol_update(s, math.sqrt(-wc0) * dev[:, 0], -1.0)
     return mean, s
 
 
 def _rk4_columns(fx: Field, x_sigma: np.ndarray, u: np.ndarray, dt_s: float) -> np.ndarray:
-    """One RK4 step of ``x_dot = fx(x, u)`` for every column of ``x_sigma``."""
-    out = np.empty_like(x_sigma)
-    for j in range(x_sigma.shape[1]):
-        x = x_sigma[:, j]
-        k1 = fx(x, u)
-        k2 = fx(x + 0.5 * dt_s * k1, u)
-        k3 = fx(x + 0.5 * dt_s * k2, u)
-        k4 = fx(x + dt_s * k3, u)
-        out[:, j] = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return out
+    """One RK4 step of ``x_dot = fx(x, u)`` for all columns of ``x_sigma`` at once."""
+    k1 = fx(x_sigma, u)
+    k2 = fx(x_sigma + 0.5 * dt_s * k1, u)
+    k3 = fx(x_sigma + 0.5 * dt_s * k2, u)
+    k4 = fx(x_sigma + dt_s * k3, u)
+    return x_sigma + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,7 +245,7 @@ class SquareRootUKF(FilterModel):
         x, s, use_inv = self.native(est)
         n = x.shape[0]
         wts = self.weights()
-        fx, _ = self.field(n, use_inv, yaw_rate_dock_rad_s, speed_m_s)
+        fx = self.field_columns(n, use_inv, yaw_rate_dock_rad_s, speed_m_s)
         q = self.noise_density(x, use_inv, speed_m_s)
         pts = _rk4_columns(fx, sigma_points(x, s, wts.gamma), u, dt_s)
         x_new, s_new = unscented_sqrt(pts, wts, np.diag(np.sqrt(q * dt_s)))

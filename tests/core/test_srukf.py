@@ -247,6 +247,11 @@ def _linear_field(self, n, use_inv, yaw, speed):
     return f, jac
 
 
+def _linear_columns(self, n, use_inv, yaw, speed):
+    f, _ = _linear_field(self, n, use_inv, yaw, speed)
+    return lambda y, u: np.column_stack([f(y[:, j], u) for j in range(y.shape[1])])
+
+
 class _LinearEKF(SquareRootEKF):
     __slots__ = ()
     field = _linear_field
@@ -254,7 +259,7 @@ class _LinearEKF(SquareRootEKF):
 
 class _LinearUKF(SquareRootUKF):
     __slots__ = ()
-    field = _linear_field
+    field_columns = _linear_columns
 
 
 @pytest.mark.parametrize("aux", [False, True])
@@ -343,3 +348,23 @@ def test_simulate_estimator_flag_runs_the_ukf_and_docks(capsys):
     ekf = json.loads(capsys.readouterr().out)
     assert ukf["docked_rate"] == 1.0 and ukf["runs_aborted"] == 0
     assert ukf["range_estimate_error_m_at_s"] != ekf["range_estimate_error_m_at_s"]
+
+
+@pytest.mark.parametrize("use_inv", [False, True])
+@pytest.mark.parametrize("aux", [False, True])
+def test_column_field_is_the_scalar_field(use_inv, aux):
+    ukf = make_estimator(Config().replace(estimator={"kind": "srukf", "travel_offset": aux,
+                                                     "gyro_bias": aux}))
+    assert isinstance(ukf, SquareRootUKF)
+    rng = np.random.default_rng(3)
+    n = ukf.n
+    y = rng.uniform(-0.5, 0.5, (n, 9))
+    y[0] = rng.uniform(0.0, 3.0, 9)  # includes ranges under the 1e-6 floor of eq. 34's 1/rho
+    y[0, 0] = 0.0
+    u = np.array([0.2, 0.25])
+    for yaw in (None, 0.1):
+        for speed in (None, 0.3):
+            fx, _ = ukf.field(n, use_inv, yaw, speed)
+            cols = ukf.field_columns(n, use_inv, yaw, speed)(y, u)
+            ref = np.column_stack([fx(y[:, j], u) for j in range(y.shape[1])])
+            assert np.allclose(cols, ref, rtol=1e-13, atol=1e-13)
