@@ -251,7 +251,7 @@ class EstimatorConfig:
     gyro_bias_drift_deg_s: float = 0.005
     track_offset_sd_deg: float = 2.0
     use_track_offset: bool = True
-    ukf_alpha: float = 1.0
+    ukf_alpha: float = 0.5
     ukf_beta: float = 2.0
     ukf_kappa: float = 0.0
 

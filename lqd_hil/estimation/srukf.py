@@ -171,7 +171,7 @@ class SquareRootUKF(FilterModel):
     transform's ``alpha`` (spread of the sigma points), ``beta`` (2: optimal for a Gaussian
     prior) and ``kappa`` (``estimator.ukf_alpha``, ``ukf_beta``, ``ukf_kappa``)."""
 
-    alpha: float = 1.0
+    alpha: float = 0.5
     beta: float = 2.0
     kappa: float = 0.0
 
