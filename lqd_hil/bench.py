@@ -40,7 +40,8 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
     ratio = figures["lqd"]["median_ms"] / figures["ce"]["median_ms"]
     table = "\n".join(
         [
-            "control step (estimator + supervisor + controller), BLAS 1 thread, fig8 runs",
+            f"control step (estimator {cfg.estimator.kind} + supervisor + controller), BLAS 1 thread, "
+            "fig8 runs",
             f"{'controller':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'steps':>7}",
             *(
                 f"{k.upper():<10} {v['median_ms']:>10.3f} {v['p90_ms']:>8.3f} {v['p99_ms']:>8.3f} "
@@ -53,6 +54,7 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
     return {
         "figures": figures,
         "lqd_over_ce": ratio,
+        "estimator": cfg.estimator.kind,
         "machine": f"{platform.machine()} {platform.python_implementation()} {platform.python_version()}",
         "table": table,
     }

@@ -46,6 +46,16 @@ def _load(args: argparse.Namespace, **overrides: dict[str, Any]) -> Config:
     return cfg.replace(**overrides) if overrides else cfg
 
 
+def _with_estimator(cfg: Config, args: argparse.Namespace) -> Config:
+    """``--estimator`` over ``estimator.kind``."""
+    return cfg if args.estimator is None else cfg.replace(estimator={"kind": args.estimator})
+
+
+def _add_estimator_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--estimator", choices=("srekf", "srukf"), default=None,
+                   help="override estimator.kind: square-root EKF or UKF")
+
+
 def _print_campaign(agg: dict[str, Any]) -> None:
     c, e = agg["cost_true"], agg["cost_eq14"]
     tp = agg["trace_p_mean_at_s"]
@@ -76,8 +86,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _load(args, controller={"kind": args.controller})
     if args.pn is not None:
         cfg = cfg.replace(controller={"pn_feedforward": args.pn == "on"})
-    if args.estimator is not None:
-        cfg = cfg.replace(estimator={"kind": args.estimator})
+    cfg = _with_estimator(cfg, args)
     scenario = Scenario.named(args.scenario)
     if args.pylon_height_error:
         if not cfg.estimator.size_range:
@@ -177,7 +186,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from lqd_hil.bench import bench_steps
 
-    report = bench_steps(_load(args), runs=args.runs, seed=args.seed)
+    report = bench_steps(_with_estimator(_load(args), args), runs=args.runs, seed=args.seed)
     if args.json:
         json.dump(report, sys.stdout, indent=2)
         print()
@@ -314,8 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")
-    s.add_argument("--estimator", choices=("srekf", "srukf"), default=None,
-                   help="override estimator.kind: square-root EKF or UKF")
+    _add_estimator_flag(s)
     s.add_argument("--pylon-height-error", type=float, default=0.0, metavar="E",
                    help="with estimator.size_range: the configured pylon height is the true one "
                    "times (1 + E), e.g. 0.2 = 20 %% too high (simulation only)")
@@ -353,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--runs", type=_in(COUNT, int), default=5)
     b.add_argument("--seed", type=_in(SEED, int), default=1)
     b.add_argument("--json", action="store_true")
+    _add_estimator_flag(b)
 
     d = add("demo", cmd_demo, "Dock the emulated rover on loopback; write the flight log and plots.")
     d.add_argument("--controller", choices=("lqd", "ce"), default="lqd")

@@ -368,3 +368,9 @@ def test_column_field_is_the_scalar_field(use_inv, aux):
             cols = ukf.field_columns(n, use_inv, yaw, speed)(y, u)
             ref = np.column_stack([fx(y[:, j], u) for j in range(y.shape[1])])
             assert np.allclose(cols, ref, rtol=1e-13, atol=1e-13)
+
+
+def test_bench_takes_the_estimator(capsys):
+    assert main(["bench", "--runs", "1", "--estimator", "srukf", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["estimator"] == "srukf" and report["figures"]["lqd"]["steps"] > 0
