@@ -119,9 +119,9 @@ def make_estimator(cfg: Config) -> Estimator:
     from lqd_hil.estimation.srekf import SquareRootEKF
     from lqd_hil.estimation.srukf import SquareRootUKF
 
-    kinds: dict[str, Any] = {"srekf": SquareRootEKF, "srukf": SquareRootUKF}
-    est: Estimator = kinds[cfg.estimator.kind].from_config(cfg)
-    return est
+    if cfg.estimator.kind == "srukf":
+        return SquareRootUKF.from_config(cfg)
+    return SquareRootEKF.from_config(cfg)
 
 
 @dataclass(frozen=True, slots=True)
