@@ -316,8 +316,12 @@ class FilterModel:
                       speed_m_s: float | None) -> Field:
         """:meth:`field`'s ``f`` for many states at once: ``f(Y, u)`` with Y (n, m) holding one
         state per column (the unscented filter's sigma points), the same arithmetic with array
-        functions (tests check it against :meth:`field` column by column)."""
+        functions (tests check it against :meth:`field` column by column), except that 1/rho is
+        bounded at the range floor (``estimator.range_floor_m``), as the EKF's Jacobian bounds it
+        (docs/paper.md, pitfall 6): a sigma point inside the floor is no place the rover can be,
+        and there ``w_dot = V cos(e) w^2`` grows without bound within one step."""
         m = self.model
+        w_max = 1.0 / m.rho_floor_m
         r = None if yaw_rate_dock_rad_s is None else float(yaw_rate_dock_rad_s)
         v_in = None if speed_m_s is None else float(speed_m_s)
         i_b = self._index(GYRO_BIAS) if r is not None else None
@@ -328,11 +332,12 @@ class FilterModel:
             e = y[1] - y[2]
             v = y[3] if v_in is None else v_in
             if use_inv:
-                d[0] = v * np.cos(e) * y[0] * y[0]
-                d[1] = v * y[0] * np.sin(e)
+                w = np.minimum(y[0], w_max)
+                d[0] = v * np.cos(e) * w * w
+                d[1] = v * w * np.sin(e)
             else:
                 d[0] = -v * np.cos(e)
-                d[1] = v / np.maximum(y[0], 1e-6) * np.sin(e)
+                d[1] = v / np.maximum(y[0], m.rho_floor_m) * np.sin(e)
             if r is None:
                 d[2] = -v * inv_l * math.tan(float(u[0]))
             else:

@@ -358,16 +358,24 @@ def test_column_field_is_the_scalar_field(use_inv, aux):
     assert isinstance(ukf, SquareRootUKF)
     rng = np.random.default_rng(3)
     n = ukf.n
+    floor = ukf.model.rho_floor_m
     y = rng.uniform(-0.5, 0.5, (n, 9))
-    y[0] = rng.uniform(0.0, 3.0, 9)  # includes ranges under the 1e-6 floor of eq. 34's 1/rho
-    y[0, 0] = 0.0
+    y[0] = rng.uniform(floor, 8.0, 9) if not use_inv else rng.uniform(0.0, 1.0 / floor, 9)
     u = np.array([0.2, 0.25])
     for yaw in (None, 0.1):
         for speed in (None, 0.3):
             fx, _ = ukf.field(n, use_inv, yaw, speed)
-            cols = ukf.field_columns(n, use_inv, yaw, speed)(y, u)
+            cols = ukf.field_columns(n, use_inv, yaw, speed)
             ref = np.column_stack([fx(y[:, j], u) for j in range(y.shape[1])])
-            assert np.allclose(cols, ref, rtol=1e-13, atol=1e-13)
+            assert np.allclose(cols(y, u), ref, rtol=1e-13, atol=1e-13)
+            # Inside the range floor the sigma points move as at the floor.
+            inside = y.copy()
+            inside[0] = 0.5 * floor if not use_inv else 10.0 / floor
+            at_floor = y.copy()
+            at_floor[0] = floor if not use_inv else 1.0 / floor
+            a, b = cols(inside, u), cols(at_floor, u)
+            assert np.allclose(a[1:], b[1:], rtol=1e-13, atol=1e-13)
+            assert np.allclose(a[0], b[0], rtol=1e-13, atol=1e-13) or not use_inv
 
 
 def test_bench_takes_the_estimator(capsys):
