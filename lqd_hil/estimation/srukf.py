@@ -20,13 +20,15 @@ Y_i = g(X_i) with additive noise N (N N^T the noise covariance)::
     S_y   = cholupdate(S_y, sqrt(-Wc_0) (Y_0 - y_bar), -1)        (when Wc_0 < 0)
 
 so ``S_y S_y^T = sum_i Wc_i (Y_i - y_bar)(Y_i - y_bar)^T + N N^T``. The zeroth weight is negative
-for small alpha (``alpha^2 (n + kappa) < n (alpha^2 - beta)`` roughly), hence the rank-one
-downdate (:func:`chol_update`); a positive one is simply one more column of the QR.
+when ``alpha^2 (n + kappa) (2 - alpha^2 + beta) < n`` (the defaults alpha = 0.5, beta = 2,
+kappa = 0 with n = 6: Wc_0 = -0.25), hence the rank-one downdate (:func:`chol_update`); a
+positive one is simply one more column of the QR.
 
 **Prediction** (:meth:`SquareRootUKF.predict`): g is one RK4 step over dt of the process model
 with the measured inputs (:meth:`~lqd_hil.estimation.estimator.FilterModel.field_columns`, the
-model the EKF integrates, on all sigma points at once), and ``N = diag(sqrt(Q dt))`` with the
-EKF's density Q at the prior mean (units of the state squared per second).
+model the EKF integrates, on all sigma points at once, with 1/rho bounded at the range floor as
+in the EKF's Jacobian), and ``N = diag(sqrt(Q dt))`` with the EKF's density Q at the prior mean
+(units of the state squared per second).
 
 **Measurement update**: every row (camera ``beta - psi + o``, compass ``psi - o``, speed, track
 offset, size range) is linear in the coordinate the filter runs on, and the unscented transform
