@@ -117,25 +117,28 @@ def chol_update(l_mat: np.ndarray, v: np.ndarray, sign: float = 1.0) -> np.ndarr
     lower-triangular L' with positive diagonal and ``L' L'^T = L L^T + sign v v^T``, for L (n, n)
     lower-triangular with positive diagonal and v (n,). O(n^2) rotations, no refactorisation.
     Raises :class:`EstimatorError` when a downdate would leave the matrix not positive definite."""
-    lo = np.array(l_mat, dtype=float)  # a copy
-    w = np.array(v, dtype=float)
+    # Plain floats: for the filter's n <= 6 the O(n^2) loop is cheaper than array slices.
+    lo: list[list[float]] = np.asarray(l_mat, dtype=float).tolist()
+    w: list[float] = np.asarray(v, dtype=float).tolist()
     sgn = 1.0 if sign >= 0.0 else -1.0
-    n = lo.shape[0]
+    n = len(w)
     for k in range(n):
-        lkk = lo[k, k]
+        lkk = lo[k][k]
         if not lkk > 0.0:
             raise EstimatorError("Cholesky factor with a non-positive diagonal")
-        r2 = lkk * lkk + sgn * w[k] * w[k]
+        wk = w[k]
+        r2 = lkk * lkk + sgn * wk * wk
         if not r2 > 0.0:
             raise EstimatorError("Cholesky downdate lost positive definiteness")
         r = math.sqrt(r2)
         c = r / lkk
-        sk = w[k] / lkk
-        lo[k, k] = r
-        if k + 1 < n:
-            lo[k + 1:, k] = (lo[k + 1:, k] + sgn * sk * w[k + 1:]) / c
-            w[k + 1:] = c * w[k + 1:] - sk * lo[k + 1:, k]
-    return lo
+        sk = wk / lkk
+        lo[k][k] = r
+        for i in range(k + 1, n):
+            lik = (lo[i][k] + sgn * sk * w[i]) / c
+            lo[i][k] = lik
+            w[i] = c * w[i] - sk * lik
+    return np.array(lo)
 
 
 def unscented_sqrt(y_sigma: np.ndarray, weights: SigmaWeights,
