@@ -126,9 +126,11 @@ class TickResult:
 class DockingCore:
     """Estimator + supervisor + controller for one docking run.
 
-    ``x0`` is the filter's prior mean [rho, beta, psi, V] (the initial covariance is the config's);
-    ``t0_s`` the time of the first tick. State between ticks: the estimate, the supervisor state,
-    the command in force, and the controller's warm start (see its documentation).
+    ``estimator`` is the filter ``estimator.kind`` chooses
+    (:func:`~lqd_hil.estimation.estimator.make_estimator`); ``x0`` is the filter's prior mean
+    [rho, beta, psi, V] (the initial covariance is the config's); ``t0_s`` the time of the first
+    tick. State between ticks: the estimate, the supervisor state, the command in force, and the
+    controller's warm start (see its documentation).
     """
 
     def __init__(self, cfg: Config, x0: np.ndarray, t0_s: float = 0.0, phase: Phase = Phase.APPROACH) -> None:
