@@ -382,3 +382,20 @@ def test_bench_takes_the_estimator(capsys):
     assert main(["bench", "--runs", "1", "--estimator", "srukf", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["estimator"] == "srukf" and report["figures"]["lqd"]["steps"] > 0
+
+
+def test_a_ukf_run_replays_bit_exactly(tmp_path, capsys):
+    from lqd_hil.sim.closed_loop import Scenario, run_once
+
+    log = tmp_path / "ukf.mcap"
+    cfg = Config().replace(estimator={"kind": "srukf"})
+    run_once(cfg, Scenario.named("fig8"), 2, 0, horizon_s=4.0, log_path=log)
+    capsys.readouterr()
+    assert main(["replay", str(log), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["bit_exact"] and rep["max_abs_diff_u"] == 0.0 and rep["phases_identical"]
+    ekf = tmp_path / "ekf.toml"
+    ekf.write_text('[estimator]\nkind = "srekf"\n')
+    assert main(["replay", str(log), "--config", str(ekf), "--json"]) == 0
+    rep2 = json.loads(capsys.readouterr().out)
+    assert rep2["same_config"] is False and rep2["max_abs_diff_u"] > 0.0
