@@ -153,11 +153,6 @@ class DockingCore:
         self._u_max = np.array([cfg.vehicle.max_steer_rad, cfg.vehicle.design_speed_m_s])
 
     @property
-    def ekf(self) -> Estimator:
-        """The estimator under its earlier name (the runtime and replay read ``ekf.aux``)."""
-        return self.estimator
-
-    @property
     def phase(self) -> Phase:
         return self.state.phase
 

@@ -156,7 +156,7 @@ def replay(log: FlightLog, cfg: Config | None = None, frame_latency_s: float | N
         x_rep.append(res.estimate.x.copy())
         trqp_rep.append(float(qc @ np.diag(res.estimate.P)))
         sd_rep.append(float(res.estimate.S[0, 0]))
-        aux_rep.append(aux_record(res.estimate, core.ekf.aux))
+        aux_rep.append(aux_record(res.estimate, core.estimator.aux))
     t = np.array([r.t_s for r in ticks])
     dt = np.diff(t, append=t[-1] + use.controller.dt_s) if t.size else t
     u_rec = np.array([r.u for r in ticks], dtype=float).reshape(-1, 2)

@@ -425,7 +425,7 @@ class Runtime:
             if self.log is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
-                    self.seq, res, time.time(), obs=obs, aux_names=core.ekf.aux,
+                    self.seq, res, time.time(), obs=obs, aux_names=core.estimator.aux,
                     frame_id=fresh.frame_id if fresh is not None else None,
                     frame_t_s=(fresh.t_capture_s - t0) if fresh is not None else None,
                     detection=det, telemetry=telemetry,

@@ -97,13 +97,13 @@ def _filter_diverges(mp: MonkeyPatch) -> Rig:
     """From T on, the filter's square-root factorisation gives NaN: the filter's own check of
     its prediction raises EstimatorError."""
     rig = make_rig()
-    real = srekf._tria
+    real = srekf.tria
 
     def nan_from_t(a: np.ndarray) -> np.ndarray:
         out = real(a)
         return np.full_like(out, math.nan) if rig.world.clock.t >= T_FAULT_S else out
 
-    mp.setattr(srekf, "_tria", nan_from_t)
+    mp.setattr(srekf, "tria", nan_from_t)
     return rig
 
 
