@@ -414,7 +414,8 @@ class ArduPilotRover:
         """
         name = _command_name(command)
         my_sys = self.conn.source_system
-        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        now = self.conn.now_s  # the connection's clock, as every other wait of the adapter
+        deadline = None if timeout_s is None else now() + max(0.0, timeout_s)
         attempts = 0
         last_result: int | None = None
 
@@ -425,7 +426,7 @@ class ArduPilotRover:
             self.conn.expect("COMMAND_ACK", ack_for_us) as acks,
             self.conn.expect("STATUSTEXT") as texts,
         ):
-            reasons = _Reasons(texts, reason_filter or _is_warning)
+            reasons = _Reasons(texts, reason_filter or _is_warning, now)
             while True:
                 self._check_cancel(f"sending {name}")
                 attempts += 1
@@ -443,7 +444,7 @@ class ArduPilotRover:
                             self.reason_grace_s if reason_grace_s is None else reason_grace_s
                         )
                 final = result is not None and result not in _RETRYABLE
-                if final or deadline is None or time.monotonic() + retry_interval_s > deadline:
+                if final or deadline is None or now() + retry_interval_s > deadline:
                     break
                 if self.cancel is not None:
                     self.cancel.wait(retry_interval_s)  # checked at the top of the loop
@@ -462,14 +463,15 @@ class ArduPilotRover:
 
     def _await_final_ack(self, acks: Any, name: str) -> int | None:
         """Result of the next final COMMAND_ACK (IN_PROGRESS extends the wait), None on timeout."""
-        end = time.monotonic() + self.ack_timeout_s
+        now = self.conn.now_s
+        end = now() + self.ack_timeout_s
         while True:
             try:
-                ack = acks.get(end - time.monotonic(), f"COMMAND_ACK for {name}")
+                ack = acks.get(end - now(), f"COMMAND_ACK for {name}")
             except LinkTimeout:
                 return None
             if int(ack.result) == _IN_PROGRESS:
-                end = time.monotonic() + self.ack_timeout_s
+                end = now() + self.ack_timeout_s
                 continue
             return int(ack.result)
 
@@ -785,7 +787,7 @@ class ArduPilotRover:
                 raise
             seen = (f"it reports mode {_mode_name(hb.value.custom_mode)}, "
                     f"{'armed' if hb.value.armed else 'disarmed'}")
-            reasons = _Reasons(texts, _is_warning)
+            reasons = _Reasons(texts, _is_warning, self.conn.now_s)
             reasons.collect()
             raise NotConfirmed(what, timeout_s, seen, tuple(reasons.lines)) from None
 
@@ -888,11 +890,14 @@ def _is_warning(severity: int, _line: str) -> bool:
 
 class _Reasons:
     """The autopilot's STATUSTEXT lines that explain a command, from a waiter on STATUSTEXT:
-    chunks joined into lines, kept when ``accept(severity, line)``, each line once."""
+    chunks joined into lines, kept when ``accept(severity, line)``, each line once; ``clock`` is
+    the connection's (its receive stamps')."""
 
-    def __init__(self, waiter: Any, accept: Callable[[int, str], bool]) -> None:
+    def __init__(self, waiter: Any, accept: Callable[[int, str], bool],
+                 clock: Callable[[], float]) -> None:
         self._waiter = waiter
         self._accept = accept
+        self._clock = clock
         self._joiner = StatusTextJoiner()
         self.lines: list[str] = []
 
@@ -914,10 +919,10 @@ class _Reasons:
 
     def wait(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for one more line that counts, then take what came with it."""
-        end = time.monotonic() + timeout_s
+        end = self._clock() + timeout_s
         while timeout_s > 0:
             try:
-                m = self._waiter.get(max(0.0, end - time.monotonic()), "STATUSTEXT")
+                m = self._waiter.get(max(0.0, end - self._clock()), "STATUSTEXT")
             except LinkTimeout:
                 return
             if self._take(m):
