@@ -86,6 +86,11 @@ class Observation:
         return cls(**{k: data[k] for k in data})
 
 
+#: Position noise and jitter allowed on top of the travel at the speed limit between two
+#: positions before :class:`TravelOffsetTracker` takes a jump for garbage (m).
+POSITION_JUMP_TOLERANCE_M = 0.1
+
+
 class TravelOffsetTracker:
     """The direction of travel relative to the body heading, measured from the autopilot's
     positions: the azimuth of the chord from an earlier position to the newest (at least
@@ -98,12 +103,21 @@ class TravelOffsetTracker:
 
     Feed :meth:`add` with every new (time, north, east, yaw) sample (NED, rad); :meth:`offset`
     returns the dock-frame offset ``psi_travel - psi_body = yaw - course`` (rad) or None.
+
+    A position farther from the previous sample than the vehicle can travel in between
+    (``max_speed_m_s`` times the time, plus ``POSITION_JUMP_TOLERANCE_M``) is a position the
+    vehicle did not have, or a jump of the autopilot's origin: the track starts over from it
+    (``restarts`` counts), so no chord spans it. Garbage positions thus give no offset at all
+    (every sample a restart, or no chord of a constant value) instead of a wrong one.
     """
 
-    def __init__(self, chord_m: float = 0.3, max_age_s: float = 3.0, max_samples: int = 256) -> None:
+    def __init__(self, chord_m: float = 0.3, max_age_s: float = 3.0, max_samples: int = 256,
+                 max_speed_m_s: float = math.inf) -> None:
         self.chord_m = chord_m
         self.max_age_s = max_age_s
         self.max_samples = max_samples
+        self.max_speed_m_s = max_speed_m_s
+        self.restarts = 0
         self._t: list[float] = []
         self._n: list[float] = []
         self._e: list[float] = []
@@ -114,6 +128,11 @@ class TravelOffsetTracker:
             return
         if self._t and t_s <= self._t[-1]:
             return
+        if self._t:
+            jump = math.hypot(north_m - self._n[-1], east_m - self._e[-1])
+            if jump > self.max_speed_m_s * (t_s - self._t[-1]) + POSITION_JUMP_TOLERANCE_M:
+                self.restarts += 1
+                del self._t[:], self._n[:], self._e[:], self._yaw[:]
         if self._yaw:
             prev = self._yaw[-1]
             yaw_ned_rad = prev + math.remainder(yaw_ned_rad - prev, 2.0 * math.pi)

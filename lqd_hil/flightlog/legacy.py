@@ -22,6 +22,7 @@ from lqd_hil.flightlog.record import TickRecord
 from lqd_hil.link import frames
 from lqd_hil.model import wrap_angle
 from lqd_hil.observation import Observation, TravelOffsetTracker
+from lqd_hil.plausibility import TelemetryLimits
 
 
 def _parse(
@@ -59,7 +60,7 @@ def observations(log: FlightLog, cfg: Config, ticks: Sequence[TickRecord], alpha
                  frame_latency_s: float) -> list[Observation]:
     """One :class:`Observation` per tick of ``ticks`` (see the module doc)."""
     att_t, att_yaw, pos = _parse(log.mavlink)
-    tracker = TravelOffsetTracker()
+    tracker = TravelOffsetTracker(max_speed_m_s=TelemetryLimits.from_config(cfg).max_speed_m_s)
     j = 0
     out: list[Observation] = []
     min_conf = cfg.runtime.min_confidence
@@ -68,7 +69,7 @@ def observations(log: FlightLog, cfg: Config, ticks: Sequence[TickRecord], alpha
         tel = rec.telemetry
         det = rec.detection
         seen = bool(det is not None and det["detected"] and det["bearing_rad"] is not None
-                    and float(det["confidence"]) >= min_conf)
+                    and det["confidence"] is not None and float(det["confidence"]) >= min_conf)
         bearing = z[0]
         bearing_t = heading_at = None
         if bearing is not None:

@@ -65,6 +65,32 @@ def test_tracker_forgets_samples_older_than_its_window():
     assert t.offset(10.0) is None
 
 
+def test_tracker_restarts_at_a_position_the_vehicle_cannot_have_reached():
+    """A garbage LOCAL_POSITION_NED (north -10000 m for a while, the fuzzer's case) spans no chord:
+    while it lasts there is no offset, and after it the track starts over from the true positions
+    (the chord from the last true sample before it would be a fair offset; one from the garbage
+    pointed ~180 deg away and once gave a false DOCKED)."""
+    t = TravelOffsetTracker(chord_m=0.3, max_speed_m_s=0.9)
+    _straight(t, 0.0, 0.0, n=40)  # 0.585 m north in 1.95 s
+    assert t.offset(1.95) == pytest.approx(0.0, abs=1e-9)
+    for k in range(40, 60):  # 1 s of garbage north, true east
+        t.add(k * 0.05, -10000.0, 0.0, 0.0)
+        assert t.offset(k * 0.05) is None
+    assert t.restarts == 1
+    for k in range(60, 64):  # the true track again: too short a chord since the restart
+        t.add(k * 0.05, 0.3 * 0.05 * k, 0.0, 0.0)
+        assert t.offset(k * 0.05) is None
+    assert t.restarts == 2
+    many = TravelOffsetTracker(chord_m=0.3, max_speed_m_s=0.9)
+    for k in range(40):  # garbage every sample: no offset ever
+        many.add(k * 0.05, (-1) ** k * 1e4, 0.0, 0.0)
+        assert many.offset(k * 0.05) is None
+    unbounded = TravelOffsetTracker(chord_m=0.3)  # the default speed limit: none
+    _straight(unbounded, 0.0, 0.0, n=40)
+    unbounded.add(2.0, -10000.0, 0.0, 0.0)
+    assert unbounded.offset(2.0) is not None and unbounded.restarts == 0
+
+
 def _core(**kw: object) -> DockingCore:
     return DockingCore(Config().replace(**kw), X0, 0.0)  # type: ignore[arg-type]
 
