@@ -461,7 +461,7 @@ DETECTION_SPEC = ObjectSpec(
         "v_px": OptionalSpec(_F(), "pylon centre row, px"),
         "height_px": OptionalSpec(_F(), "pylon height in the image, px"),
         "range_m": OptionalSpec(_F(), "range from the pylon's apparent size, m (diagnostic)"),
-        "confidence": _F("segmentation confidence, 0..1"),
+        "confidence": OptionalSpec(_F(), "segmentation confidence, 0..1 (null: not a number)"),
     },
     "vision output for the frame used this tick",
 )
