@@ -51,6 +51,7 @@ from lqd_hil.link.telemetry import (
     Stamped,
     TelemetryHistory,
     TelemetrySnapshot,
+    TelemetryStore,
     VehicleHeartbeat,
     VfrHud,
 )
@@ -109,6 +110,36 @@ def _in(windows: list[Window], t: float) -> bool:
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Tamper:
+    """A hostile autopilot or camera: while ``t_start_s <= t < t_end_s``, every ``message`` the
+    companion would receive goes through ``fn`` first.
+
+    ``message`` is a MAVLink type the world sends (``ATTITUDE``, ``VFR_HUD``,
+    ``LOCAL_POSITION_NED``, ``HEARTBEAT``, ``COMMAND_ACK``, ``PARAM_VALUE``, ``STATUSTEXT``) or
+    ``FRAME`` (the camera's :class:`~lqd_hil.vision.segmentation.Detection`). ``fn`` returns the
+    changed message (a MAVLink message may be changed in place: its fields are plain attributes)
+    or None: the message never arrives. A changed MAVLink message crosses the wire (packed and
+    decoded: float32 fields, integer ranges) and the companion's telemetry parsing
+    (:class:`~lqd_hil.link.telemetry.TelemetryStore`, which drops non-finite values), so the
+    runtime sees what a real link would hand it.
+    """
+
+    message: str
+    t_start_s: float
+    t_end_s: float
+    fn: Callable[[Any], Any | None]
+
+
+_WIRE = mavlink.MAVLink(None, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
+
+
+def over_the_wire(msg: Any) -> Any:
+    """``msg`` as the companion decodes it after sending it over MAVLink 2 (raises when a field
+    does not fit its wire type: a test script asking for what no autopilot can send)."""
+    return _WIRE.decode(bytearray(msg.pack(_WIRE)))
 
 
 class SimClock:
@@ -212,6 +243,9 @@ class World:
     ignore_intervals: set[str] = field(default_factory=set)
     refusal_text_delay_s: float = 0.05
     params: dict[str, float] = field(default_factory=lambda: dict(ROVER_PARAMS))
+    # --- a hostile autopilot and camera: generic hooks ---
+    tamper: list[Tamper] = field(default_factory=list)  # messages / detections changed or dropped
+    actions: list[tuple[float, Callable[[World], None]]] = field(default_factory=list)  # (t, do)
     # --- link and autopilot state ---
     link_opened: bool = False  # the companion has opened its end (nothing is received before)
     mode: int = MODE_MANUAL
@@ -235,6 +269,7 @@ class World:
     _next_n: dict[str, int] = field(init=False)
     _period: dict[str, float] = field(init=False)
     _anchor: dict[str, float] = field(init=False)
+    _wire: TelemetryStore = field(init=False)  # the companion's parsing of tampered telemetry
     _frame_id: int = 0
 
     def __post_init__(self) -> None:
@@ -246,6 +281,8 @@ class World:
             self._period[name] = 1.0 / hz if hz > 0 else INF
         self._anchor = {k: self.t0_s + (self.heartbeat_offset_s if k == "heartbeat" else 0.0)
                         for k in STREAM_PERIODS_S}
+        self._wire = TelemetryStore()
+        self.actions = sorted(self.actions, key=lambda a: a[0])
 
     # ---- time ----------------------------------------------------------------------------------
     def _stream_time(self, name: str, n: int) -> float:
@@ -260,7 +297,8 @@ class World:
 
     def next_event_s(self) -> float:
         t_pending = min((t for t, _ in self.pending), default=INF)
-        return min(t_pending, *(self._stream_time(k, n) for k, n in self._next_n.items()))
+        t_action = self.actions[0][0] if self.actions else INF
+        return min(t_pending, t_action, *(self._stream_time(k, n) for k, n in self._next_n.items()))
 
     def _deliver_pending(self, t_s: float) -> None:
         due = [p for p in self.pending if p[0] <= t_s]
@@ -269,8 +307,22 @@ class World:
         self.pending = [p for p in self.pending if p[0] > t_s]
         for t, msg in sorted(due, key=lambda p: p[0]):
             if self.passes(t) and self.deliver is not None:
+                msg = self.tampered(msg, t)
+                if msg is None:
+                    continue
                 self._count(msg.get_type())
                 self.deliver(msg)
+
+    def tampered(self, msg: Any, t_s: float) -> Any | None:
+        """``msg`` as the companion receives it at ``t_s`` through the active :attr:`tamper`
+        entries for its type (None: dropped); unchanged when none applies."""
+        mtype = msg.get_type()
+        active = [x for x in self.tamper if x.message == mtype and x.t_start_s <= t_s < x.t_end_s]
+        for x in active:
+            msg = x.fn(msg)
+            if msg is None:
+                return None
+        return over_the_wire(msg) if active else msg
 
     def _count(self, mavlink_name: str) -> None:
         n = self.received.get(mavlink_name, (0, 0.0))[0]
@@ -283,6 +335,8 @@ class World:
                 f"still running after {self.max_duration_s:.0f} s of simulated time (a hang?)")
         while (t_next := self.next_event_s()) <= t_end_s:
             self._integrate(t_next)
+            while self.actions and self.actions[0][0] <= t_next:
+                self.actions.pop(0)[1](self)
             self._deliver_pending(t_next)
             for name, n in self._next_n.items():
                 if self._stream_time(name, n) <= t_next:
@@ -331,33 +385,56 @@ class World:
             self.track.append((t, self.speed_m_s, self.mode))
         if not self.passes(t):
             return
+        gap = self.heartbeat_gap if name == "heartbeat" else self.telemetry_gap
+        if _in(gap, t):
+            return
         boot_ms = round((t - self.t0_s) * 1000.0)
-        if name == "attitude" and not _in(self.telemetry_gap, t):
+        value = self._truth(name, t, boot_ms)
+        mtype = MESSAGE_OF_STREAM[name]
+        if any(x.message == mtype for x in self.tamper):
+            msg = self.tampered(_as_mavlink(value), t)
+            if msg is None:
+                return  # dropped: never received
+            self._count(mtype)
+            if not self._wire.update(msg, t):
+                return  # received, rejected by the companion's parsing (a non-finite value)
+            stamped = getattr(self._wire.snapshot(), name)
+            assert stamped is not None
+            value = stamped.value
+        else:
+            self._count(mtype)
+        if name == "attitude":
+            self.attitude = Stamped(value, t)
+            self.history.add_attitude(t, value.yaw_ned_rad, value.yaw_rate_ned_rad_s,
+                                      value.time_boot_ms)
+        elif name == "vfr_hud":
+            self.vfr_hud = Stamped(value, t)
+        elif name == "local_position":
+            self.local_position = Stamped(value, t)
+            self.history.add_velocity(t, value.v_north_m_s, value.v_east_m_s)
+        else:
+            self.heartbeat = Stamped(value, t)
+            self.heartbeat_times.append(t)
+
+    def _truth(self, name: str, t: float, boot_ms: int) -> Any:
+        """The stream message ``name`` at ``t`` as an honest autopilot reports it (less the
+        scripted wrong values of ``bad_speed``, ``bad_yaw_rate``, ``speed_scale``)."""
+        if name == "attitude":
             rate, _ = self._drive(t)
             rate = rate if abs(self.speed_m_s) >= 1e-9 else 0.0
             rate = next((v for a, b, v in self.bad_yaw_rate if a <= t < b), rate)
-            self.attitude = Stamped(Attitude(0.0, 0.0, self.yaw_ned_rad, 0.0, 0.0, rate, boot_ms), t)
-            att = self.attitude.value
-            self.history.add_attitude(t, att.yaw_ned_rad, att.yaw_rate_ned_rad_s, boot_ms)
-        elif name == "vfr_hud" and not _in(self.telemetry_gap, t):
+            return Attitude(0.0, 0.0, self.yaw_ned_rad, 0.0, 0.0, rate, boot_ms)
+        if name == "vfr_hud":
             heading = round(math.degrees(self.yaw_ned_rad)) % 360
             speed = abs(self.speed_m_s) * next((f for a, b, f in self.speed_scale if a <= t < b), 1.0)
             speed = next((v for a, b, v in self.bad_speed if a <= t < b), speed)
-            self.vfr_hud = Stamped(VfrHud(speed, 0, heading), t)
-        elif name == "local_position" and not _in(self.telemetry_gap, t):
+            return VfrHud(speed, 0, heading)
+        if name == "local_position":
             vn = self.speed_m_s * math.cos(self.yaw_ned_rad)
             ve = self.speed_m_s * math.sin(self.yaw_ned_rad)
-            self.local_position = Stamped(LocalPositionNed(self.north_m, self.east_m, 0.0, vn, ve,
-                                                           0.0, boot_ms), t)
-            self.history.add_velocity(t, vn, ve)
-        elif name == "heartbeat" and not _in(self.heartbeat_gap, t):
-            base = CUSTOM_MODE_ENABLED | (SAFETY_ARMED if self.armed else 0)
-            hb = VehicleHeartbeat(VEHICLE_SYSID, VEHICLE_COMPID, 10, 3, base, self.mode, 4)
-            self.heartbeat = Stamped(hb, t)
-            self.heartbeat_times.append(t)
-        else:
-            return
-        self._count(MESSAGE_OF_STREAM[name])
+            return LocalPositionNed(self.north_m, self.east_m, 0.0, vn, ve, 0.0, boot_ms)
+        base = CUSTOM_MODE_ENABLED | (SAFETY_ARMED if self.armed else 0)
+        return VehicleHeartbeat(VEHICLE_SYSID, VEHICLE_COMPID, 10, 3, base, self.mode, 4)
 
     def bearing_left_rad(self) -> float:
         """Camera bearing of the pylon, positive left: wrap(yaw - azimuth of the pylon)."""
@@ -376,6 +453,12 @@ class World:
             det = Detection(detected=True, bearing_rad=bearing,
                             u_px=CAM_CX_PX - CAM_FX_PX * math.tan(bearing), range_m=self.range_m(),
                             confidence=0.9, touches_border=clip, edges_clipped=clip)
+        for x in self.tamper:
+            if x.message == "FRAME" and x.t_start_s <= t < x.t_end_s:
+                det = x.fn(det)
+                if det is None:
+                    self._frame_id += 1  # the camera lost the frame
+                    return
         latency = next((lat for a, b, lat in self.slow_frames if a <= t < b), self.vision_latency_s)
         self.frames.append(_Frame(Sighting(self._frame_id, t, t, det), t + latency))
         self._frame_id += 1
@@ -451,6 +534,24 @@ class World:
         before = [v for t, v, _ in self.track if t <= t_s]
         assert before, f"no track sample before {t_s}"
         return before[-1]
+
+
+def _as_mavlink(value: Any) -> Any:
+    """The MAVLink message that carries a stream value (the fields the companion parses)."""
+    if isinstance(value, Attitude):
+        return mavlink.MAVLink_attitude_message(value.time_boot_ms, value.roll_rad, value.pitch_rad,
+                                                value.yaw_ned_rad, value.roll_rate_rad_s,
+                                                value.pitch_rate_rad_s, value.yaw_rate_ned_rad_s)
+    if isinstance(value, VfrHud):
+        return mavlink.MAVLink_vfr_hud_message(value.groundspeed_m_s, value.groundspeed_m_s,
+                                               value.heading_deg, value.throttle_pct, 0.0, 0.0)
+    if isinstance(value, LocalPositionNed):
+        return mavlink.MAVLink_local_position_ned_message(
+            value.time_boot_ms, value.north_m, value.east_m, value.down_m, value.v_north_m_s,
+            value.v_east_m_s, value.v_down_m_s)
+    assert isinstance(value, VehicleHeartbeat)
+    return mavlink.MAVLink_heartbeat_message(value.mav_type, value.autopilot, value.base_mode,
+                                             value.custom_mode, value.system_status, 3)
 
 
 def _text(v: Any) -> str:
@@ -597,6 +698,9 @@ class FakeConnection:
             return
         self._record(t, msg, "delivered")
         for reply in w.receive(msg, t, self.source_system):
+            reply = w.tampered(reply, t)
+            if reply is None:
+                continue
             w._count(reply.get_type())
             self._offer(reply)
 
