@@ -6,7 +6,9 @@ snapshot and judges staleness from the ``t_rx_s`` of each value against the same
 (``time.monotonic`` by default).
 
 Units are converted at this edge to SI and radians: GLOBAL_POSITION_INT's degE7, mm and cm/s become
-degrees, metres and m/s. A message with a non-finite value is dropped and counted (``rejected``).
+degrees, metres and m/s. A message with a non-finite value, or an ATTITUDE angle outside
+[-pi, pi] (MAVLink's range for roll, pitch and yaw; ``ANGLE_TOLERANCE_RAD`` allowed for float32
+rounding), is dropped and counted (``rejected``): a yaw of 124 rad is garbage, not a heading.
 
 :class:`TelemetryHistory` keeps the last ~2 s of ATTITUDE (yaw, yaw rate) and LOCAL_POSITION_NED
 (velocity north/east) by receive time, so that a camera bearing can be paired with the heading at
@@ -347,9 +349,15 @@ def _all_finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+#: How far beyond pi an ATTITUDE angle may lie and still be taken (float32 rounding of pi).
+ANGLE_TOLERANCE_RAD = 1e-3
+
+
 def _attitude(m: Any) -> Attitude | None:
     vals = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
     if not _all_finite(*vals):
+        return None
+    if any(abs(a) > math.pi + ANGLE_TOLERANCE_RAD for a in (m.roll, m.pitch, m.yaw)):
         return None
     r, p, y, rr, pr, yr = (float(v) for v in vals)
     return Attitude(r, p, y, rr, pr, yr, int(m.time_boot_ms))
