@@ -89,6 +89,8 @@ class Observation:
 #: Position noise and jitter allowed on top of the travel at the speed limit between two
 #: positions before :class:`TravelOffsetTracker` takes a jump for garbage (m).
 POSITION_JUMP_TOLERANCE_M = 0.1
+#: Compass noise allowed on top of the turn at the yaw-rate limit between two samples (rad).
+YAW_JUMP_TOLERANCE_RAD = math.radians(5.0)
 
 
 class TravelOffsetTracker:
@@ -106,17 +108,19 @@ class TravelOffsetTracker:
 
     A position farther from the previous sample than the vehicle can travel in between
     (``max_speed_m_s`` times the time, plus ``POSITION_JUMP_TOLERANCE_M``) is a position the
-    vehicle did not have, or a jump of the autopilot's origin: the track starts over from it
-    (``restarts`` counts), so no chord spans it. Garbage positions thus give no offset at all
-    (every sample a restart, or no chord of a constant value) instead of a wrong one.
+    vehicle did not have, or a jump of the autopilot's origin; likewise a yaw that turned faster
+    than ``max_yaw_rate_rad_s`` (plus ``YAW_JUMP_TOLERANCE_RAD``): the track starts over from the
+    sample (``restarts`` counts), so no chord spans it. Garbage positions or yaws thus give no
+    offset at all (every sample a restart, or no chord of a constant value) instead of a wrong one.
     """
 
     def __init__(self, chord_m: float = 0.3, max_age_s: float = 3.0, max_samples: int = 256,
-                 max_speed_m_s: float = math.inf) -> None:
+                 max_speed_m_s: float = math.inf, max_yaw_rate_rad_s: float = math.inf) -> None:
         self.chord_m = chord_m
         self.max_age_s = max_age_s
         self.max_samples = max_samples
         self.max_speed_m_s = max_speed_m_s
+        self.max_yaw_rate_rad_s = max_yaw_rate_rad_s
         self.restarts = 0
         self._t: list[float] = []
         self._n: list[float] = []
@@ -129,8 +133,11 @@ class TravelOffsetTracker:
         if self._t and t_s <= self._t[-1]:
             return
         if self._t:
+            dt = t_s - self._t[-1]
             jump = math.hypot(north_m - self._n[-1], east_m - self._e[-1])
-            if jump > self.max_speed_m_s * (t_s - self._t[-1]) + POSITION_JUMP_TOLERANCE_M:
+            turn = abs(math.remainder(yaw_ned_rad - self._yaw[-1], 2.0 * math.pi))
+            if (jump > self.max_speed_m_s * dt + POSITION_JUMP_TOLERANCE_M
+                    or turn > self.max_yaw_rate_rad_s * dt + YAW_JUMP_TOLERANCE_RAD):
                 self.restarts += 1
                 del self._t[:], self._n[:], self._e[:], self._yaw[:]
         if self._yaw:

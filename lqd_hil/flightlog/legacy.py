@@ -60,7 +60,9 @@ def observations(log: FlightLog, cfg: Config, ticks: Sequence[TickRecord], alpha
                  frame_latency_s: float) -> list[Observation]:
     """One :class:`Observation` per tick of ``ticks`` (see the module doc)."""
     att_t, att_yaw, pos = _parse(log.mavlink)
-    tracker = TravelOffsetTracker(max_speed_m_s=TelemetryLimits.from_config(cfg).max_speed_m_s)
+    limits = TelemetryLimits.from_config(cfg)
+    tracker = TravelOffsetTracker(max_speed_m_s=limits.max_speed_m_s,
+                                  max_yaw_rate_rad_s=limits.max_yaw_rate(None))
     j = 0
     out: list[Observation] = []
     min_conf = cfg.runtime.min_confidence

@@ -186,7 +186,8 @@ class Runtime:
         self._control_cpu_ms: list[float] = []
         self._jitter_ms: list[float] = []
         self._latency_ms: list[float] = []
-        self._track = TravelOffsetTracker(max_speed_m_s=self.limits.max_speed_m_s)
+        self._track = TravelOffsetTracker(max_speed_m_s=self.limits.max_speed_m_s,
+                                          max_yaw_rate_rad_s=self.limits.max_yaw_rate(None))
         self._yaw_agrees = True
         self._implausible: tuple[str, ...] = ()
         self._track_t: float | None = None

@@ -91,6 +91,20 @@ def test_tracker_restarts_at_a_position_the_vehicle_cannot_have_reached():
     assert unbounded.offset(2.0) is not None and unbounded.restarts == 0
 
 
+def test_tracker_restarts_at_a_yaw_the_vehicle_cannot_have_turned_to():
+    """A garbage yaw (the fuzzer's 124 rad for 0.5 s) in the chord's mean yaw gave a wrong offset
+    for the next 3 s; a turn faster than the yaw-rate limit now restarts the track."""
+    t = TravelOffsetTracker(chord_m=0.3, max_speed_m_s=0.9, max_yaw_rate_rad_s=1.0)
+    _straight(t, 0.0, 0.0, n=40)
+    assert t.offset(1.95) == pytest.approx(0.0, abs=1e-9)
+    t.add(2.0, 0.3 * 2.0, 0.0, 124.0)  # 124 rad = -1.66 rad after wrapping: a 95 deg jump
+    assert t.restarts == 1 and t.offset(2.0) is None
+    slow = TravelOffsetTracker(chord_m=0.3, max_speed_m_s=0.9, max_yaw_rate_rad_s=1.0)
+    _straight(slow, 0.0, 0.0, n=40)
+    slow.add(2.0, 0.3 * 2.0, 0.0, 0.04)  # 0.04 rad in 0.05 s: within 1 rad/s + 5 deg
+    assert slow.restarts == 0 and slow.offset(2.0) is not None
+
+
 def _core(**kw: object) -> DockingCore:
     return DockingCore(Config().replace(**kw), X0, 0.0)  # type: ignore[arg-type]
 
