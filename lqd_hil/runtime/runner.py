@@ -359,9 +359,11 @@ class Runtime:
                 last_frame_id = sighting.frame_id
                 if now - sighting.t_capture_s <= rc.frame_max_age_s:
                     fresh = sighting
+            # A bearing outside the camera's view is no sighting (a garbage detection once fixed
+            # the dock axis at acquisition 24 rad off and ended in a DOCKED 0.7 m short).
             seen = (fresh is not None and fresh.detection.detected
                     and fresh.detection.confidence >= rc.min_confidence
-                    and math.isfinite(fresh.detection.bearing_rad))
+                    and abs(fresh.detection.bearing_rad) <= cfg.camera.half_view_rad)
             telemetry = {"yaw_ned_rad": yaw, "yaw_rate_ned_rad_s": att.yaw_rate_ned_rad_s,
                          "speed_m_s": speed, "age_s": now - snap.attitude.t_rx_s}
             sp: SteeringSetpoint | None = None
