@@ -267,6 +267,7 @@ class World:
     clock: SimClock = field(init=False)
     frames: deque[_Frame] = field(init=False)
     _next_n: dict[str, int] = field(init=False)
+    _next_t: dict[str, float] = field(init=False)  # when each stream's next message is due
     _period: dict[str, float] = field(init=False)
     _anchor: dict[str, float] = field(init=False)
     _wire: TelemetryStore = field(init=False)  # the companion's parsing of tampered telemetry
@@ -282,6 +283,7 @@ class World:
         self._anchor = {k: self.t0_s + (self.heartbeat_offset_s if k == "heartbeat" else 0.0)
                         for k in STREAM_PERIODS_S}
         self._wire = TelemetryStore()
+        self._next_t = {k: self._stream_time(k, 0) for k in STREAM_PERIODS_S}
         self.actions = sorted(self.actions, key=lambda a: a[0])
 
     # ---- time ----------------------------------------------------------------------------------
@@ -294,11 +296,12 @@ class World:
         period = 1.0 / hz
         if period != self._period[name]:
             self._period[name], self._anchor[name], self._next_n[name] = period, t_s, 1
+            self._next_t[name] = self._stream_time(name, 1)
 
     def next_event_s(self) -> float:
         t_pending = min((t for t, _ in self.pending), default=INF)
         t_action = self.actions[0][0] if self.actions else INF
-        return min(t_pending, t_action, *(self._stream_time(k, n) for k, n in self._next_n.items()))
+        return min(t_pending, t_action, *self._next_t.values())
 
     def _deliver_pending(self, t_s: float) -> None:
         due = [p for p in self.pending if p[0] <= t_s]
@@ -313,11 +316,13 @@ class World:
                 self._count(msg.get_type())
                 self.deliver(msg)
 
+    def _active(self, message: str, t_s: float) -> list[Tamper]:
+        return [x for x in self.tamper if x.message == message and x.t_start_s <= t_s < x.t_end_s]
+
     def tampered(self, msg: Any, t_s: float) -> Any | None:
         """``msg`` as the companion receives it at ``t_s`` through the active :attr:`tamper`
         entries for its type (None: dropped); unchanged when none applies."""
-        mtype = msg.get_type()
-        active = [x for x in self.tamper if x.message == mtype and x.t_start_s <= t_s < x.t_end_s]
+        active = self._active(msg.get_type(), t_s)
         for x in active:
             msg = x.fn(msg)
             if msg is None:
@@ -339,8 +344,9 @@ class World:
                 self.actions.pop(0)[1](self)
             self._deliver_pending(t_next)
             for name, n in self._next_n.items():
-                if self._stream_time(name, n) <= t_next:
+                if self._next_t[name] <= t_next:
                     self._next_n[name] = n + 1
+                    self._next_t[name] = self._stream_time(name, n + 1)
                     self._emit(name, t_next)
         self._integrate(max(t_end_s, self.clock.t))
 
@@ -391,7 +397,7 @@ class World:
         boot_ms = round((t - self.t0_s) * 1000.0)
         value = self._truth(name, t, boot_ms)
         mtype = MESSAGE_OF_STREAM[name]
-        if any(x.message == mtype for x in self.tamper):
+        if self.tamper and self._active(mtype, t):
             msg = self.tampered(_as_mavlink(value), t)
             if msg is None:
                 return  # dropped: never received
@@ -453,12 +459,11 @@ class World:
             det = Detection(detected=True, bearing_rad=bearing,
                             u_px=CAM_CX_PX - CAM_FX_PX * math.tan(bearing), range_m=self.range_m(),
                             confidence=0.9, touches_border=clip, edges_clipped=clip)
-        for x in self.tamper:
-            if x.message == "FRAME" and x.t_start_s <= t < x.t_end_s:
-                det = x.fn(det)
-                if det is None:
-                    self._frame_id += 1  # the camera lost the frame
-                    return
+        for x in self._active("FRAME", t) if self.tamper else ():
+            det = x.fn(det)
+            if det is None:
+                self._frame_id += 1  # the camera lost the frame
+                return
         latency = next((lat for a, b, lat in self.slow_frames if a <= t < b), self.vision_latency_s)
         self.frames.append(_Frame(Sighting(self._frame_id, t, t, det), t + latency))
         self._frame_id += 1
