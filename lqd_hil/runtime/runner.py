@@ -186,7 +186,8 @@ class Runtime:
         self._control_cpu_ms: list[float] = []
         self._jitter_ms: list[float] = []
         self._latency_ms: list[float] = []
-        self._track = TravelOffsetTracker()
+        self._track = TravelOffsetTracker(max_speed_m_s=self.limits.max_speed_m_s,
+                                          max_yaw_rate_rad_s=self.limits.max_yaw_rate(None))
         self._yaw_agrees = True
         self._implausible: tuple[str, ...] = ()
         self._track_t: float | None = None
@@ -358,9 +359,11 @@ class Runtime:
                 last_frame_id = sighting.frame_id
                 if now - sighting.t_capture_s <= rc.frame_max_age_s:
                     fresh = sighting
+            # A bearing outside the camera's view is no sighting (a garbage detection once fixed
+            # the dock axis at acquisition 24 rad off and ended in a DOCKED 0.7 m short).
             seen = (fresh is not None and fresh.detection.detected
                     and fresh.detection.confidence >= rc.min_confidence
-                    and math.isfinite(fresh.detection.bearing_rad))
+                    and abs(fresh.detection.bearing_rad) <= cfg.camera.half_view_rad)
             telemetry = {"yaw_ned_rad": yaw, "yaw_rate_ned_rad_s": att.yaw_rate_ned_rad_s,
                          "speed_m_s": speed, "age_s": now - snap.attitude.t_rx_s}
             sp: SteeringSetpoint | None = None
