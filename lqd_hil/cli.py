@@ -77,6 +77,18 @@ def _print_campaign(agg: dict[str, Any]) -> None:
     print(f"  final range-est. error rms {agg['final_range_estimate_error_m']['rms']:.3f} m")
     print(f"  solver fallbacks       {agg['solver_fallbacks']}   aborted runs {agg['runs_aborted']}")
     print(f"  median step            {agg['median_step_ms']:.3f} ms")
+    ne = agg["nees"]
+    for t, e in ne["at_s"].items():
+        if e["mean"] is None:
+            print(f"  NEES at {t:>2} s           no run ({e['ended_before']} ended before)")
+            continue
+        print(f"  NEES at {t:>2} s           mean {e['mean']:.3g} (95 % band {e['band'][0]:.3g}-"
+              f"{e['band'][1]:.3g}), {e['runs_in_band'] * 100:.0f} % of {e['runs']} runs in "
+              f"{ne['per_run_band'][0]:.3g}-{ne['per_run_band'][1]:.3g}; {e['ended_before']} ended before")
+    ni = agg["nis_camera"]
+    if ni["mean"] is not None:
+        print(f"  camera NIS             mean {ni['mean']:.3g} over {ni['updates']} updates "
+              f"(95 % band {ni['band'][0]:.3g}-{ni['band'][1]:.3g}); filter failures {ne['filter_failed']}")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

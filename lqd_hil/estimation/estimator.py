@@ -79,7 +79,9 @@ class UpdateInfo:
 
     The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
     was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
-    valid range was given). ``track_used``: the track-offset row was applied."""
+    valid range was given). ``track_used``: the track-offset row was applied.
+    ``camera_sd_rad``: the predicted standard deviation ``sqrt(h P h^T + r)`` of the camera row's
+    innovation (rad; None when the row was not applied), for :attr:`camera_nis`."""
 
     used: tuple[bool, bool, bool]
     rejected: int
@@ -88,6 +90,16 @@ class UpdateInfo:
     range_gated: bool = False
     range_innovation_m: float | None = None
     track_used: bool = False
+    camera_sd_rad: float | None = None
+
+    @property
+    def camera_nis(self) -> float | None:
+        """The camera row's normalised innovation squared ``nu^2 / (h P h^T + r)`` (None when
+        the row was not applied); chi-square with one degree of freedom for a consistent filter."""
+        nu = self.innovation[0]
+        if nu is None or self.camera_sd_rad is None:
+            return None
+        return (nu / self.camera_sd_rad) ** 2
 
 
 NO_UPDATE = UpdateInfo((False, False, False), 0, (None, None, None))
@@ -439,6 +451,7 @@ class FilterModel:
         sds: list[float] = []
         nus: list[float] = []
         signs = (1.0, -1.0, 0.0)  # how o enters the camera, compass and speed rows
+        camera_sd: float | None = None
         for i in range(3):
             zi = z[i]
             if zi is None:
@@ -460,6 +473,9 @@ class FilterModel:
             sds.append(float(self.measurement_sd[i]))
             nus.append(nu)
             used.append(True)
+            if i == 0:
+                hs = row @ s_in
+                camera_sd = math.sqrt(float(hs @ hs) + sds[-1] ** 2)
             nu_all.append(nu)
         track_used = False
         i_off = self._index(TRAVEL_OFFSET)
@@ -498,7 +514,7 @@ class FilterModel:
                     nus.append(nu)
                     range_used = True
         info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
-                          range_used, range_gated, range_nu, track_used)
+                          range_used, range_gated, range_nu, track_used, camera_sd)
         if not h_rows:
             return None, info
         m_rows = len(h_rows)

@@ -14,6 +14,11 @@ simulated by :class:`~lqd_hil.sim.world.SizeRangeSensor` (own generator
 ``default_rng([seed, run_index, 1])``, so the other noise is the same with and without it) with the
 scenario's ``pylon_height_error``.
 
+Consistency (:mod:`lqd_hil.estimation.consistency`): the NEES of the estimate of
+[rho, beta, psi, V] against the truth at the ticks nearest ``NEES_TIMES_S`` (None where the run had
+already ended, i.e. reached a terminal phase, or its filter failed), and the camera row's NIS summed
+over the run's camera updates (``camera_nis_sum`` / ``camera_updates`` is the run's mean NIS).
+
 "Docked": the supervisor reached DOCKED, the vehicle stopped with true range <= 0.5 m, it never
 passed the dock plane (X >= 0), and its final heading error is within 10 deg.
 """
@@ -30,7 +35,8 @@ import numpy as np
 
 from lqd_hil.config import Config
 from lqd_hil.control.controllers import Controller
-from lqd_hil.docking import Phase
+from lqd_hil.docking import Phase, Reason
+from lqd_hil.estimation.consistency import nees
 from lqd_hil.model import wrap_angle
 from lqd_hil.sim.world import Imperfections, Observer, Rover, Sensors, SizeRangeSensor, TruePose
 from lqd_hil.tick import DockingCore
@@ -40,6 +46,7 @@ SCENARIOS: tuple[ScenarioName, ...] = ("fig8", "range-offset")
 DOCKED_RANGE_M = 0.5
 DOCKED_HEADING_DEG = 10.0
 TRACE_TIMES_S = (0.0, 5.0, 10.0, 15.0)
+NEES_TIMES_S = (5.0, 10.0, 15.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +123,11 @@ class RunResult:
     duration_s: float
     median_step_ms: float
     ticks: int
+    nees_at: tuple[float | None, ...] = ()
+    """NEES of [rho, beta, psi, V] at ``NEES_TIMES_S`` (None: the run had ended or its filter failed)."""
+    camera_nis_sum: float = 0.0
+    camera_updates: int = 0
+    filter_failed: bool = False
 
 
 def run_once(
@@ -185,6 +197,9 @@ def run_once(
     steps_ms: list[float] = []
     trace_p_at: dict[float, float] = {}
     range_err_at: dict[float, float] = {}
+    nees_at: dict[float, float | None] = {}
+    nis_sum = 0.0
+    nis_count = 0
     t = 0.0
     k = 0
     stopped_at: float | None = None
@@ -222,6 +237,15 @@ def run_once(
             if tt not in trace_p_at and t >= tt - 1e-9:
                 trace_p_at[tt] = est.trace_p
                 range_err_at[tt] = abs(float(est.x[0]) - pose.range_m)
+        for tt in NEES_TIMES_S:
+            if tt not in nees_at and t >= tt - 1e-9:
+                value = None if res.phase.terminal else nees(
+                    est.x, est.S, np.array([pose.range_m, pose.bearing_rad, pose.theta_rad, pose.speed_m_s]))
+                nees_at[tt] = value if value is not None and math.isfinite(value) else None
+        nis = res.update.camera_nis
+        if nis is not None:
+            nis_sum += nis
+            nis_count += 1
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
             writer.write_tick(tick_record(k, res, float(t), obs=obs, aux_names=core.estimator.aux, truth={
@@ -266,6 +290,7 @@ def run_once(
     if writer is not None:
         writer.close(str(res.phase) if docked or res.phase != Phase.DOCKED else "STOPPED_SHORT",
                      str(res.reason))
+    failed = res.reason == Reason.ESTIMATOR_FAILURE
     result = RunResult(
         seed=seed,
         run_index=run_index,
@@ -292,5 +317,9 @@ def run_once(
         duration_s=t,
         median_step_ms=float(np.median(steps_ms)) if steps_ms else 0.0,
         ticks=k,
+        nees_at=tuple(None if failed else nees_at.get(tt) for tt in NEES_TIMES_S),
+        camera_nis_sum=0.0 if failed else nis_sum,
+        camera_updates=0 if failed else nis_count,
+        filter_failed=failed,
     )
     return result, trace

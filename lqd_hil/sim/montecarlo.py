@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from lqd_hil.config import Config
-from lqd_hil.sim.closed_loop import TRACE_TIMES_S, RunResult, Scenario, run_once
+from lqd_hil.estimation.consistency import mean_band
+from lqd_hil.sim.closed_loop import NEES_TIMES_S, TRACE_TIMES_S, RunResult, Scenario, run_once
 
 
 def pin_blas_threads() -> None:
@@ -90,6 +91,39 @@ def _mean_sd(values: list[float]) -> dict[str, float]:
     return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0}
 
 
+def _band_entry(mean: float | None, dof: int, count: int) -> dict[str, Any]:
+    if count == 0 or mean is None:
+        return {"mean": None, "band": None, "inside": None}
+    lo, hi = mean_band(dof, count)
+    return {"mean": mean, "band": [lo, hi], "inside": lo <= mean <= hi}
+
+
+def consistency(results: list[RunResult]) -> dict[str, Any]:
+    """NEES and NIS of a campaign with their 95 % chi-square bands (docs/estimation.md,
+    "Consistency"): at each of ``NEES_TIMES_S`` the mean NEES over the runs that had a value, the
+    band of that mean, and the fraction of those runs inside the per-run band; the camera row's
+    NIS pooled over every camera update of the runs whose filter did not fail."""
+    failed = sum(r.filter_failed for r in results)
+    per_run_lo, per_run_hi = mean_band(4, 1)
+    at: dict[str, Any] = {}
+    for j, t in enumerate(NEES_TIMES_S):
+        values = [r.nees_at[j] for r in results if not r.filter_failed and r.nees_at[j] is not None]
+        a = np.asarray(values, dtype=float)
+        entry = _band_entry(float(a.mean()) if a.size else None, 4, int(a.size))
+        entry["runs"] = int(a.size)
+        entry["ended_before"] = len(results) - failed - int(a.size)
+        entry["runs_in_band"] = (float(np.mean((a >= per_run_lo) & (a <= per_run_hi)))
+                                 if a.size else None)
+        at[f"{t:g}"] = entry
+    updates = sum(r.camera_updates for r in results)
+    nis_mean = sum(r.camera_nis_sum for r in results) / updates if updates else None
+    return {
+        "nees": {"dof": 4, "level": 0.95, "per_run_band": [per_run_lo, per_run_hi],
+                 "filter_failed": failed, "at_s": at},
+        "nis_camera": {**_band_entry(nis_mean, 1, updates), "updates": updates, "level": 0.95},
+    }
+
+
 def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = None) -> dict[str, Any]:
     """Campaign figures; every cost is given with its formula, dt and horizon."""
     horizon = cfg.docking.max_duration_s if horizon_s is None else horizon_s
@@ -137,5 +171,6 @@ def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = N
         "runs_aborted": sum(r.phase == "ABORTED" for r in results),
         "rejected_measurements": sum(r.rejected_measurements for r in results),
         "median_step_ms": float(np.median([r.median_step_ms for r in results])),
+        **consistency(results),
         "per_run": [dataclasses.asdict(r) for r in results],
     }

@@ -1,0 +1,175 @@
+"""Consistency figures: NEES and NIS on a linear Gaussian system where a consistent filter is
+known to give chi-square statistics, the chi-square bands against hand values, the camera row's
+predicted innovation variance against a dense computation, and the figures ``lqd-hil simulate``
+reports (exclusions, JSON fields, README)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lqd_hil.cli import main
+from lqd_hil.config import Config
+from lqd_hil.estimation.consistency import mean_band, nees, state_error
+from lqd_hil.estimation.estimator import tria
+from lqd_hil.estimation.srekf import SquareRootEKF
+from lqd_hil.model import H, wrap_angle
+from lqd_hil.sim.closed_loop import NEES_TIMES_S, Scenario, run_once
+from lqd_hil.sim.montecarlo import consistency
+
+Z95 = 1.959963984540054
+
+
+def _wilson_hilferty(k: int, z: float) -> float:
+    """Chi-square quantile by the Wilson-Hilferty cube (within 0.1 % for k >= 100)."""
+    c = 2.0 / (9.0 * k)
+    return k * (1.0 - c + z * math.sqrt(c)) ** 3
+
+
+def test_mean_band_matches_hand_values():
+    # Tabulated chi-square quantiles: 4 dof 0.4844 / 11.1433, 1 dof 0.000982 / 5.0239.
+    assert mean_band(4, 1) == pytest.approx((0.4844, 11.1433), abs=1e-4)
+    assert mean_band(1, 1) == pytest.approx((0.000982, 5.0239), abs=1e-4)
+    lo, hi = mean_band(4, 100)  # the band of the mean over 100 runs: chi2(400) / 100
+    assert lo == pytest.approx(_wilson_hilferty(400, -Z95) / 100, rel=1e-3)
+    assert hi == pytest.approx(_wilson_hilferty(400, Z95) / 100, rel=1e-3)
+    assert 3.45 < lo < 3.48 and 4.56 < hi < 4.59
+    with pytest.raises(ValueError):
+        mean_band(4, 0)
+
+
+def test_state_error_wraps_the_angles_only():
+    e = state_error(np.array([5.0, math.pi - 0.01, -math.pi + 0.02, 1.0]),
+                    np.array([4.0, -math.pi + 0.01, math.pi - 0.02, 0.5]))
+    assert e == pytest.approx([1.0, -0.02, 0.04, 0.5])
+
+
+def _four_state() -> Config:
+    return Config().replace(estimator={"travel_offset": False, "gyro_bias": False})
+
+
+def _linear_campaign(runs: int, steps: int,
+                     seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float]]:
+    """A linear Gaussian system run by the filters' own square-root measurement update (the three
+    rows are linear) with an exact linear prediction: rho_dot = -V, the angles and V random walks.
+    Bearing and heading sit at pi, so the (wrapped) truth crosses +-pi in about half the runs while
+    the filter's mean stays continuous. Returns the final errors e (runs, 4) unwrapped, the final
+    square roots, the final NEES and the camera NIS of every update."""
+    cfg = _four_state()
+    ekf = SquareRootEKF.from_config(cfg)
+    rng = np.random.default_rng(seed)
+    dt = 0.1
+    f = np.eye(4)
+    f[0, 3] = -dt
+    q_sqrt = np.diag(np.sqrt(np.array([0.02, 1e-4, 2e-4, 0.01]) * dt))
+    meas_sd = np.sqrt(np.asarray(cfg.estimator.measurement_noise, dtype=float))
+    x0 = np.array([5.0, math.pi - 0.01, math.pi - 0.01, 0.5])
+    s0 = np.diag([1.0, 0.05, 0.05, 0.1])
+    raw = np.zeros((runs, 4))
+    roots = np.zeros((runs, 4, 4))
+    values = np.zeros(runs)
+    nis: list[float] = []
+    for r in range(runs):
+        truth = x0 + s0 @ rng.standard_normal(4)
+        x, s = x0.copy(), s0.copy()
+        for _ in range(steps):
+            truth = f @ truth + q_sqrt @ rng.standard_normal(4)
+            truth[1:3] = [wrap_angle(truth[1]), wrap_angle(truth[2])]
+            x = f @ x
+            s = tria(np.hstack((f @ s, q_sqrt)))
+            zt = H @ truth + meas_sd * rng.standard_normal(3)
+            z = (wrap_angle(zt[0]), wrap_angle(zt[1]), float(zt[2]))
+            post, info = ekf.sqrt_update(x, s, False, float(x[0]), z)
+            assert post is not None and info.used[0]
+            x, s = post
+            nis.append(float(info.camera_nis))  # type: ignore[arg-type]
+        raw[r] = x - truth
+        roots[r] = s
+        values[r] = nees(x, s, truth)
+    return raw, roots, values, nis
+
+
+def test_nees_and_nis_of_a_consistent_linear_filter_have_their_chi_square_means():
+    runs = 400
+    raw, roots, values, nis = _linear_campaign(runs, 30, seed=11)
+    # Mean of 400 chi2(4) samples: 4 with sd sqrt(8 / 400) = 0.14.
+    assert abs(values.mean() - 4.0) < 0.5
+    lo, hi = mean_band(4, 1)
+    assert 0.9 < np.mean((values >= lo) & (values <= hi)) < 0.99
+    # 12000 chi2(1) samples: 1 with sd 0.013.
+    assert abs(np.mean(nis) - 1.0) < 0.06
+    # The tolerance separates the wrong normalisations: S instead of S S^T, and unwrapped angles.
+    wrapped = np.array([state_error(e, np.zeros(4)) for e in raw])
+    with_s = np.array([float(e @ np.linalg.solve(s, e)) for e, s in zip(wrapped, roots, strict=True)])
+    assert abs(with_s.mean() - 4.0) > 2.0
+    unwrapped = np.array([float(e @ np.linalg.solve(s @ s.T, e)) for e, s in zip(raw, roots, strict=True)])
+    assert np.any(np.abs(raw[:, 1:3]) > math.pi)  # the truth did cross the wrap
+    assert abs(unwrapped.mean() - 4.0) > 100.0
+
+
+def test_camera_predicted_sd_is_the_dense_innovation_variance():
+    cfg = _four_state()
+    ekf = SquareRootEKF.from_config(cfg)
+    rng = np.random.default_rng(4)
+    a = rng.standard_normal((4, 4)) * 0.1
+    s = np.linalg.cholesky(a @ a.T + 1e-3 * np.eye(4))
+    x = np.array([4.0, 0.1, 0.05, 0.4])
+    post, info = ekf.sqrt_update(x, s, False, 4.0, (0.12, None, None))
+    assert post is not None
+    r = float(cfg.estimator.measurement_noise[0])
+    var = float(H[0] @ (s @ s.T) @ H[0]) + r
+    assert info.camera_sd_rad == pytest.approx(math.sqrt(var), rel=1e-12)
+    assert info.camera_nis == pytest.approx((0.12 - 0.05) ** 2 / var, rel=1e-9)
+    _, no_camera = ekf.sqrt_update(x, s, False, 4.0, (None, 0.05, None))
+    assert no_camera.camera_sd_rad is None and no_camera.camera_nis is None
+
+
+def test_consistency_excludes_failed_and_ended_runs():
+    cfg = Config()
+    base, _ = run_once(cfg, Scenario.named("fig8"), seed=2, run_index=0, horizon_s=11.0)
+    assert base.nees_at[0] is not None and base.nees_at[1] is not None
+    assert base.nees_at[2] is None  # the horizon ended before 15 s
+    assert base.camera_updates > 50 and base.camera_nis_sum > 0.0
+    failed = dataclasses.replace(base, filter_failed=True, nees_at=(None, None, None),
+                                 camera_nis_sum=0.0, camera_updates=0)
+    wild = dataclasses.replace(base, nees_at=(1e6, base.nees_at[1], None))
+    c = consistency([base, failed, wild])
+    at = c["nees"]["at_s"]
+    assert c["nees"]["filter_failed"] == 1
+    assert at["5"]["runs"] == 2 and at["5"]["ended_before"] == 0
+    assert at["5"]["mean"] == pytest.approx((base.nees_at[0] + 1e6) / 2)
+    assert at["5"]["band"] == pytest.approx(list(mean_band(4, 2)))
+    assert at["5"]["runs_in_band"] == pytest.approx(0.5 if mean_band(4, 1)[0] <= base.nees_at[0] <= 11.1433
+                                                    else 0.0)
+    assert at["5"]["inside"] is False
+    assert at["15"] == {"mean": None, "band": None, "inside": None, "runs": 0, "ended_before": 2,
+                        "runs_in_band": None}
+    assert c["nis_camera"]["updates"] == 2 * base.camera_updates
+    assert c["nis_camera"]["mean"] == pytest.approx(base.camera_nis_sum / base.camera_updates)
+
+
+def test_simulate_json_reports_nees_and_nis(capsys):
+    assert main(["simulate", "--runs", "2", "--workers", "1", "--json", "--per-run", "--seed", "3",
+                 "--horizon", "12"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    nees_at = out["nees"]["at_s"]
+    assert set(nees_at) == {f"{t:g}" for t in NEES_TIMES_S}
+    for t in ("5", "10"):
+        e = nees_at[t]
+        assert e["runs"] + e["ended_before"] == 2 and e["runs"] >= 1
+        assert e["band"] == pytest.approx(list(mean_band(4, e["runs"])))
+        assert math.isfinite(e["mean"]) and 0.0 <= e["runs_in_band"] <= 1.0
+    assert nees_at["15"]["runs"] == 0 and nees_at["15"]["ended_before"] == 2
+    assert out["nees"]["per_run_band"] == pytest.approx(list(mean_band(4, 1)))
+    nis = out["nis_camera"]
+    assert nis["updates"] == sum(r["camera_updates"] for r in out["per_run"]) > 0
+    assert nis["band"] == pytest.approx(list(mean_band(1, nis["updates"])))
+    assert all(len(r["nees_at"]) == 3 for r in out["per_run"])
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    for key in ("nees", "nis_camera"):
+        assert f"`{key}`" in readme, f"README does not document simulate's JSON key {key}"
