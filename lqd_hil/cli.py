@@ -73,6 +73,8 @@ def _print_campaign(agg: dict[str, Any]) -> None:
           + " m at 0/5/10/15 s")
     if agg["size_range_used"] or agg["size_range_gated"]:
         print(f"  size-based ranges      {agg['size_range_used']} used, {agg['size_range_gated']} gated")
+    if agg["camera_gated"]:
+        print(f"  camera bearings gated  {agg['camera_gated']}")
     print(f"  max lateral offset     median {agg['max_lateral_offset_m']['median']:.3f} m")
     print(f"  final range-est. error rms {agg['final_range_estimate_error_m']['rms']:.3f} m")
     print(f"  solver fallbacks       {agg['solver_fallbacks']}   aborted runs {agg['runs_aborted']}")

@@ -222,6 +222,10 @@ class EstimatorConfig:
     the range, gated out beyond ``size_range_gate_sd`` standard deviations of its innovation
     (0: no gate). See docs/size_range.md.
 
+    ``camera_gate_sigma`` (0 = off, the default) gates the camera bearing row: an innovation
+    beyond that many standard deviations of its predicted spread ``sqrt(h P h^T + r)`` is not
+    applied (a wrong blob, a reflection); see docs/estimation.md, "Consistency".
+
     ``kind`` chooses the filter behind the one estimator interface
     (:mod:`lqd_hil.estimation.estimator`): ``"srekf"`` the square-root EKF (the default),
     ``"srukf"`` the square-root unscented filter (:mod:`lqd_hil.estimation.srukf`) with the
@@ -242,6 +246,7 @@ class EstimatorConfig:
     size_range: bool = False
     size_range_relative_sd: float = 0.15
     size_range_gate_sd: float = 4.0
+    camera_gate_sigma: float = 0.0
     travel_offset: bool = True
     travel_offset_deg: float = 0.0
     travel_offset_sd_deg: float = 3.0
@@ -263,11 +268,12 @@ class EstimatorConfig:
         if not (math.isfinite(self.size_range_relative_sd) and 0.0 < self.size_range_relative_sd <= 1.0):
             raise ConfigError("estimator.size_range_relative_sd",
                               f"must be in (0, 1], got {self.size_range_relative_sd!r}")
-        gate = self.size_range_gate_sd
-        if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):
-            raise ConfigError("estimator.size_range_gate_sd",
-                              f"must be 0 (no gate) or a finite number >= 1 (standard deviations), "
-                              f"got {gate!r}")
+        for name in ("size_range_gate_sd", "camera_gate_sigma"):
+            gate = getattr(self, name)
+            if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):
+                raise ConfigError(f"estimator.{name}",
+                                  f"must be 0 (no gate) or a finite number >= 1 (standard deviations), "
+                                  f"got {gate!r}")
 
     @property
     def Q(self) -> np.ndarray:

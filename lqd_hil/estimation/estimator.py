@@ -81,7 +81,11 @@ class UpdateInfo:
     was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
     valid range was given). ``track_used``: the track-offset row was applied.
     ``camera_sd_rad``: the predicted standard deviation ``sqrt(h P h^T + r)`` of the camera row's
-    innovation (rad; None when the row was not applied), for :attr:`camera_nis`."""
+    innovation (rad; None when no camera bearing inside the view was given), for
+    :attr:`camera_nis`.
+    ``camera_gated``: the camera row was not applied because its innovation lay beyond
+    ``camera_gate_sd`` predicted standard deviations (``estimator.camera_gate_sigma``); its
+    innovation and predicted sd are still reported."""
 
     used: tuple[bool, bool, bool]
     rejected: int
@@ -91,11 +95,13 @@ class UpdateInfo:
     range_innovation_m: float | None = None
     track_used: bool = False
     camera_sd_rad: float | None = None
+    camera_gated: bool = False
 
     @property
     def camera_nis(self) -> float | None:
         """The camera row's normalised innovation squared ``nu^2 / (h P h^T + r)`` (None when
-        the row was not applied); chi-square with one degree of freedom for a consistent filter."""
+        no camera bearing inside the view was given; also given for a gated row); chi-square with
+        one degree of freedom for a consistent filter."""
         nu = self.innovation[0]
         if nu is None or self.camera_sd_rad is None:
             return None
@@ -158,6 +164,7 @@ class FilterModel:
     inverse_max_relative_sd: float = math.inf
     range_relative_sd: float = 0.15
     range_gate_sd: float = math.inf
+    camera_gate_sd: float = math.inf
     aux: tuple[str, ...] = ()
     aux_prior_sd: np.ndarray = field(default_factory=lambda: np.zeros(0))
     aux_prior_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -193,6 +200,7 @@ class FilterModel:
                                         if ec.parameterisation == "hybrid" else math.inf),
             "range_relative_sd": ec.size_range_relative_sd,
             "range_gate_sd": ec.size_range_gate_sd or math.inf,
+            "camera_gate_sd": ec.camera_gate_sigma or math.inf,
             "aux": tuple(aux),
             "aux_prior_sd": np.asarray(prior, dtype=float),
             "aux_prior_mean": np.asarray(mean, dtype=float),
@@ -452,6 +460,7 @@ class FilterModel:
         nus: list[float] = []
         signs = (1.0, -1.0, 0.0)  # how o enters the camera, compass and speed rows
         camera_sd: float | None = None
+        camera_gated = False
         for i in range(3):
             zi = z[i]
             if zi is None:
@@ -469,14 +478,18 @@ class FilterModel:
             nu = zf - float(row @ x)
             if _ANGLE_ROWS[i]:
                 nu = wrap_angle(nu)
+            nu_all.append(nu)
+            if i == 0:
+                hs = row @ s_in
+                camera_sd = math.sqrt(float(hs @ hs) + float(self.measurement_sd[0]) ** 2)
+                if abs(nu) > self.camera_gate_sd * camera_sd:
+                    camera_gated = True
+                    used.append(False)
+                    continue
             h_rows.append(row)
             sds.append(float(self.measurement_sd[i]))
             nus.append(nu)
             used.append(True)
-            if i == 0:
-                hs = row @ s_in
-                camera_sd = math.sqrt(float(hs @ hs) + sds[-1] ** 2)
-            nu_all.append(nu)
         track_used = False
         i_off = self._index(TRAVEL_OFFSET)
         if track_offset_rad is not None and i_off is not None:
@@ -514,7 +527,7 @@ class FilterModel:
                     nus.append(nu)
                     range_used = True
         info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
-                          range_used, range_gated, range_nu, track_used, camera_sd)
+                          range_used, range_gated, range_nu, track_used, camera_sd, camera_gated)
         if not h_rows:
             return None, info
         m_rows = len(h_rows)

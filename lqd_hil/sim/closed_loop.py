@@ -17,7 +17,8 @@ scenario's ``pylon_height_error``.
 Consistency (:mod:`lqd_hil.estimation.consistency`): the NEES of the estimate of
 [rho, beta, psi, V] against the truth at the ticks nearest ``NEES_TIMES_S`` (None where the run had
 already ended, i.e. reached a terminal phase, or its filter failed), and the camera row's NIS summed
-over the run's camera updates (``camera_nis_sum`` / ``camera_updates`` is the run's mean NIS).
+over the run's applied camera updates (``camera_nis_sum`` / ``camera_updates`` is the run's mean
+NIS); ``camera_gated`` counts the camera bearings the gate (``estimator.camera_gate_sigma``) left out.
 
 "Docked": the supervisor reached DOCKED, the vehicle stopped with true range <= 0.5 m, it never
 passed the dock plane (X >= 0), and its final heading error is within 10 deg.
@@ -128,6 +129,8 @@ class RunResult:
     camera_nis_sum: float = 0.0
     camera_updates: int = 0
     filter_failed: bool = False
+    camera_gated: int = 0
+    """Camera bearings not applied by the gate (``estimator.camera_gate_sigma``)."""
 
 
 def run_once(
@@ -200,6 +203,7 @@ def run_once(
     nees_at: dict[float, float | None] = {}
     nis_sum = 0.0
     nis_count = 0
+    camera_gated = 0
     t = 0.0
     k = 0
     stopped_at: float | None = None
@@ -243,9 +247,10 @@ def run_once(
                     est.x, est.S, np.array([pose.range_m, pose.bearing_rad, pose.theta_rad, pose.speed_m_s]))
                 nees_at[tt] = value if value is not None and math.isfinite(value) else None
         nis = res.update.camera_nis
-        if nis is not None:
+        if nis is not None and res.update.used[0]:
             nis_sum += nis
             nis_count += 1
+        camera_gated += res.update.camera_gated
         max_lat = max(max_lat, abs(pose.y_m))
         if writer is not None:
             writer.write_tick(tick_record(k, res, float(t), obs=obs, aux_names=core.estimator.aux, truth={
@@ -321,5 +326,6 @@ def run_once(
         camera_nis_sum=0.0 if failed else nis_sum,
         camera_updates=0 if failed else nis_count,
         filter_failed=failed,
+        camera_gated=camera_gated,
     )
     return result, trace

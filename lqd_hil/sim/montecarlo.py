@@ -163,6 +163,7 @@ def aggregate(results: list[RunResult], cfg: Config, horizon_s: float | None = N
         },
         "size_range_used": sum(r.size_range_used for r in results),
         "size_range_gated": sum(r.size_range_gated for r in results),
+        "camera_gated": sum(r.camera_gated for r in results),
         "max_lateral_offset_m": {"median": float(np.median([r.max_lateral_offset_m for r in results]))},
         "final_range_estimate_error_m": {
             "rms": math.sqrt(float(np.mean([r.final_range_estimate_error_m**2 for r in results])))

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from lqd_hil.cli import main
-from lqd_hil.config import Config
+from lqd_hil.config import Config, ConfigError
 from lqd_hil.estimation.consistency import mean_band, nees, state_error
-from lqd_hil.estimation.estimator import tria
+from lqd_hil.estimation.estimator import make_estimator, tria
 from lqd_hil.estimation.srekf import SquareRootEKF
 from lqd_hil.model import H, wrap_angle
 from lqd_hil.sim.closed_loop import NEES_TIMES_S, Scenario, run_once
@@ -173,3 +173,51 @@ def test_simulate_json_reports_nees_and_nis(capsys):
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     for key in ("nees", "nis_camera"):
         assert f"`{key}`" in readme, f"README does not document simulate's JSON key {key}"
+
+
+# ---- the camera row's innovation gate (estimator.camera_gate_sigma) ----------------------------
+@pytest.mark.parametrize("kind", ["srekf", "srukf"])
+def test_camera_gate_rejects_a_wild_bearing_only_when_on(kind):
+    off = Config().replace(estimator={"kind": kind})
+    on = off.replace(estimator={"camera_gate_sigma": 4.0})
+    wild, mild = 0.5, 0.01  # rad from the predicted bearing; inside the 30 deg half view
+    results = {}
+    for name, cfg in (("off", off), ("on", on)):
+        est_f = make_estimator(cfg)
+        prior = est_f.initial(np.array([5.0, 0.0, 0.0, 0.3]), np.asarray(cfg.estimator.initial_covariance))
+        results[name] = (prior, *est_f.update(prior, (wild, 0.0, 0.3)),
+                         *est_f.update(prior, (mild, 0.0, 0.3)))
+    prior, post_off, info_off, _, mild_off = results["off"]
+    _, post_on, info_on, _, mild_on = results["on"]
+    # The same innovation and predicted sd either way, beyond 4 sd of it.
+    assert info_on.innovation[0] == info_off.innovation[0] == pytest.approx(wild)
+    assert info_on.camera_sd_rad == pytest.approx(info_off.camera_sd_rad)
+    assert wild > 4.0 * info_on.camera_sd_rad
+    assert not info_off.camera_gated and info_off.used[0]
+    assert info_on.camera_gated and not info_on.used[0] and info_on.used[1]
+    # Gate off: the bearing moves the estimate; gate on: only the compass and speed rows applied.
+    moved_off = abs(wrap_angle(float(post_off.x[1] - post_off.x[2]) - float(prior.x[1] - prior.x[2])))
+    moved_on = abs(wrap_angle(float(post_on.x[1] - post_on.x[2]) - float(prior.x[1] - prior.x[2])))
+    assert moved_off > 0.1 and moved_on < 1e-3
+    # A bearing inside the gate is applied the same with the gate on.
+    assert mild_on.used[0] and not mild_on.camera_gated and mild_on == mild_off
+
+
+@pytest.mark.parametrize("value", [0.5, -1.0, math.inf, math.nan])
+def test_camera_gate_sigma_out_of_range_is_a_config_error(value):
+    with pytest.raises(ConfigError) as e:
+        Config().replace(estimator={"camera_gate_sigma": value})
+    assert e.value.key == "estimator.camera_gate_sigma"
+    assert Config().estimator.camera_gate_sigma == 0.0  # off by default
+
+
+def test_simulate_counts_gated_camera_bearings(tmp_path, capsys):
+    base = ["simulate", "--runs", "1", "--workers", "1", "--json", "--seed", "3", "--horizon", "6"]
+    assert main(base) == 0
+    off = json.loads(capsys.readouterr().out)
+    gate = tmp_path / "gate.toml"
+    gate.write_text("[estimator]\ncamera_gate_sigma = 1.0\n")  # about a third of the bearings
+    assert main([*base, "--config", str(gate)]) == 0
+    on = json.loads(capsys.readouterr().out)
+    assert off["camera_gated"] == 0
+    assert 0.1 * off["nis_camera"]["updates"] < on["camera_gated"] < 0.6 * off["nis_camera"]["updates"]
