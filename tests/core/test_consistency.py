@@ -221,3 +221,25 @@ def test_simulate_counts_gated_camera_bearings(tmp_path, capsys):
     on = json.loads(capsys.readouterr().out)
     assert off["camera_gated"] == 0
     assert 0.1 * off["nis_camera"]["updates"] < on["camera_gated"] < 0.6 * off["nis_camera"]["updates"]
+
+
+def test_a_run_whose_filter_fails_is_marked_and_carries_no_figures(monkeypatch):
+    """From the 60th prediction (3 s) the EKF's factorisation gives NaN: the core aborts with an
+    estimator failure, and the run reports no NEES and no NIS."""
+    from lqd_hil.estimation import srekf
+
+    real = srekf.tria
+    calls = {"n": 0}
+
+    def nan_late(a: np.ndarray) -> np.ndarray:
+        calls["n"] += 1
+        out = real(a)
+        return np.full_like(out, math.nan) if calls["n"] > 60 else out
+
+    monkeypatch.setattr(srekf, "tria", nan_late)
+    res, _ = run_once(Config(), Scenario.named("fig8"), seed=2, run_index=0, horizon_s=8.0)
+    assert res.reason == "estimator_failure" and res.filter_failed
+    assert res.nees_at == (None, None, None) and res.camera_updates == 0
+    monkeypatch.undo()
+    ok, _ = run_once(Config(), Scenario.named("fig8"), seed=2, run_index=0, horizon_s=8.0)
+    assert not ok.filter_failed and ok.nees_at[0] is not None and ok.camera_updates > 0
