@@ -73,10 +73,24 @@ def _print_campaign(agg: dict[str, Any]) -> None:
           + " m at 0/5/10/15 s")
     if agg["size_range_used"] or agg["size_range_gated"]:
         print(f"  size-based ranges      {agg['size_range_used']} used, {agg['size_range_gated']} gated")
+    if agg["camera_gated"]:
+        print(f"  camera bearings gated  {agg['camera_gated']}")
     print(f"  max lateral offset     median {agg['max_lateral_offset_m']['median']:.3f} m")
     print(f"  final range-est. error rms {agg['final_range_estimate_error_m']['rms']:.3f} m")
     print(f"  solver fallbacks       {agg['solver_fallbacks']}   aborted runs {agg['runs_aborted']}")
     print(f"  median step            {agg['median_step_ms']:.3f} ms")
+    ne = agg["nees"]
+    for t, e in ne["at_s"].items():
+        if e["mean"] is None:
+            print(f"  NEES at {t:>2} s           no run ({e['ended_before']} ended before)")
+            continue
+        print(f"  NEES at {t:>2} s           mean {e['mean']:.3g} (95 % band {e['band'][0]:.3g}-"
+              f"{e['band'][1]:.3g}), {e['runs_in_band'] * 100:.0f} % of {e['runs']} runs in "
+              f"{ne['per_run_band'][0]:.3g}-{ne['per_run_band'][1]:.3g}; {e['ended_before']} ended before")
+    ni = agg["nis_camera"]
+    if ni["mean"] is not None:
+        print(f"  camera NIS             mean {ni['mean']:.3g} over {ni['updates']} updates "
+              f"(95 % band {ni['band'][0]:.3g}-{ni['band'][1]:.3g}); filter failures {ne['filter_failed']}")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
