@@ -250,6 +250,7 @@ class EstimatorConfig:
     gyro_bias_sd_deg_s: float = 0.5
     gyro_bias_drift_deg_s: float = 0.005
     track_offset_sd_deg: float = 2.0
+    track_gate_sd: float = 4.0
     use_track_offset: bool = True
     ukf_alpha: float = 0.5
     ukf_beta: float = 2.0
@@ -263,11 +264,12 @@ class EstimatorConfig:
         if not (math.isfinite(self.size_range_relative_sd) and 0.0 < self.size_range_relative_sd <= 1.0):
             raise ConfigError("estimator.size_range_relative_sd",
                               f"must be in (0, 1], got {self.size_range_relative_sd!r}")
-        gate = self.size_range_gate_sd
-        if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):
-            raise ConfigError("estimator.size_range_gate_sd",
-                              f"must be 0 (no gate) or a finite number >= 1 (standard deviations), "
-                              f"got {gate!r}")
+        for key in ("size_range_gate_sd", "track_gate_sd"):
+            gate = getattr(self, key)
+            if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):
+                raise ConfigError(f"estimator.{key}",
+                                  f"must be 0 (no gate) or a finite number >= 1 (standard "
+                                  f"deviations), got {gate!r}")
 
     @property
     def Q(self) -> np.ndarray:

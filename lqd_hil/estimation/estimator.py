@@ -79,7 +79,8 @@ class UpdateInfo:
 
     The size-based range row: ``range_used`` (applied), ``range_gated`` (finite but its innovation
     was beyond the gate), ``range_innovation_m`` (measured minus estimated range, m; None when no
-    valid range was given). ``track_used``: the track-offset row was applied."""
+    valid range was given). ``track_used``: the track-offset row was applied; ``track_gated``: a
+    finite track offset was dropped, its innovation beyond ``track_gate_sd``."""
 
     used: tuple[bool, bool, bool]
     rejected: int
@@ -88,6 +89,7 @@ class UpdateInfo:
     range_gated: bool = False
     range_innovation_m: float | None = None
     track_used: bool = False
+    track_gated: bool = False
 
 
 NO_UPDATE = UpdateInfo((False, False, False), 0, (None, None, None))
@@ -136,7 +138,8 @@ class FilterModel:
     ``GYRO_BIAS``), ``aux_prior_sd`` and ``aux_prior_mean`` their prior standard deviations and
     means (rad, rad/s), ``aux_noise`` their random-walk densities (rad^2/s, rad^2/s^3);
     ``track_offset_sd_rad`` the per-sample standard deviation of a measured travel offset (the
-    autopilot's track)."""
+    autopilot's track), ``track_gate_sd`` its innovation gate in standard deviations (inf: no
+    gate)."""
 
     model: DockingModel
     process_noise: np.ndarray
@@ -151,6 +154,7 @@ class FilterModel:
     aux_prior_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
     aux_noise: np.ndarray = field(default_factory=lambda: np.zeros(0))
     track_offset_sd_rad: float = math.radians(2.0)
+    track_gate_sd: float = math.inf
 
     @staticmethod
     def config_kwargs(cfg: Config) -> dict[str, Any]:
@@ -186,6 +190,7 @@ class FilterModel:
             "aux_prior_mean": np.asarray(mean, dtype=float),
             "aux_noise": np.asarray(noise, dtype=float),
             "track_offset_sd_rad": math.radians(ec.track_offset_sd_deg),
+            "track_gate_sd": ec.track_gate_sd or math.inf,
         }
 
     # ---- indices --------------------------------------------------------------------------------
@@ -461,19 +466,25 @@ class FilterModel:
             nus.append(nu)
             used.append(True)
             nu_all.append(nu)
-        track_used = False
+        track_used = track_gated = False
         i_off = self._index(TRAVEL_OFFSET)
         if track_offset_rad is not None and i_off is not None:
             c = float(track_offset_rad)
             if not math.isfinite(c):
                 rejected += 1
             else:
-                row = np.zeros(n)
-                row[i_off] = 1.0
-                h_rows.append(row)
-                sds.append(self.track_offset_sd_rad)
-                nus.append(wrap_angle(c - float(x[i_off])))
-                track_used = True
+                # gate: nu^2 > g^2 (P_oo + sd^2), P_oo = |row i_off of S|^2
+                nu_o = wrap_angle(c - float(x[i_off]))
+                var_nu = float(s_in[i_off] @ s_in[i_off]) + self.track_offset_sd_rad ** 2
+                if nu_o * nu_o > self.track_gate_sd ** 2 * var_nu:
+                    track_gated = True
+                else:
+                    row = np.zeros(n)
+                    row[i_off] = 1.0
+                    h_rows.append(row)
+                    sds.append(self.track_offset_sd_rad)
+                    nus.append(nu_o)
+                    track_used = True
         range_used = range_gated = False
         range_nu: float | None = None
         if range_m is not None:
@@ -498,7 +509,7 @@ class FilterModel:
                     nus.append(nu)
                     range_used = True
         info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
-                          range_used, range_gated, range_nu, track_used)
+                          range_used, range_gated, range_nu, track_used, track_gated)
         if not h_rows:
             return None, info
         m_rows = len(h_rows)

@@ -143,3 +143,29 @@ def test_offset_and_bias_states_make_a_crabbing_rover_dock():
     docked_off, err_off = _crab_runs({"travel_offset": False, "gyro_bias": False})
     assert docked_on >= 7 and docked_off <= 2
     assert err_on < 0.6 < 1.0 < err_off
+
+
+@pytest.mark.parametrize("kind", ["srekf", "srukf"])
+def test_track_offset_beyond_its_gate_is_dropped_and_counted(kind):
+    """The track row's gate: nu^2 > g^2 (P_oo + sd^2). With o's prior of 3 deg and the row's
+    2 deg, the predicted innovation's sd is sqrt(13) = 3.61 deg, so at 4 sd the gate is at 14.4
+    deg: 14 deg is applied, 15 deg is dropped (estimate unchanged, ``track_gated``); with the
+    gate off (0) 15 deg is applied."""
+    from lqd_hil.estimation.estimator import make_estimator
+
+    def update(offset_deg, gate):
+        cfg = CFG.replace(estimator={"kind": kind, "track_gate_sd": gate})
+        f = make_estimator(cfg)
+        est = f.initial(np.array([5.0, 0.0, 0.0, 0.3]), np.asarray(cfg.estimator.initial_covariance))
+        return est, f.update(est, (None, None, None), None, math.radians(offset_deg))
+
+    i = 4 + EKF.aux.index(TRAVEL_OFFSET)
+    est, (new, info) = update(14.0, 4.0)
+    assert info.track_used and not info.track_gated
+    assert math.degrees(new.full()[0][i]) == pytest.approx(14.0 * 9 / 13, abs=0.05)
+    est, (new, info) = update(15.0, 4.0)
+    assert info.track_gated and not info.track_used
+    assert np.array_equal(new.full()[0], est.full()[0])
+    _, (new, info) = update(15.0, 0.0)
+    assert info.track_used and not info.track_gated
+    assert math.degrees(new.full()[0][i]) == pytest.approx(15.0 * 9 / 13, abs=0.05)

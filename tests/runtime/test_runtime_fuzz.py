@@ -98,9 +98,18 @@ def test_replay() -> None:
 OPEN_FAILURES = {
     1050: "garbage LOCAL_POSITION_NED y (constant -10000 m) and vx: overshoot, DOCKED 0.28 m past",
     1182: "five 0.5 s slow ticks through acquisition: overshoot, DOCKED 0.38 m past the pylon",
-    1248: "LOCAL_POSITION_NED y stuck at 65.7 m for 2.3 s: overshoot, DOCKED 0.50 m past",
-    1464: "LOCAL_POSITION_NED y stuck at 0 (a plausible value) for 3 s: overshoot, 0.15 m past",
 }
+
+#: Seeds outside the default range that broke the oracle until a fix, and the fix.
+FIXED = {
+    1248: "LOCAL_POSITION_NED y stuck at 65.7 m for 2.3 s: DOCKED 0.50 m past (estimator.track_gate_sd)",
+    1464: "LOCAL_POSITION_NED y stuck at 0 for 3 s: DOCKED 0.15 m past (estimator.track_gate_sd)",
+}
+
+
+@pytest.mark.parametrize("seed", sorted(FIXED))
+def test_fixed_seeds_hold_the_oracle(seed: int) -> None:
+    assert violations(run_script(make_script(seed))) == [], FIXED[seed]
 
 
 @pytest.mark.parametrize("seed", [pytest.param(seed, marks=pytest.mark.xfail(strict=True, reason=why))
