@@ -222,7 +222,7 @@ class EstimatorConfig:
     the range, gated out beyond ``size_range_gate_sd`` standard deviations of its innovation
     (0: no gate). See docs/size_range.md.
 
-    ``camera_gate_sigma`` (0 = off, the default) gates the camera bearing row: an innovation
+    ``camera_gate_sd`` (0 = off, the default) gates the camera bearing row: an innovation
     beyond that many standard deviations of its predicted spread ``sqrt(h P h^T + r)`` is not
     applied (a wrong blob, a reflection); see docs/estimation.md, "Consistency".
 
@@ -246,7 +246,7 @@ class EstimatorConfig:
     size_range: bool = False
     size_range_relative_sd: float = 0.15
     size_range_gate_sd: float = 4.0
-    camera_gate_sigma: float = 0.0
+    camera_gate_sd: float = 0.0
     travel_offset: bool = True
     travel_offset_deg: float = 0.0
     travel_offset_sd_deg: float = 3.0
@@ -255,6 +255,7 @@ class EstimatorConfig:
     gyro_bias_sd_deg_s: float = 0.5
     gyro_bias_drift_deg_s: float = 0.005
     track_offset_sd_deg: float = 2.0
+    track_gate_sd: float = 4.0
     use_track_offset: bool = True
     ukf_alpha: float = 0.5
     ukf_beta: float = 2.0
@@ -268,12 +269,12 @@ class EstimatorConfig:
         if not (math.isfinite(self.size_range_relative_sd) and 0.0 < self.size_range_relative_sd <= 1.0):
             raise ConfigError("estimator.size_range_relative_sd",
                               f"must be in (0, 1], got {self.size_range_relative_sd!r}")
-        for name in ("size_range_gate_sd", "camera_gate_sigma"):
-            gate = getattr(self, name)
+        for key in ("size_range_gate_sd", "camera_gate_sd", "track_gate_sd"):
+            gate = getattr(self, key)
             if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):
-                raise ConfigError(f"estimator.{name}",
-                                  f"must be 0 (no gate) or a finite number >= 1 (standard deviations), "
-                                  f"got {gate!r}")
+                raise ConfigError(f"estimator.{key}",
+                                  f"must be 0 (no gate) or a finite number >= 1 (standard "
+                                  f"deviations), got {gate!r}")
 
     @property
     def Q(self) -> np.ndarray:

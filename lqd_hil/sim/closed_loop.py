@@ -18,7 +18,7 @@ Consistency (:mod:`lqd_hil.estimation.consistency`): the NEES of the estimate of
 [rho, beta, psi, V] against the truth at the ticks nearest ``NEES_TIMES_S`` (None where the run had
 already ended, i.e. reached a terminal phase, or its filter failed), and the camera row's NIS summed
 over the run's applied camera updates (``camera_nis_sum`` / ``camera_updates`` is the run's mean
-NIS); ``camera_gated`` counts the camera bearings the gate (``estimator.camera_gate_sigma``) left out.
+NIS); ``camera_gated`` counts the camera bearings the gate (``estimator.camera_gate_sd``) left out.
 
 "Docked": the supervisor reached DOCKED, the vehicle stopped with true range <= 0.5 m, it never
 passed the dock plane (X >= 0), and its final heading error is within 10 deg.
@@ -130,7 +130,7 @@ class RunResult:
     camera_updates: int = 0
     filter_failed: bool = False
     camera_gated: int = 0
-    """Camera bearings not applied by the gate (``estimator.camera_gate_sigma``)."""
+    """Camera bearings not applied by the gate (``estimator.camera_gate_sd``)."""
 
 
 def run_once(

@@ -175,11 +175,11 @@ def test_simulate_json_reports_nees_and_nis(capsys):
         assert f"`{key}`" in readme, f"README does not document simulate's JSON key {key}"
 
 
-# ---- the camera row's innovation gate (estimator.camera_gate_sigma) ----------------------------
+# ---- the camera row's innovation gate (estimator.camera_gate_sd) ----------------------------
 @pytest.mark.parametrize("kind", ["srekf", "srukf"])
 def test_camera_gate_rejects_a_wild_bearing_only_when_on(kind):
     off = Config().replace(estimator={"kind": kind})
-    on = off.replace(estimator={"camera_gate_sigma": 4.0})
+    on = off.replace(estimator={"camera_gate_sd": 4.0})
     wild, mild = 0.5, 0.01  # rad from the predicted bearing; inside the 30 deg half view
     results = {}
     for name, cfg in (("off", off), ("on", on)):
@@ -204,11 +204,11 @@ def test_camera_gate_rejects_a_wild_bearing_only_when_on(kind):
 
 
 @pytest.mark.parametrize("value", [0.5, -1.0, math.inf, math.nan])
-def test_camera_gate_sigma_out_of_range_is_a_config_error(value):
+def test_camera_gate_sd_out_of_range_is_a_config_error(value):
     with pytest.raises(ConfigError) as e:
-        Config().replace(estimator={"camera_gate_sigma": value})
-    assert e.value.key == "estimator.camera_gate_sigma"
-    assert Config().estimator.camera_gate_sigma == 0.0  # off by default
+        Config().replace(estimator={"camera_gate_sd": value})
+    assert e.value.key == "estimator.camera_gate_sd"
+    assert Config().estimator.camera_gate_sd == 0.0  # off by default
 
 
 def test_simulate_counts_gated_camera_bearings(tmp_path, capsys):
@@ -216,7 +216,7 @@ def test_simulate_counts_gated_camera_bearings(tmp_path, capsys):
     assert main(base) == 0
     off = json.loads(capsys.readouterr().out)
     gate = tmp_path / "gate.toml"
-    gate.write_text("[estimator]\ncamera_gate_sigma = 1.0\n")  # about a third of the bearings
+    gate.write_text("[estimator]\ncamera_gate_sd = 1.0\n")  # about a third of the bearings
     assert main([*base, "--config", str(gate)]) == 0
     on = json.loads(capsys.readouterr().out)
     assert off["camera_gated"] == 0
