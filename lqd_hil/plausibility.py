@@ -24,6 +24,14 @@ drive to zero while the camera still sees the pylon far away. A DOCKED is refuse
 (``estimate_inconsistent``) when the latest size-based range of a detection that touches no image
 border (``Observation.range_m``), less the distance the rover can have covered since at the speed
 limit, is still more than ``DOCK_EVIDENCE_FACTOR`` times ``docking.stop_range_m``.
+
+:func:`drove_past`: the other way round. When the rover drives blind (slow ticks while the
+autopilot keeps the last setpoint, a pylon gone below the image), the estimated range can lag
+the truth, and the polar model cannot represent passing the pylon (its range stops at the
+floor). The distance driven since the latest size-based range (the measured ground speed
+integrated, :attr:`lqd_hil.tick.DockingCore.odometer_m`) exceeding ``PASS_FACTOR`` times that
+range plus ``PASS_MARGIN_M`` means the rover is past the pylon: the core stops with
+``passed_abeam`` instead of driving on or reporting DOCKED.
 """
 
 from __future__ import annotations
@@ -50,6 +58,12 @@ HEADING_TOLERANCE_RAD = math.radians(5.0)
 DOCK_EVIDENCE_FACTOR = 3.0
 #: A size-based range older than this (s) is no evidence against a DOCKED.
 DOCK_EVIDENCE_MAX_AGE_S = 1.0
+
+#: The rover has driven past the pylon when it drove more than this many times the latest
+#: size-based range since that frame, plus ``PASS_MARGIN_M`` (m): generous, so that a pylon
+#: height wrong by a factor of two does not stop a good approach.
+PASS_FACTOR = 1.5
+PASS_MARGIN_M = 0.3
 
 FIELDS = ("speed_m_s", "yaw_rate_rad_s", "heading_rad")
 
@@ -158,3 +172,13 @@ def dock_contradicted(cfg: Config, limits: TelemetryLimits, t_s: float,
     if not (0.0 <= age <= DOCK_EVIDENCE_MAX_AGE_S and math.isfinite(r)):
         return False
     return r - limits.max_speed_m_s * age > DOCK_EVIDENCE_FACTOR * cfg.docking.stop_range_m
+
+
+def drove_past(seen_range: tuple[float, float] | None, odometer_at_seen_m: float,
+               odometer_m: float) -> bool:
+    """Whether the rover has driven past the pylon: the distance driven since the latest
+    size-based range ``seen_range`` = (time, range m), ``odometer_m - odometer_at_seen_m``,
+    exceeds ``PASS_FACTOR * range + PASS_MARGIN_M`` (see the module doc)."""
+    if seen_range is None or not math.isfinite(seen_range[1]):
+        return False
+    return odometer_m - odometer_at_seen_m > PASS_FACTOR * seen_range[1] + PASS_MARGIN_M

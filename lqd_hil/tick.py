@@ -50,7 +50,7 @@ from lqd_hil.estimation.estimator import NO_UPDATE, Estimator, EstimatorError, U
 from lqd_hil.model import wrap_angle
 from lqd_hil.numeric import all_finite
 from lqd_hil.observation import Observation
-from lqd_hil.plausibility import TelemetryCheck, dock_contradicted
+from lqd_hil.plausibility import TelemetryCheck, dock_contradicted, drove_past
 from lqd_hil.terminal import terminal_speed_m_s, terminal_steering_rad
 
 #: Longest exposure-to-tick delay the core corrects a bearing over (s); an older bearing is not used.
@@ -150,6 +150,10 @@ class DockingCore:
         self.yaw_check = YawRateCheck()
         self.telemetry = TelemetryCheck.from_config(cfg, t0_s)
         self.seen_range: tuple[float, float] | None = None  # (t, size-based range), the latest
+        #: distance driven (m): |measured ground speed| (the estimate's when not measured)
+        #: integrated over the ticks; and its value at ``seen_range``'s frame
+        self.odometer_m = 0.0
+        self.seen_odometer_m = 0.0
         self._u_max = np.array([cfg.vehicle.max_steer_rad, cfg.vehicle.design_speed_m_s])
 
     @property
@@ -212,8 +216,13 @@ class DockingCore:
         obs = self.telemetry.check(obs)
         if obs.target_seen:
             self.last_seen_s = t_s
+        if t_s > est.t_s:
+            v = obs.speed_m_s if obs.speed_m_s is not None else float(est.x[3])
+            if math.isfinite(v):
+                self.odometer_m += abs(v) * (t_s - est.t_s)
         if obs.range_m is not None and math.isfinite(obs.range_m):
             self.seen_range = (t_s, obs.range_m)
+            self.seen_odometer_m = self.odometer_m
         if self.state.phase.terminal:
             # The run is over: the estimate is frozen (near the dock the camera geometry is
             # degenerate) and the command is stop.
@@ -254,6 +263,9 @@ class DockingCore:
         if self.state.phase == Phase.DOCKED and dock_contradicted(
                 cfg, self.telemetry.limits, t_s, self.seen_range):
             self.state = abort(before, t_s, Reason.ESTIMATE_INCONSISTENT)
+        if ((self.state.phase.moving or self.state.phase == Phase.DOCKED)
+                and drove_past(self.seen_range, self.seen_odometer_m, self.odometer_m)):
+            self.state = before.to(Phase.STOPPED, t_s, Reason.PASSED_ABEAM)
         if (self.state.phase == Phase.APPROACH
                 and t_s - self.last_seen_s > cfg.docking.target_lost_timeout_s):
             self.abort(t_s, Reason.TARGET_LOST)

@@ -12,11 +12,14 @@ from lqd_hil.docking import EXIT_CODES, Phase, Reason
 from lqd_hil.observation import Observation
 from lqd_hil.plausibility import (
     DOCK_EVIDENCE_FACTOR,
+    PASS_FACTOR,
+    PASS_MARGIN_M,
     SPEED_MARGIN,
     YAW_RATE_MARGIN,
     TelemetryCheck,
     TelemetryLimits,
     dock_contradicted,
+    drove_past,
 )
 from lqd_hil.tick import DockingCore
 
@@ -133,6 +136,40 @@ def test_core_refuses_a_dock_the_camera_contradicts():
     assert results[4.0] == (Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT)
     assert results[0.35] == (Phase.DOCKED, Reason.NONE)
     assert EXIT_CODES[(Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT)] == 14
+
+
+def test_drove_past_when_the_distance_since_the_last_size_range_exceeds_it():
+    limit = PASS_FACTOR * 0.4 + PASS_MARGIN_M
+    assert not drove_past((1.0, 0.4), 2.0, 2.0 + limit - 0.01)
+    assert drove_past((1.0, 0.4), 2.0, 2.0 + limit + 0.01)
+    assert not drove_past(None, 0.0, 100.0)
+    assert not drove_past((1.0, math.nan), 0.0, 100.0)
+
+
+def test_core_stops_when_it_drives_past_the_pylon_blind():
+    """The camera's last size range says 0.1 m, then the pylon is gone (below the image) while
+    the estimate still believes 1.2 m: the core keeps approaching until the distance driven since
+    that frame (0.6 m/s measured, integrated) exceeds 1.5 x 0.1 + 0.3 = 0.45 m, then STOPS with
+    passed_abeam (exit 12) instead of driving on and later reporting DOCKED behind the pylon.
+    An estimate that agrees with the camera (0.45 m both) docks on the same ticks."""
+    outcomes = {}
+    for rho0, r_cam in ((1.2, 0.1), (0.45, 0.45)):
+        core = _core((rho0, 0.0, 0.0, 0.6))
+        t, seen_at = 0.0, None
+        while not core.phase.terminal and t < 6.0:
+            t += DT
+            first = seen_at is None
+            core.tick(Observation(t_s=t, bearing_rad=0.0 if first else None,
+                                  bearing_t_s=t if first else None, heading_rad=0.0,
+                                  speed_m_s=0.6, range_m=r_cam if first else None,
+                                  target_seen=first))
+            seen_at = seen_at if seen_at is not None else t
+        outcomes[rho0] = (core.phase, core.state.reason, core.state.t_phase_s - seen_at)
+    phase, reason, after_s = outcomes[1.2]
+    assert (phase, reason) == (Phase.STOPPED, Reason.PASSED_ABEAM)
+    assert 0.45 / 0.6 <= after_s <= 0.45 / 0.6 + 2 * DT  # stopped as soon as the rule allows
+    assert outcomes[0.45][:2] == (Phase.DOCKED, Reason.NONE)
+    assert EXIT_CODES[(Phase.STOPPED, Reason.PASSED_ABEAM)] == 12
 
 
 def test_core_does_not_use_impossible_telemetry_and_aborts_when_it_persists():

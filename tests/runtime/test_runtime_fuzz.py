@@ -93,15 +93,10 @@ def test_replay() -> None:
     assert not violations(played)
 
 
-#: Seeds outside the default range that still break the oracle: open bugs, not yet fixed (strict:
-#: a fix makes the test fail until the seed is moved out of this list).
-OPEN_FAILURES = {
-    1050: "garbage LOCAL_POSITION_NED y (constant -10000 m) and vx: overshoot, DOCKED 0.28 m past",
-    1182: "five 0.5 s slow ticks through acquisition: overshoot, DOCKED 0.38 m past the pylon",
-}
-
 #: Seeds outside the default range that broke the oracle until a fix, and the fix.
 FIXED = {
+    1050: "garbage LOCAL_POSITION_NED y and eight 0.25 s slow ticks: DOCKED 0.28 m past (drove_past)",
+    1182: "five 0.5 s slow ticks through acquisition: DOCKED 0.38 m past the pylon (drove_past)",
     1248: "LOCAL_POSITION_NED y stuck at 65.7 m for 2.3 s: DOCKED 0.50 m past (estimator.track_gate_sd)",
     1464: "LOCAL_POSITION_NED y stuck at 0 for 3 s: DOCKED 0.15 m past (estimator.track_gate_sd)",
 }
@@ -110,12 +105,6 @@ FIXED = {
 @pytest.mark.parametrize("seed", sorted(FIXED))
 def test_fixed_seeds_hold_the_oracle(seed: int) -> None:
     assert violations(run_script(make_script(seed))) == [], FIXED[seed]
-
-
-@pytest.mark.parametrize("seed", [pytest.param(seed, marks=pytest.mark.xfail(strict=True, reason=why))
-                                  for seed, why in sorted(OPEN_FAILURES.items())])
-def test_open_failures(seed: int) -> None:
-    assert violations(run_script(make_script(seed))) == []
 
 
 # ---- the oracle itself: each part fails on the run it is meant to catch ------------------------
