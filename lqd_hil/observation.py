@@ -138,7 +138,7 @@ class TravelOffsetTracker:
         if self._t:
             dt = t_s - self._t[-1]
             jump = math.hypot(north_m - self._n[-1], east_m - self._e[-1])
-            turn = abs(math.remainder(yaw_ned_rad - self._yaw[-1], 2.0 * math.pi))
+            turn = abs(wrap_angle(yaw_ned_rad - self._yaw[-1]))
             if (jump > self.max_speed_m_s * dt + POSITION_JUMP_TOLERANCE_M
                     or turn > self.max_yaw_rate_rad_s * dt + YAW_JUMP_TOLERANCE_RAD):
                 self.restarts += 1

@@ -88,7 +88,7 @@ class GuidedSub(IntEnum):
 
 
 @dataclass(frozen=True, slots=True)
-class Event:
+class AutopilotEvent:
     """Something the autopilot tells the GCS or the run record."""
 
     t_s: float
@@ -369,7 +369,7 @@ class Autopilot:
         self.motors = Motors(params)
         self.mode = Mode.MANUAL
         self.armed = False
-        self.events: list[Event] = []
+        self.events: list[AutopilotEvent] = []
         self.guided_sub = GuidedSub.STOP
         self.have_attitude_target = False
         self._des_att_t = -math.inf
@@ -392,9 +392,9 @@ class Autopilot:
         return t_s >= self.boot.ekf_delay_s
 
     def _text(self, t_s: float, text: str, severity: int) -> None:
-        self.events.append(Event(t_s, "statustext", text, severity))
+        self.events.append(AutopilotEvent(t_s, "statustext", text, severity))
 
-    def drain_events(self) -> list[Event]:
+    def drain_events(self) -> list[AutopilotEvent]:
         ev, self.events = self.events, []
         return ev
 
@@ -417,7 +417,7 @@ class Autopilot:
         if mode == Mode.GUIDED:
             self.guided_sub = GuidedSub.STOP
             self.have_attitude_target = False
-        self.events.append(Event(t_s, "mode", mode.name, SEVERITY_INFO,
+        self.events.append(AutopilotEvent(t_s, "mode", mode.name, SEVERITY_INFO,
                                  {"from": int(old), "to": int(mode), "reason": reason}))
         return True
 
@@ -430,7 +430,7 @@ class Autopilot:
             return False
         self.armed = True
         self._text(t_s, "Throttle armed", SEVERITY_INFO)
-        self.events.append(Event(t_s, "arm", "armed", SEVERITY_INFO, {"armed": True}))
+        self.events.append(AutopilotEvent(t_s, "arm", "armed", SEVERITY_INFO, {"armed": True}))
         return True
 
     def disarm(self, t_s: float, reason: str = "GCS_COMMAND") -> bool:
@@ -438,7 +438,7 @@ class Autopilot:
             return True
         self.armed = False
         self._text(t_s, "Throttle disarmed", SEVERITY_INFO)
-        self.events.append(Event(t_s, "arm", "disarmed", SEVERITY_INFO,
+        self.events.append(AutopilotEvent(t_s, "arm", "disarmed", SEVERITY_INFO,
                                  {"armed": False, "reason": reason}))
         return True
 
@@ -488,7 +488,7 @@ class Autopilot:
             self._failsafe_start_t = t_s
         if self.failsafe_triggered != 0 and self.failsafe_bits == 0:
             self._text(t_s, "GCS Failsafe Cleared", SEVERITY_INFO)
-            self.events.append(Event(t_s, "failsafe", "GCS cleared", SEVERITY_INFO,
+            self.events.append(AutopilotEvent(t_s, "failsafe", "GCS cleared", SEVERITY_INFO,
                                      {"active": False}))
         self.failsafe_triggered &= self.failsafe_bits
         if (self.failsafe_triggered == 0 and self.failsafe_bits != 0
@@ -497,7 +497,7 @@ class Autopilot:
             self.failsafe_triggered = self.failsafe_bits
             self._text(t_s, "GCS Failsafe", SEVERITY_WARNING)
             action = int(self.params["FS_ACTION"])
-            self.events.append(Event(t_s, "failsafe", "GCS", SEVERITY_WARNING,
+            self.events.append(AutopilotEvent(t_s, "failsafe", "GCS", SEVERITY_WARNING,
                                      {"active": True, "action": action}))
             if action == 1 or action == 3:
                 if not self.set_mode(Mode.RTL, t_s, "FAILSAFE"):

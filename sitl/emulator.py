@@ -37,8 +37,8 @@ from .autopilot import (
     RESULT_UNSUPPORTED,
     SEVERITY_INFO,
     Autopilot,
+    AutopilotEvent,
     BootConfig,
-    Event,
     GuidedSub,
     Mode,
 )
@@ -321,7 +321,7 @@ class Emulator(EmulatorBase):
             if ev.kind == "statustext":
                 self._broadcast_statustext(ev)
 
-    def _broadcast_statustext(self, ev: Event) -> None:
+    def _broadcast_statustext(self, ev: AutopilotEvent) -> None:
         text = ev.text.encode("ascii", "replace")[:50]
         for link in list(self.server.links):
             link.mav.statustext_send(ev.severity, text)
@@ -512,7 +512,7 @@ class Emulator(EmulatorBase):
                     self.params.set(name, msg.param_value)
                 except ParamError as exc:
                     log.info("PARAM_SET refused: %s", exc)
-                    self.ap.events.append(Event(self.t_s, "statustext",
+                    self.ap.events.append(AutopilotEvent(self.t_s, "statustext",
                                                 f"Param {name} out of range", 4))
                     self._flush_events()
                     self._send_param(link, name)  # report the unchanged value
@@ -614,7 +614,7 @@ class Emulator(EmulatorBase):
         if not vel_ignore and (not yaw_ignore or not yaw_rate_ignore) and msg.vx < 0:
             direction = -1.0
         if not acc_ignore:
-            self.ap.events.append(Event(self.t_s, "statustext",
+            self.ap.events.append(AutopilotEvent(self.t_s, "statustext",
                                         "Ignoring SET_POSITION_TARGET_LOCAL_NED; "
                                         "set ACC_IGNORE in mask", 6))
             return False
@@ -671,7 +671,7 @@ class Emulator(EmulatorBase):
             return RESULT_DENIED  # param3: response target, only 0 (the requester) supported
         msgid = int(p[0])
         if msgid not in STREAMABLE:
-            self.ap.events.append(Event(self.t_s, "statustext", NO_AP_MESSAGE_TEXT.format(msgid),
+            self.ap.events.append(AutopilotEvent(self.t_s, "statustext", NO_AP_MESSAGE_TEXT.format(msgid),
                                         SEVERITY_INFO))
             return RESULT_DENIED
         interval_us = int(p[1])
@@ -687,7 +687,7 @@ class Emulator(EmulatorBase):
             interval_ms = min(interval_us // 1000, 60_000)
         loop_period_us = 1_000_000 // int(self.params["SCHED_LOOP_RATE"])
         if interval_ms != 0 and interval_ms * 800 < loop_period_us:
-            self.ap.events.append(Event(self.t_s, "statustext", TOO_FAST_TEXT.format(msgid),
+            self.ap.events.append(AutopilotEvent(self.t_s, "statustext", TOO_FAST_TEXT.format(msgid),
                                         SEVERITY_INFO))
             return RESULT_DENIED
         link.set_interval(msgid, max(interval_ms / 1000, TICK_S) if interval_ms else 0.0,

@@ -11,7 +11,7 @@ from .errors import (
     NotAFlightLogError,
     UnsupportedSchemaVersionError,
 )
-from .reader import ChannelInfo, Damage, FlightLog, Frame, MavlinkPacket, RunResult
+from .reader import ChannelInfo, Damage, FlightLog, LoggedFrame, LoggedResult, MavlinkPacket
 from .record import SCHEMA_VERSION, Event, RecordError, TickRecord
 from .writer import FlightLogWriter, WriterOptions, WriterSummary
 
@@ -26,11 +26,11 @@ __all__ = [
     "FlightLogReadError",
     "FlightLogWriteError",
     "FlightLogWriter",
-    "Frame",
+    "LoggedFrame",
+    "LoggedResult",
     "MavlinkPacket",
     "NotAFlightLogError",
     "RecordError",
-    "RunResult",
     "TickRecord",
     "UnsupportedSchemaVersionError",
     "WriterOptions",

@@ -62,14 +62,14 @@ __all__ = [
     "ChannelInfo",
     "Damage",
     "FlightLog",
-    "Frame",
+    "LoggedFrame",
+    "LoggedResult",
     "MavlinkPacket",
-    "RunResult",
 ]
 
 
 @dataclass(frozen=True, slots=True)
-class Frame:
+class LoggedFrame:
     """A recorded camera frame: capture time (run clock), vision frame id, JPEG bytes."""
 
     t_s: float
@@ -89,7 +89,7 @@ class MavlinkPacket:
 
 
 @dataclass(frozen=True, slots=True)
-class RunResult:
+class LoggedResult:
     """The result record written at close: result code, reason and the writer's counters."""
 
     code: str
@@ -127,7 +127,7 @@ class _Collector:
         self.channels: dict[int, Channel] = {}
         self.counts: dict[int, int] = {}
         self.meta: dict[str, str] | None = None
-        self.result: RunResult | None = None
+        self.result: LoggedResult | None = None
         self.config: dict[str, Any] | None = None
         self.ticks: list[TickRecord] = []
         self.events: list[Event] = []
@@ -157,7 +157,7 @@ class _Collector:
             self.meta = dict(md.metadata)
         elif md.name == RESULT_NAME:
             counters = {k: v for k, v in md.metadata.items() if k not in ("code", "reason")}
-            self.result = RunResult(md.metadata.get("code", "unknown"),
+            self.result = LoggedResult(md.metadata.get("code", "unknown"),
                                     md.metadata.get("reason", ""), counters)
 
     def topic(self, channel_id: int) -> str | None:
@@ -205,9 +205,9 @@ class _Collector:
                                       f"{offset}: {exc}"))
 
 
-def _decode_frame(msg: Message, obj: Mapping[str, Any]) -> Frame:
+def _decode_frame(msg: Message, obj: Mapping[str, Any]) -> LoggedFrame:
     ts = obj["timestamp"]
-    return Frame(int(ts["sec"]) + int(ts["nsec"]) * 1e-9, msg.sequence, str(obj["format"]),
+    return LoggedFrame(int(ts["sec"]) + int(ts["nsec"]) * 1e-9, msg.sequence, str(obj["format"]),
                  base64.b64decode(obj["data"], validate=True))
 
 
@@ -348,7 +348,7 @@ class FlightLog:
 
     Attributes: ``path``, ``config`` (dict, None if lost), ``meta`` (str -> str: versions and
     the writer's meta), ``ticks`` (list of :class:`TickRecord`), ``events`` (list of
-    :class:`Event`), ``mavlink`` (list of :class:`MavlinkPacket`), ``result`` (:class:`RunResult`
+    :class:`Event`), ``mavlink`` (list of :class:`MavlinkPacket`), ``result`` (:class:`LoggedResult`
     or None when the run did not close its log), ``channels`` (list of :class:`ChannelInfo`),
     ``damage`` (list of :class:`Damage`), ``finalised`` (the file has a valid summary),
     ``library`` (writer identification from the MCAP header).
@@ -396,7 +396,7 @@ class FlightLog:
                 warnings.warn(f"{p}: {d.message}", FlightLogDamageWarning, stacklevel=2)
         return log
 
-    def frames(self) -> Iterator[Frame]:
+    def frames(self) -> Iterator[LoggedFrame]:
         """Iterate the recorded camera frames, one at a time (frames are not kept in memory).
 
         Re-reads the file; on a finalised log only the chunks holding frames are read. Damage is
