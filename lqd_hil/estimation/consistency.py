@@ -22,7 +22,6 @@ import math
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.stats import chi2
 
 from lqd_hil.model import wrap_angle
 
@@ -55,6 +54,8 @@ def mean_band(dof: int, count: int, level: float = 0.95) -> tuple[float, float]:
     samples: ``chi2.ppf((1 -+ level) / 2, count dof) / count``."""
     if dof < 1 or count < 1:
         raise ValueError("dof and count must be >= 1")
+    from scipy.stats import chi2  # imported here: scipy.stats takes about a second to import
+
     alpha = 1.0 - level
     total = dof * count
     return (float(chi2.ppf(alpha / 2.0, total)) / count, float(chi2.ppf(1.0 - alpha / 2.0, total)) / count)
