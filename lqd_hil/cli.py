@@ -94,8 +94,9 @@ def _print_campaign(agg: dict[str, Any]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from lqd_hil.sim.closed_loop import Scenario
-    from lqd_hil.sim.montecarlo import aggregate, run_many
+    from lqd_hil.sim import campaign
+    from lqd_hil.sim.closed_loop import RunResult, Scenario
+    from lqd_hil.sim.montecarlo import aggregate
 
     cfg = _load(args, controller={"kind": args.controller})
     if args.pn is not None:
@@ -123,7 +124,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 return 2
             imp = dataclasses.replace(imp, **{name: math.radians(value)})
     scenario = dataclasses.replace(scenario, imperfections=imp)
-    results = run_many(cfg, scenario, args.runs, args.seed, args.workers, args.horizon)
+    spec = campaign.ControllerSpec(args.controller, args.controller)
+    jobs = campaign.make_jobs([spec], cfg, scenario, args.runs, args.seed, args.horizon)
+    log = None
+    if args.results:
+        try:
+            log = campaign.ResultLog(Path(args.results))
+        except OSError as exc:
+            print(f"lqd-hil simulate: --results {args.results}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        version = campaign.code_version(args.controller)
+        foreign = log.keys() - {campaign.job_key(j, version) for j in jobs}
+        if foreign:
+            log.close()
+            print(f"lqd-hil simulate: --results {args.results} holds {len(foreign)} runs of another "
+                  "campaign (other options, config, seed or code version): give a new file",
+                  file=sys.stderr)
+            return 2
+        if log.keys():
+            print(f"resuming {args.results}: {len(log.keys())} of {len(jobs)} runs already done",
+                  file=sys.stderr)
+    try:
+        records = campaign.execute(jobs, args.workers, args.cluster, log,
+                                   label=f"{args.controller}/{scenario.name}")
+    finally:
+        if log is not None:
+            log.close()
+    results = [RunResult.from_record(r) for r in records]
     agg = aggregate(results, cfg, args.horizon)
     if not args.per_run:
         agg.pop("per_run")
@@ -334,6 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=_in(SEED, int), default=1)
     s.add_argument("--workers", type=_in(COUNT, int), default=None,
                    help="worker processes (default: all cores)")
+    s.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="send the runs to this Dask distributed scheduler (e.g. tcp://host:8786)")
+    s.add_argument("--results", metavar="FILE", default=None,
+                   help="append each run to FILE as a JSON line as it finishes; the same command "
+                   "again with the same FILE computes only the runs missing from it")
     s.add_argument("--horizon", type=_in(HORIZON_S), default=None,
                    help="cost horizon in s (default docking.max_duration_s)")
     s.add_argument("--pn", choices=("on", "off"), default=None, help="override controller.pn_feedforward")

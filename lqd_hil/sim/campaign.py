@@ -1,6 +1,10 @@
-"""Campaigns of closed-loop runs: one job per (controller, seed, run index), a result cache keyed by
+"""Campaigns of closed-loop runs: one job per (controller, seed, run index), a result store keyed by
 (controller, parameters, config, scenario, seed, run index, horizon, code version), and execution on
 local worker processes or an existing Dask distributed scheduler.
+
+Two stores with one interface (``get(key)``, ``put(key, record)``): :class:`ResultCache`, one JSON
+file per run (``reproduce table2``), and :class:`ResultLog`, one JSON line per run appended as it
+finishes (``simulate --results``), which an interrupted campaign resumes from.
 
 Every controller flies through the same :func:`~lqd_hil.sim.closed_loop.run_once` (truth, sensors,
 square-root EKF, supervisor); run i of seed S draws from ``default_rng([S, i])`` wherever it runs, so
@@ -21,7 +25,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from lqd_hil.config import Config, from_dict, to_dict
 from lqd_hil.control.controllers import Controller, ControlOutput, make_controller
@@ -106,7 +110,7 @@ class Job:
 
     spec: ControllerSpec
     config: dict[str, dict[str, Any]]
-    scenario: str
+    scenario: Scenario
     seed: int
     index: int
     horizon_s: float | None
@@ -127,7 +131,8 @@ def code_version(kind: str) -> str:
 def job_key(job: Job, version: str | None = None) -> str:
     """Cache key of a run: its spec, config, scenario, seed, index, horizon and code version."""
     payload = {
-        "spec": dataclasses.asdict(job.spec), "config": job.config, "scenario": job.scenario,
+        "spec": dataclasses.asdict(job.spec), "config": job.config,
+        "scenario": dataclasses.asdict(job.scenario),
         "seed": job.seed, "index": job.index, "horizon_s": job.horizon_s,
         "code": version if version is not None else code_version(job.spec.kind),
     }
@@ -140,7 +145,7 @@ def run_job(job: Job) -> dict[str, Any]:
     cfg = from_dict(job.config)
     timed = _Timed(job.spec.build(cfg))
     t0 = time.perf_counter()
-    res, _ = run_once(cfg, Scenario.named(job.scenario), job.seed, job.index, job.horizon_s,
+    res, _ = run_once(cfg, job.scenario, job.seed, job.index, job.horizon_s,
                       controller=timed, label=job.spec.label)
     rec = dataclasses.asdict(res)
     rec["controller_cpu_s"] = timed.cpu_s
@@ -177,6 +182,67 @@ class ResultCache:
         tmp = p.with_suffix(f".tmp{os.getpid()}")
         tmp.write_text(json.dumps(record))
         tmp.replace(p)
+
+
+class ResultLog:
+    """A campaign's runs as JSON lines in one file, each ``{"key": job_key, **record}``, appended and
+    flushed as the run finishes. Opening an existing file reads the runs already there (a last
+    line cut short by an interruption is skipped and counted in ``damaged``), so the same campaign
+    started again computes only the missing runs."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.hits = 0
+        self.misses = 0
+        self.damaged = 0
+        self._records: dict[str, dict[str, Any]] = {}
+        text = self.path.read_text() if self.path.exists() else ""
+        for line in text.splitlines():
+            try:
+                rec = json.loads(line)
+                key = rec.pop("key")
+            except (ValueError, KeyError, AttributeError, TypeError):
+                self.damaged += 1
+                continue
+            self._records[str(key)] = rec
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("a")
+        if text and not text.endswith("\n"):
+            self._file.write("\n")  # after a line cut short: start the next one on its own
+
+    def keys(self) -> set[str]:
+        """Keys of the runs in the file."""
+        return set(self._records)
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        rec = self._records.get(key)
+        if rec is None:
+            self.misses += 1
+            return None
+        self.hits += 1
+        return rec
+
+    def put(self, key: str, record: dict[str, Any]) -> None:
+        self._records[key] = record
+        self._file.write(json.dumps({"key": key, **record}) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> ResultLog:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+class ResultStore(Protocol):
+    """Where :func:`execute` looks runs up and puts them as they finish."""
+
+    def get(self, key: str) -> dict[str, Any] | None: ...
+
+    def put(self, key: str, record: dict[str, Any]) -> None: ...
 
 
 def _expected_cost(job: Job) -> float:
@@ -220,11 +286,12 @@ def execute(
     jobs: Sequence[Job],
     workers: int | None = None,
     cluster: str | None = None,
-    cache: ResultCache | None = None,
+    cache: ResultStore | None = None,
     progress: bool | None = None,
+    label: str = "table2",
 ) -> list[dict[str, Any]]:
-    """Run the jobs (cached ones are read back), results in job order; a record's ``cached`` says
-    whether it came from the cache."""
+    """Run the jobs (those in ``cache`` are read back), results in job order; a record's ``cached``
+    says whether it came from the store. Each finished run is put in the store at once."""
     jobs = list(jobs)
     versions = {k: code_version(k) for k in {j.spec.kind for j in jobs}}
     keys = [job_key(j, versions[j.spec.kind]) for j in jobs]
@@ -236,8 +303,8 @@ def execute(
             out[i] = {**rec, "cached": True}
         else:
             todo.append(i)
-    bar = Progress(len(jobs), "table2", progress)
-    bar.update(len(jobs) - len(todo))
+    bar = Progress(len(jobs), label, progress)
+    bar.update(len(jobs) - len(todo), computed=False)
 
     def done(k: int, rec: dict[str, Any]) -> None:
         i = todo[k]
@@ -255,13 +322,14 @@ def execute(
     return [r for r in out if r is not None]
 
 
-def make_jobs(specs: Iterable[ControllerSpec], cfg: Config, scenario: str, runs: int, seed: int,
+def make_jobs(specs: Iterable[ControllerSpec], cfg: Config, scenario: str | Scenario, runs: int, seed: int,
               horizon_s: float | None = None) -> list[Job]:
-    """Every spec on runs 0..runs-1 of ``seed`` (the same seeds for every controller)."""
+    """Every spec on runs 0..runs-1 of ``seed`` (the same seeds for every controller); ``scenario``
+    a :class:`Scenario` or its name."""
     if runs < 1:
         raise ValueError("runs must be >= 1")
-    Scenario.named(scenario)
+    sc = scenario if isinstance(scenario, Scenario) else Scenario.named(scenario)
     c = to_dict(cfg)
-    return [Job(s, c, scenario, seed, i, horizon_s) for s in specs for i in range(runs)]
+    return [Job(s, c, sc, seed, i, horizon_s) for s in specs for i in range(runs)]
 
 

@@ -30,7 +30,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -131,6 +131,16 @@ class RunResult:
     filter_failed: bool = False
     camera_gated: int = 0
     """Camera bearings not applied by the gate (``estimator.camera_gate_sd``)."""
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> RunResult:
+        """The run from its JSON record (``dataclasses.asdict`` through JSON: lists for the
+        tuples; keys that are not fields, such as a campaign's timing, are ignored)."""
+        values = {f.name: record[f.name] for f in dataclasses.fields(cls) if f.name in record}
+        for name, value in values.items():
+            if isinstance(value, list):
+                values[name] = tuple(value)
+        return cls(**values)
 
 
 def run_once(

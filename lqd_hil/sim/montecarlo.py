@@ -11,6 +11,7 @@ import dataclasses
 import math
 import os
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -20,12 +21,18 @@ from lqd_hil.config import Config
 from lqd_hil.estimation.consistency import mean_band
 from lqd_hil.sim.closed_loop import NEES_TIMES_S, TRACE_TIMES_S, RunResult, Scenario, run_once
 
+_BLAS_PINNED = [False]
+
 
 def pin_blas_threads() -> None:
-    """Limit BLAS/OpenMP to one thread in this process (call before heavy numpy work)."""
+    """Limit BLAS/OpenMP to one thread in this process (call before heavy numpy work); only the
+    first call in a process does the work (threadpoolctl scans the loaded libraries each time)."""
+    if _BLAS_PINNED[0]:
+        return
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1)
+    _BLAS_PINNED[0] = True
 
 
 def _worker_init() -> None:
@@ -38,22 +45,36 @@ def _run(args: tuple[Config, Scenario, int, int, float | None]) -> RunResult:
 
 
 class Progress:
-    """A one-line progress bar on stderr (silent when stderr is not a terminal and CI is unset)."""
+    """A one-line progress bar on stderr (silent when stderr is not a terminal): runs done, the
+    rate of the runs computed since the start (runs already done, e.g. read back from a results
+    file, are not counted in it) and the time left at that rate."""
 
     def __init__(self, total: int, label: str, enabled: bool | None = None) -> None:
         self.total = total
         self.label = label
         self.done = 0
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._t0 = time.perf_counter()
+        self._found = 0
 
-    def update(self, n: int = 1) -> None:
+    def update(self, n: int = 1, computed: bool = True) -> None:
+        """``n`` more runs done; ``computed=False``: found done (not counted in the rate)."""
+        if not computed:
+            self._found += n
         self.done += n
         if self.enabled:
             width = 30
             filled = int(width * self.done / max(self.total, 1))
             bar = "#" * filled + "." * (width - filled)
+            fresh = self.done - self._found
+            elapsed = time.perf_counter() - self._t0
+            rate = ""
+            if fresh > 0 and elapsed > 0.0:
+                per_s = fresh / elapsed
+                rate = f"  {per_s:.2f} runs/s, {(self.total - self.done) / per_s:.0f} s left"
             end = "\n" if self.done >= self.total else ""
-            print(f"\r{self.label} [{bar}] {self.done}/{self.total}", end=end, file=sys.stderr, flush=True)
+            print(f"\r{self.label} [{bar}] {self.done}/{self.total}{rate}", end=end, file=sys.stderr,
+                  flush=True)
 
 
 def run_many(
