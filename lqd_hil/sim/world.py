@@ -56,13 +56,6 @@ class Rover:
     speed_time_constant_s: float
     max_steer_rad: float
 
-    def _deriv(self, s: np.ndarray, delta: float, v_c: float) -> np.ndarray:
-        _, _, th, v = s
-        return np.array(
-            [v * math.cos(th), v * math.sin(th), -v / self.wheelbase_m * math.tan(delta),
-             (v_c - v) / self.speed_time_constant_s]
-        )
-
     def step(
         self,
         pose: TruePose,
@@ -73,18 +66,33 @@ class Rover:
         rng: np.random.Generator,
         substeps: int = 5,
     ) -> TruePose:
-        """Advance by ``dt_s`` with the input held; the steering is clipped to the rover's limit."""
+        """Advance by ``dt_s`` with the input held; the steering is clipped to the rover's limit.
+
+        Classical RK4 on ``substeps`` sub-steps of the module's equations, in scalars (the
+        derivative depends on theta and V only, so X and Y need no intermediate values), then
+        process noise ``N(0, q dt)`` on [X, Y, theta, V]: ``q`` (4,) the spectral densities.
+        """
         delta = min(max(delta_rad, -self.max_steer_rad), self.max_steer_rad)
-        s = np.array([pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s])
+        tan_d = math.tan(delta)
+        l_a, t_v, v_c = self.wheelbase_m, self.speed_time_constant_s, speed_cmd_m_s
+        x, y, th, v = pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s
         h = dt_s / substeps
+        hh = 0.5 * h
+        h6 = h / 6.0
         for _ in range(substeps):
-            k1 = self._deriv(s, delta, speed_cmd_m_s)
-            k2 = self._deriv(s + 0.5 * h * k1, delta, speed_cmd_m_s)
-            k3 = self._deriv(s + 0.5 * h * k2, delta, speed_cmd_m_s)
-            k4 = self._deriv(s + h * k3, delta, speed_cmd_m_s)
-            s = s + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        s = s + rng.standard_normal(4) * np.sqrt(q * dt_s)
-        return TruePose(float(s[0]), float(s[1]), float(s[2]), float(s[3]), pose.t_s + dt_s)
+            k1x, k1y, k1t, k1v = v * math.cos(th), v * math.sin(th), -v / l_a * tan_d, (v_c - v) / t_v
+            t2, v2 = th + hh * k1t, v + hh * k1v
+            k2x, k2y, k2t, k2v = v2 * math.cos(t2), v2 * math.sin(t2), -v2 / l_a * tan_d, (v_c - v2) / t_v
+            t3, v3 = th + hh * k2t, v + hh * k2v
+            k3x, k3y, k3t, k3v = v3 * math.cos(t3), v3 * math.sin(t3), -v3 / l_a * tan_d, (v_c - v3) / t_v
+            t4, v4 = th + h * k3t, v + h * k3v
+            k4x, k4y, k4t, k4v = v4 * math.cos(t4), v4 * math.sin(t4), -v4 / l_a * tan_d, (v_c - v4) / t_v
+            x = x + h6 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            y = y + h6 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            th = th + h6 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+            v = v + h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        nx, ny, nt, nv = (rng.standard_normal(4) * np.sqrt(q * dt_s)).tolist()
+        return TruePose(x + nx, y + ny, th + nt, v + nv, pose.t_s + dt_s)
 
 
 @dataclass(frozen=True, slots=True)
