@@ -145,12 +145,14 @@ def run_job(job: Job) -> dict[str, Any]:
     cfg = from_dict(job.config)
     timed = _Timed(job.spec.build(cfg))
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     res, _ = run_once(cfg, job.scenario, job.seed, job.index, job.horizon_s,
                       controller=timed, label=job.spec.label)
     rec = dataclasses.asdict(res)
     rec["controller_cpu_s"] = timed.cpu_s
     rec["controller_steps"] = timed.steps
     rec["wall_s"] = time.perf_counter() - t0
+    rec["cpu_s"] = time.thread_time() - c0
     out: dict[str, Any] = json.loads(json.dumps(rec))  # JSON-shaped (lists, not tuples): as cached
     return out
 

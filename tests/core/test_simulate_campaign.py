@@ -13,7 +13,7 @@ from lqd_hil.cli import main
 from lqd_hil.sim import campaign
 
 #: Wall-clock figures: they differ from one execution to the next.
-TIMING = {"median_step_ms", "controller_cpu_s", "wall_s"}
+TIMING = {"median_step_ms", "controller_cpu_s", "wall_s", "cpu_s"}
 # Short runs (3 s of a 60 s approach) keep the tests cheap; the figures are still closed-loop ones.
 ARGS = ["simulate", "--runs", "4", "--seed", "9", "--horizon", "3", "--json", "--per-run"]
 

@@ -13,7 +13,7 @@ from lqd_hil.sim import campaign
 from lqd_hil.sim.campaign import ControllerSpec, ResultCache, execute, job_key, make_jobs
 from lqd_hil.sim.table2 import summarise, to_markdown
 
-TIMING = {"controller_cpu_s", "wall_s", "median_step_ms", "cached"}
+TIMING = {"controller_cpu_s", "wall_s", "cpu_s", "median_step_ms", "cached"}
 
 # Short runs (3 s) so the tests stay cheap: the costs are still real closed-loop figures.
 CFG = Config().replace(docking={"max_duration_s": 3.0})
