@@ -1,12 +1,15 @@
 """``lqd-hil bench``: time per control step (estimator + supervisor + controller), one BLAS thread.
 
 Steps are timed inside :meth:`lqd_hil.tick.DockingCore.tick` along closed-loop runs of the fig8
-scenario, LQD and CE measured in the same process one after the other; medians and 90th
-percentiles are reported with the LQD/CE ratio.
+scenario, LQD and CE measured in the same process one after the other; medians, 90th and 99th
+percentiles of the wall time are reported with the LQD/CE ratio, and the median and 90th
+percentile of the tick thread's CPU time beside them (on a machine that other work loads, the wall
+time also counts the waits for a core; the CPU time does not).
 """
 
 from __future__ import annotations
 
+import os
 import platform
 from typing import Any
 
@@ -25,36 +28,44 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
         c = cfg.replace(controller={"kind": kind})
         run_once(c, scenario, seed, 10_000)  # warm-up: imports, caches
         times: list[float] = []
+        cpu: list[float] = []
         for i in range(runs):
             _, tr = run_once(c, scenario, seed, i, keep_trace=True)
             assert tr is not None
-            moving = ("APPROACH", "STOPPING_ZONE")
-            times.extend(m for m, ph in zip(tr.compute_ms, tr.phase, strict=True) if ph in moving)
+            moving = [ph in ("APPROACH", "STOPPING_ZONE") for ph in tr.phase]
+            times.extend(m for m, mv in zip(tr.compute_ms, moving, strict=True) if mv)
+            cpu.extend(m for m, mv in zip(tr.compute_cpu_ms, moving, strict=True) if mv)
         a = np.asarray(times)
         figures[kind] = {
             "median_ms": float(np.median(a)),
             "p90_ms": float(np.percentile(a, 90)),
             "p99_ms": float(np.percentile(a, 99)),
+            "cpu_median_ms": float(np.median(cpu)),
+            "cpu_p90_ms": float(np.percentile(cpu, 90)),
             "steps": int(a.size),
         }
     ratio = figures["lqd"]["median_ms"] / figures["ce"]["median_ms"]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     table = "\n".join(
         [
             f"control step (estimator {cfg.estimator.kind} + supervisor + controller), BLAS 1 thread, "
-            "fig8 runs",
-            f"{'controller':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'steps':>7}",
+            f"fig8 runs, load average {load:.1f}",
+            f"{'controller':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'CPU median':>11} "
+            f"{'CPU p90':>8} {'steps':>7}",
             *(
                 f"{k.upper():<10} {v['median_ms']:>10.3f} {v['p90_ms']:>8.3f} {v['p99_ms']:>8.3f} "
-                f"{v['steps']:>7d}"
+                f"{v['cpu_median_ms']:>11.3f} {v['cpu_p90_ms']:>8.3f} {v['steps']:>7d}"
                 for k, v in figures.items()
             ),
-            f"LQD/CE median ratio: {ratio:.2f}",
+            f"LQD/CE median ratio: {ratio:.2f} (wall), "
+            f"{figures['lqd']['cpu_median_ms'] / figures['ce']['cpu_median_ms']:.2f} (CPU)",
         ]
     )
     return {
         "figures": figures,
         "lqd_over_ce": ratio,
         "estimator": cfg.estimator.kind,
+        "load_average": load,
         "machine": f"{platform.machine()} {platform.python_implementation()} {platform.python_version()}",
         "table": table,
     }

@@ -121,6 +121,9 @@ class TickResult:
     used: Observation | None = None
     """The observation as the core used it: implausible telemetry set to None
     (:class:`~lqd_hil.plausibility.TelemetryCheck`)."""
+    compute_cpu_s: float = 0.0
+    """CPU time of the tick on its thread (``compute_s`` is wall time: it includes the time the
+    thread waited for a core on a loaded machine)."""
 
 
 class DockingCore:
@@ -208,6 +211,7 @@ class DockingCore:
     def tick(self, obs: Observation) -> TickResult:
         """Run one tick at ``obs.t_s`` with what the observation holds (see the module doc)."""
         t_start = time.perf_counter()
+        c_start = time.thread_time()
         cfg = self.cfg
         rc = cfg.runtime
         t_s = obs.t_s
@@ -229,7 +233,7 @@ class DockingCore:
             self.u = STOP
             return TickResult(t_s, est, NO_UPDATE, self._recorded((None, None, None), None),
                               self.state.phase, self.state.reason, self.u, None,
-                              time.perf_counter() - t_start, obs)
+                              time.perf_counter() - t_start, obs, time.thread_time() - c_start)
         range_m = obs.range_m if cfg.estimator.size_range else None
         z: tuple[float | None, float | None, float | None] = (None, None, None)
         try:
@@ -293,6 +297,7 @@ class DockingCore:
             control=control,
             compute_s=time.perf_counter() - t_start,
             used=obs,
+            compute_cpu_s=time.thread_time() - c_start,
         )
 
     def _limited(self, u: np.ndarray) -> np.ndarray:

@@ -92,6 +92,7 @@ class Trace:
     u: list[np.ndarray] = field(default_factory=list)
     phase: list[str] = field(default_factory=list)
     compute_ms: list[float] = field(default_factory=list)
+    compute_cpu_ms: list[float] = field(default_factory=list)
 
 
 @dataclass(frozen=True, slots=True)
@@ -276,6 +277,7 @@ def run_once(
             trace.u.append(u.copy())
             trace.phase.append(str(res.phase))
             trace.compute_ms.append(res.compute_s * 1e3)
+            trace.compute_cpu_ms.append(res.compute_cpu_s * 1e3)
         if res.phase.terminal:
             stopped_at = t if stopped_at is None else stopped_at
             if pose.speed_m_s < 0.005 or t - stopped_at > 3.0:

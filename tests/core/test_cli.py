@@ -199,6 +199,17 @@ def test_a_windows_config_with_a_byte_order_mark_runs(tmp_path: Path, capsys) ->
     assert "CE" in capsys.readouterr().out
 
 
+def test_bench_reports_the_tick_threads_cpu_time_beside_the_wall_time(capsys) -> None:
+    assert main(["bench", "--runs", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for kind in ("lqd", "ce"):
+        fig = report["figures"][kind]
+        # every step's CPU time is at most its wall time, so their order statistics are too
+        assert 0.0 < fig["cpu_median_ms"] <= fig["median_ms"] + 0.01
+        assert fig["cpu_median_ms"] <= fig["cpu_p90_ms"]
+    assert report["load_average"] >= 0.0
+
+
 REPO = Path(__file__).resolve().parents[2]
 DOC_PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 
