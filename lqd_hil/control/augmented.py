@@ -177,9 +177,10 @@ class AugmentedSystem:
         sf = s_inv @ f_jac
         n = sf @ s
         y = s_inv @ self.process_noise @ s_inv.T
-        m = n + n.T - s.T @ info @ s + y
+        st_c = s.T @ info
+        m = n + n.T - st_c @ s + y
         # d/d lambda
-        k = (_kron(_EYE, sf - s.T @ info) - _kron(n.T + y, s_inv))[:, _SEL]  # vec(dN - X - Z), (16, 10)
+        k = (_kron(_EYE, sf - st_c) - _kron(n.T + y, s_inv))[:, _SEL]  # vec(dN - X - Z), (16, 10)
         lm = k + k[_TRANSPOSE]  # vec(dM)
         g_s = _kron(_EYE, s)[_SEL] @ (_PHI_VEC[:, None] * lm)
         g_s += _SAME_ROW * (m * PHI_LOWER)[_PHI_M_IDX]

@@ -130,18 +130,17 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-_UPPER = np.triu_indices(N_X, 1)
-_DIAG = np.diag_indices(N_X)
-
-
 def _validated(estimate: Estimate) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(estimate.x, dtype=float)
     s = np.asarray(estimate.S, dtype=float)
     if x.shape != (N_X,) or s.shape != (N_X, N_X):
         raise ControlInputError(f"estimate needs x (4,) and S (4, 4), got {x.shape} and {s.shape}")
-    if not math.isfinite(float(x.sum()) + float(s.sum())):  # a nan or inf anywhere propagates
+    # on Python floats: a handful of numpy reductions on a 4x4 cost more than the checks
+    (s0, s1, s2, s3) = rows = s.tolist()
+    if not math.isfinite(sum(x.tolist()) + sum(map(sum, rows))):  # a nan or inf anywhere propagates
         raise ControlInputError(f"estimate is not finite: x = {x}, S diagonal = {s.diagonal()}")
-    if s[_UPPER].any() or not (s[_DIAG] > 0.0).all():
+    if (s0[1] or s0[2] or s0[3] or s1[2] or s1[3] or s2[3]
+            or not (s0[0] > 0.0 and s1[1] > 0.0 and s2[2] > 0.0 and s3[3] > 0.0)):
         raise ControlInputError("estimate.S must be lower-triangular with a positive diagonal")
     return x, s
 

@@ -224,7 +224,7 @@ def run_once(
     n_max = round(horizon / dt)
     while k < n_max:
         t = k * dt
-        pose = dataclasses.replace(pose, t_s=t)
+        pose = TruePose(pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s, t)
         obs, frame_rel, in_view = observer.observe(pose, rng)
         if size_sensor is not None and size_rng is not None and frame_rel is not None:
             body = TruePose(pose.x_m, pose.y_m, pose.bearing_rad - frame_rel, pose.speed_m_s, t)
