@@ -9,8 +9,9 @@ integrated by 10 Euler sub-steps of eq. 34 per tick, the estimate by a plain dis
 lqd_hil.estimation). The recorded estimates are then replayed through fresh LQD and CE controllers
 (the gain's warm start follows the trajectory as it would live) and each ``step`` is timed with
 ``time.perf_counter_ns``. scipy's ``solve_continuous_are`` on the same 14x14 problems is timed for
-comparison. BLAS is limited to one thread with threadpoolctl (docs/paper.md, pitfall 8). Prints a table and
-one JSON line.
+comparison, and the LQD gain compared with scipy's on them (largest relative difference). BLAS is
+limited to one thread with threadpoolctl (docs/paper.md, pitfall 8). Prints a table and one JSON
+line.
 """
 
 from __future__ import annotations
@@ -92,21 +93,30 @@ def _time_steps(cfg: Config, estimates: list[Estimate], repeat: int) -> tuple[np
     return np.array(times) / 1e3, status
 
 
-def _time_scipy(cfg: Config, estimates: list[Estimate], n: int) -> np.ndarray:
+def _time_scipy(cfg: Config, estimates: list[Estimate], n: int) -> tuple[np.ndarray, float]:
+    """scipy's CARE on every (len // n)-th tick's problem: its times (us), and the largest
+    relative difference max|K - K_scipy| / max|K_scipy| of the LQD controller's gain on the same
+    ticks (the controller replayed along the trajectory, warm-started as it would be live)."""
     aug = AugmentedSystem.from_config(cfg)
     cc = cfg.controller
     q_a = augmented_weight(np.diag(cc.state_weight))
     r_c = np.diag(cc.control_weight)
+    ctrl = make_controller(cfg.replace(controller={"kind": "lqd"}))
+    gains = [ctrl.step(est).K for est in estimates]
     times = []
-    for est in estimates[:: max(1, len(estimates) // n)]:
+    worst = 0.0
+    stride = max(1, len(estimates) // n)
+    for est, k in zip(estimates[::stride], gains[::stride], strict=True):
         x = est.x
         x_lin = np.array([max(x[0], cc.min_linearisation_range_m), x[1], x[2], max(x[3], 0.3)])
         a, b = aug.linear_model(x_lin, est.S, np.zeros(2), est.camera_in_view, 0.5, 0.3)
         a -= cc.care_shift * np.eye(N_XI)
         t0 = time.perf_counter_ns()
-        scipy.linalg.solve_continuous_are(a, b, q_a, r_c)
+        p = scipy.linalg.solve_continuous_are(a, b, q_a, r_c)
         times.append(time.perf_counter_ns() - t0)
-    return np.array(times) / 1e3
+        k_scipy = np.linalg.solve(r_c, b.T @ p)
+        worst = max(worst, float(np.abs(k - k_scipy).max() / np.abs(k_scipy).max()))
+    return np.array(times) / 1e3, worst
 
 
 def main() -> None:
@@ -128,7 +138,7 @@ def main() -> None:
                 "steps": int(t_us.size),
                 "status": status,
             }
-        t_sc = _time_scipy(cfg, estimates, 100)
+        t_sc, gain_diff = _time_scipy(cfg, estimates, 100)
         rows["scipy_care_14x14"] = {
             "median_us": float(np.median(t_sc)),
             "p90_us": float(np.percentile(t_sc, 90)),
@@ -145,8 +155,10 @@ def main() -> None:
               f"{r['steps']:>6}  {r.get('status', '')}")
     ratio = rows["lqd"]["median_us"] / rows["ce"]["median_us"]
     print(f"LQD/CE median ratio {ratio:.2f}")
+    print(f"LQD gain against scipy's CARE on the same ticks: max relative difference {gain_diff:.2e}")
     print(json.dumps({"benchmark": "control_step", "python": platform.python_version(),
-                      "blas_threads": 1, "rows": rows, "lqd_over_ce": ratio}))
+                      "blas_threads": 1, "rows": rows, "lqd_over_ce": ratio,
+                      "gain_vs_scipy_max_rel": gain_diff}))
 
 
 if __name__ == "__main__":
