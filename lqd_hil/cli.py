@@ -94,9 +94,9 @@ def _print_campaign(agg: dict[str, Any]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from lqd_hil.sim import campaign
-    from lqd_hil.sim.closed_loop import RunResult, Scenario
-    from lqd_hil.sim.montecarlo import aggregate
+    from lqd_hil.sim.campaign import ResultsFileError
+    from lqd_hil.sim.closed_loop import Scenario
+    from lqd_hil.sim.montecarlo import aggregate, run_many
 
     cfg = _load(args, controller={"kind": args.controller})
     if args.pn is not None:
@@ -124,33 +124,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 return 2
             imp = dataclasses.replace(imp, **{name: math.radians(value)})
     scenario = dataclasses.replace(scenario, imperfections=imp)
-    spec = campaign.ControllerSpec(args.controller, args.controller)
-    jobs = campaign.make_jobs([spec], cfg, scenario, args.runs, args.seed, args.horizon)
-    log = None
-    if args.results:
-        try:
-            log = campaign.ResultLog(Path(args.results))
-        except OSError as exc:
-            print(f"lqd-hil simulate: --results {args.results}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-        version = campaign.code_version(args.controller)
-        foreign = log.keys() - {campaign.job_key(j, version) for j in jobs}
-        if foreign:
-            log.close()
-            print(f"lqd-hil simulate: --results {args.results} holds {len(foreign)} runs of another "
-                  "campaign (other options, config, seed or code version): give a new file",
-                  file=sys.stderr)
-            return 2
-        if log.keys():
-            print(f"resuming {args.results}: {len(log.keys())} of {len(jobs)} runs already done",
-                  file=sys.stderr)
     try:
-        records = campaign.execute(jobs, args.workers, args.cluster, log,
-                                   label=f"{args.controller}/{scenario.name}")
-    finally:
-        if log is not None:
-            log.close()
-    results = [RunResult.from_record(r) for r in records]
+        results = run_many(cfg, scenario, args.runs, args.seed, args.workers, args.horizon,
+                           cluster=args.cluster, results=Path(args.results) if args.results else None)
+    except ResultsFileError as exc:
+        print(f"lqd-hil simulate: --results {exc}", file=sys.stderr)
+        return 2
     agg = aggregate(results, cfg, args.horizon)
     if not args.per_run:
         agg.pop("per_run")

@@ -186,6 +186,10 @@ class ResultCache:
         tmp.replace(p)
 
 
+class ResultsFileError(Exception):
+    """A results file that cannot be used: not openable, or holding runs of another campaign."""
+
+
 class ResultLog:
     """A campaign's runs as JSON lines in one file, each ``{"key": job_key, **record}``, appended and
     flushed as the run finishes. Opening an existing file reads the runs already there (a last

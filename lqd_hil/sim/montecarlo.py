@@ -1,4 +1,5 @@
-"""Monte Carlo over seeds on worker processes, and the aggregate figures of a campaign.
+"""Monte Carlo over seeds (local worker processes or a Dask cluster), and the aggregate figures of
+a campaign.
 
 Run ``i`` of a campaign with seed ``S`` uses the generator ``default_rng([S, i])`` whatever the number
 of workers, so results do not depend on how runs are spread. Each worker pins BLAS to one thread
@@ -9,17 +10,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lqd_hil.config import Config
 from lqd_hil.estimation.consistency import mean_band
-from lqd_hil.sim.closed_loop import NEES_TIMES_S, TRACE_TIMES_S, RunResult, Scenario, run_once
+from lqd_hil.sim.closed_loop import NEES_TIMES_S, TRACE_TIMES_S, RunResult, Scenario
 
 _BLAS_PINNED = [False]
 
@@ -33,15 +33,6 @@ def pin_blas_threads() -> None:
 
     threadpool_limits(limits=1)
     _BLAS_PINNED[0] = True
-
-
-def _worker_init() -> None:
-    pin_blas_threads()
-
-
-def _run(args: tuple[Config, Scenario, int, int, float | None]) -> RunResult:
-    cfg, scenario, seed, index, horizon = args
-    return run_once(cfg, scenario, seed, index, horizon)[0]
 
 
 class Progress:
@@ -85,26 +76,40 @@ def run_many(
     workers: int | None = None,
     horizon_s: float | None = None,
     progress: bool | None = None,
+    cluster: str | None = None,
+    results: Path | None = None,
 ) -> list[RunResult]:
-    """``runs`` seeded runs, in run order, on ``workers`` processes (default: all cores)."""
-    if runs < 1:
-        raise ValueError("runs must be >= 1")
-    workers = workers or os.cpu_count() or 1
-    jobs = [(cfg, scenario, seed, i, horizon_s) for i in range(runs)]
-    bar = Progress(runs, f"{cfg.controller.kind}/{scenario.name}", progress)
-    if workers == 1:
-        pin_blas_threads()
-        out = []
-        for job in jobs:
-            out.append(_run(job))
-            bar.update()
-        return out
-    results: list[RunResult] = []
-    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-        for r in pool.map(_run, jobs, chunksize=max(1, runs // (4 * workers))):
-            results.append(r)
-            bar.update()
-    return results
+    """``runs`` seeded runs of ``cfg.controller.kind``, in run order, on ``workers`` local processes
+    (default: all cores) or on the Dask scheduler at ``cluster``, through the campaign executor of
+    :mod:`lqd_hil.sim.campaign`. With ``results`` every run is appended to that JSON-lines file as
+    it finishes, and the runs already in it are read back instead of computed
+    (:class:`~lqd_hil.sim.campaign.ResultLog`); a file that cannot be opened or holds runs of
+    another campaign raises :class:`~lqd_hil.sim.campaign.ResultsFileError`."""
+    from lqd_hil.sim import campaign
+
+    kind = cfg.controller.kind
+    jobs = campaign.make_jobs([campaign.ControllerSpec(kind, kind)], cfg, scenario, runs, seed, horizon_s)
+    log = None
+    if results is not None:
+        try:
+            log = campaign.ResultLog(results)
+        except OSError as exc:
+            raise campaign.ResultsFileError(f"{results}: {exc.strerror or exc}") from None
+        version = campaign.code_version(kind)
+        foreign = log.keys() - {campaign.job_key(j, version) for j in jobs}
+        if foreign:
+            log.close()
+            raise campaign.ResultsFileError(
+                f"{results} holds {len(foreign)} runs of another campaign (other options, config, "
+                "seed or code version): give a new file")
+        if log.keys():
+            print(f"resuming {results}: {len(log.keys())} of {runs} runs already done", file=sys.stderr)
+    try:
+        records = campaign.execute(jobs, workers, cluster, log, progress, label=f"{kind}/{scenario.name}")
+    finally:
+        if log is not None:
+            log.close()
+    return [RunResult.from_record(r) for r in records]
 
 
 def _mean_sd(values: list[float]) -> dict[str, float]:
