@@ -55,6 +55,14 @@ class VisionConfig:
     """Vertical closing kernel (mask pixels) that bridges thin gaps such as a reflective band."""
     max_candidates: int = 4
     """How many of the largest blobs are refined and checked."""
+    edge_split: int = 80
+    """Upper Canny threshold (gradient magnitude of the BGR frame, low threshold half of it) of
+    the edges along which a colour region that fails the shape checks is split into parts (a
+    pylon touching a wall, floor or object of a similar colour); 0 disables the split."""
+    outline_check: bool = True
+    """Fit a straight line to each side of the blob's outline and take the bearing from the rows
+    on both lines only; a blob whose sides are not a cone's mirror-image pair of lines (a
+    same-colour object joined to one side) is reported unreliable, not given a bearing."""
     frame_latency_s: float = DEFAULT_FRAME_LATENCY_S
     """Exposure-to-receive delay (s) assumed for frames whose source gives no usable capture
     timestamp (streams, files, cameras outside V4L2): t_exposure = receive time - this. USB
@@ -104,6 +112,9 @@ class VisionConfig:
                  "must be an integer 0..31")
         need(_is_int(self.max_candidates) and 1 <= self.max_candidates <= 50, "max_candidates",
              "must be an integer 1..50")
+        need(_is_int(self.edge_split) and 0 <= self.edge_split <= 1000, "edge_split",
+             "must be an integer 0..1000 (0: no split)")
+        need(isinstance(self.outline_check, bool), "outline_check", "must be true or false")
         need(_is_real(self.frame_latency_s) and math.isfinite(self.frame_latency_s)
              and 0.0 <= self.frame_latency_s <= 1.0, "frame_latency_s", "must be 0..1 s")
         need(_is_real(self.folder_fps) and (self.folder_fps == 0 or 1.0 <= self.folder_fps <= 1000.0),

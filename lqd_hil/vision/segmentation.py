@@ -8,13 +8,25 @@ Pipeline per frame (see docs/vision.md):
    full-resolution region of interest (the colour mask again, restricted to the component);
 3. shape checks on the refined blob: bounding-box aspect (height / width), fill ratio (area /
    box area) and taper (wider low than high, as a cone), within the configured limits;
-4. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
+4. outline check (``outline_check``): a straight line is fitted to each side of the blob's
+   outline, row by row (deterministic RANSAC over pairs of rows, then least squares on the rows
+   within tolerance). A cone's sides are a mirror-image pair of lines: the outward slopes agree,
+   and with the taper check on they lie near base radius / height. Rows off either line (a
+   same-colour object joined to one side, a post hiding one edge) are left out of the bearing;
+   when fewer than 60 % of the rows are on both lines, or the slopes are not a mirror pair, the
+   blob is reported unreliable (``Detection.unreliable``) and gives no bearing;
+5. a component that yields no plausible blob (a pylon joined to a wall, floor or object of a
+   similar colour: the joined region fails the shape checks, or its outline the check above) is
+   split along the colour edges inside it (``cv2.Canny`` on the BGR region of interest, upper
+   threshold ``edge_split``), the parts labelled with 4-connectivity (an 8-connected edge line
+   separates them), each part grown back by one pixel over the edge within the colour mask, and
+   every part checked as in 3-4;
+6. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
    angular centre between the blob's left and right edge (each edge pixel undistorted through the
    camera model): for a cone standing upright in front of a level camera, the left and right
    outline are mirror images about the axis in angle, so this is the axis bearing, unbiased also
    off-centre where the pixel centroid is not; the median keeps it when part of the pylon is
-   hidden. Range ~= fy * pylon_height / height_px / cos(bearing) (rough: ignores the nearer base
-   circle, a few percent short at 1 m).
+   hidden. Range from the apparent height (:mod:`lqd_hil.vision.pylon_geometry`).
 """
 
 from __future__ import annotations
@@ -49,6 +61,9 @@ class Detection:
         edges_clipped: the pylon's left or right edge is cut by the image border on most rows, so
             the bearing (the centre between the edges) is biased towards the image centre; the
             runtime then does not use it (a close pylon wider than the view).
+        unreliable: (with ``detected`` False) a region of the pylon's colour and shape was seen
+            but its outline is not a cone's (a same-colour object joined to or in front of part of
+            it): its bearing would be biased, so none is given.
     """
 
     detected: bool
@@ -60,18 +75,20 @@ class Detection:
     confidence: float = 0.0
     touches_border: bool = False
     edges_clipped: bool = False
+    unreliable: bool = False
 
     def to_dict(self) -> dict[str, bool | float | None]:
         """JSON-ready dict; NaN becomes None."""
         out: dict[str, bool | float | None] = {}
         for key in ("detected", "bearing_rad", "u_px", "v_px", "height_px", "range_m",
-                    "confidence", "touches_border", "edges_clipped"):
+                    "confidence", "touches_border", "edges_clipped", "unreliable"):
             val = getattr(self, key)
             out[key] = None if isinstance(val, float) and math.isnan(val) else val
         return out
 
 
 NO_DETECTION = Detection(detected=False)
+UNRELIABLE = Detection(detected=False, unreliable=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +151,7 @@ class PylonDetector:
         areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64) * d * d
         order = np.argsort(-areas)
         best: tuple[int, Detection] | None = None
+        unreliable = False
         for idx in order[: cfg.max_candidates]:
             if areas[idx] < cfg.min_area_px:
                 break
@@ -141,12 +159,68 @@ class PylonDetector:
             group = _stacked_group(stats, order[:64] + 1, k)
             # A cone split by a reflective band is one blob; if the group is implausible (an
             # unrelated orange object above or below), the component alone may still be.
+            whole: _Blob | None = None
+            found = False
             for ks in ([k], group) if len(group) > 1 else ([k],):
                 blob = self._refine(img, labels, stats, ks, d)
-                det = self._measure(blob) if blob is not None else None
-                if det is not None and blob is not None and (best is None or blob.area > best[0]):
-                    best = (blob.area, det)
-        return best[1] if best is not None else NO_DETECTION
+                if blob is None:
+                    continue
+                whole = whole if whole is not None else blob
+                for det, area in self._judge([blob]):
+                    unreliable |= det.unreliable
+                    if det.detected:
+                        found = True
+                        if best is None or area > best[0]:
+                            best = (area, det)
+            if not found and whole is not None and cfg.edge_split > 0:
+                for det, area in self._judge(self._split(img, whole)):
+                    unreliable |= det.unreliable
+                    if det.detected and (best is None or area > best[0]):
+                        best = (area, det)
+        if best is not None:
+            return best[1]
+        return UNRELIABLE if unreliable else NO_DETECTION
+
+    def _judge(self, blobs: list[_Blob]) -> list[tuple[Detection, int]]:
+        """The plausible (or unreliable) detections among ``blobs``, with their areas."""
+        out = []
+        for blob in blobs:
+            det = self._measure(blob)
+            if det is not None:
+                out.append((det, blob.area))
+        return out
+
+    def _split(self, img: NDArray[np.uint8], blob: _Blob) -> list[_Blob]:
+        """Parts of ``blob`` separated by colour edges (module doc, step 5), largest first; only
+        parts whose box already passes the aspect and fill limits are returned."""
+        cfg = self.config
+        h, w = blob.mask.shape
+        roi = np.ascontiguousarray(img[blob.y0: blob.y0 + h, blob.x0: blob.x0 + w])
+        # Smoothed first: a soft edge (blur, JPEG) stays, sensor noise would break the outline.
+        smooth = cv2.GaussianBlur(roi, (5, 5), 1.0)
+        edges = cv2.Canny(smooth, cfg.edge_split / 2, cfg.edge_split, L2gradient=True)
+        inner = (blob.mask & (edges == 0)).astype(np.uint8)
+        _, labels_, stats_, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
+        labels = np.asarray(labels_, np.int32)
+        stats = np.asarray(stats_, np.int32)
+        parts: list[_Blob] = []
+        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
+        full_h, full_w = img.shape[:2]
+        for k in order[: 4 * cfg.max_candidates]:
+            x, y, bw, bh, area = (int(v) for v in stats[k])
+            if area < cfg.min_area_px:
+                break
+            # The grown part may gain a pixel on every side: the limits with that margin.
+            if not (cfg.aspect_min * 0.8 <= bh / bw <= cfg.aspect_max * 1.25
+                    and area / (bw * bh) >= cfg.fill_min * 0.8):
+                continue
+            x0, y0 = max(x - 1, 0), max(y - 1, 0)
+            x1, y1 = min(x + bw + 1, w), min(y + bh + 1, h)
+            part = (labels[y0:y1, x0:x1] == k).astype(np.uint8)
+            grown = cv2.dilate(part, _CROSS) > 0
+            sel: NDArray[np.bool_] = grown & blob.mask[y0:y1, x0:x1]
+            parts.append(_blob_of(sel, blob.x0 + x0, blob.y0 + y0, full_w, full_h))
+        return parts
 
     def _refine(self, img: NDArray[np.uint8], labels: NDArray[np.int32],
                 stats: NDArray[np.int32], ks: list[int], d: int) -> _Blob | None:
@@ -176,14 +250,9 @@ class PylonDetector:
                                         cv2.BORDER_CONSTANT, value=0)
             closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kc)[pad:-pad]
             sel = (closed > 0) & region
-        area = int(np.count_nonzero(sel))
-        if area < self.config.min_area_px:
+        if np.count_nonzero(sel) < self.config.min_area_px:
             return None
-        rows = np.flatnonzero(sel.any(axis=1))
-        cols = np.flatnonzero(sel.any(axis=0))
-        touches = (x0 + cols[0] == 0 or x0 + cols[-1] == w - 1 or y0 + rows[0] == 0
-                   or y0 + rows[-1] == h - 1)
-        return _Blob(sel, x0, y0, area, bool(touches))
+        return _blob_of(sel, x0, y0, w, h)
 
     def _measure(self, blob: _Blob) -> Detection | None:
         cfg, cam = self.config, self.camera
@@ -222,6 +291,12 @@ class PylonDetector:
         clipped = np.count_nonzero(inside) < max(3, len(ul) // 4)
         if not clipped:
             v_rows, ul, ur = v_rows[inside], ul[inside], ur[inside]
+            if cfg.outline_check:
+                k_exp = 0.5 * cfg.pylon_base_diameter_m / cfg.pylon_height_m
+                on_lines = _outline_rows(v_rows, ul, ur, k_exp if cfg.taper_min > 0 else None)
+                if on_lines is None:
+                    return UNRELIABLE
+                v_rows, ul, ur = v_rows[on_lines], ul[on_lines], ur[on_lines]
         pts = np.concatenate([np.column_stack([ul, v_rows]), np.column_stack([ur, v_rows])])
         b = cam.bearings(pts)
         n = len(v_rows)
@@ -241,6 +316,64 @@ class PylonDetector:
         conf = (size_s * fill_s * aspect_s * taper_s) ** 0.25 * (0.6 if blob.touches else 1.0)
         return Detection(True, bearing, u_c, v_c, float(height), float(range_m),
                          float(min(max(conf, 0.0), 1.0)), blob.touches, bool(clipped))
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def _blob_of(sel: NDArray[np.bool_], x0: int, y0: int, w: int, h: int) -> _Blob:
+    """The blob of mask ``sel`` placed at (x0, y0) in a ``w`` x ``h`` frame."""
+    rows = np.flatnonzero(sel.any(axis=1))
+    cols = np.flatnonzero(sel.any(axis=0))
+    touches = (x0 + cols[0] == 0 or x0 + cols[-1] == w - 1 or y0 + rows[0] == 0
+               or y0 + rows[-1] == h - 1)
+    return _Blob(sel, x0, y0, int(np.count_nonzero(sel)), bool(touches))
+
+
+def _line_fit(v: NDArray[np.float64], x: NDArray[np.float64],
+              tol: float) -> tuple[float, float, NDArray[np.bool_]]:
+    """Robust straight line x = a + b v through the points: the line through two of up to 12
+    evenly spaced rows with the most points within ``tol`` (px), refitted by least squares on
+    those points. Returns (a, b, inliers)."""
+    idx = np.unique(np.linspace(0, len(v) - 1, min(len(v), 12)).round().astype(np.intp))
+    i, j = np.triu_indices(len(idx), 1)
+    vi, vj, xi, xj = v[idx[i]], v[idx[j]], x[idx[i]], x[idx[j]]
+    ok = vj != vi
+    b = (xj[ok] - xi[ok]) / (vj[ok] - vi[ok])
+    a = xi[ok] - b * vi[ok]
+    counts = (np.abs(x[None, :] - (a[:, None] + b[:, None] * v[None, :])) <= tol).sum(axis=1)
+    best = int(np.argmax(counts))
+    inl = np.abs(x - (a[best] + b[best] * v)) <= tol
+    if np.count_nonzero(inl) >= 2:
+        b_ls, a_ls = np.polyfit(v[inl], x[inl], 1)
+        inl2 = np.abs(x - (a_ls + b_ls * v)) <= tol
+        if np.count_nonzero(inl2) >= np.count_nonzero(inl):
+            return float(a_ls), float(b_ls), inl2
+    return float(a[best]), float(b[best]), inl
+
+
+def _outline_rows(v: NDArray[np.float64], ul: NDArray[np.float64], ur: NDArray[np.float64],
+                  k_exp: float | None) -> NDArray[np.bool_] | None:
+    """Rows whose left edge ``ul`` and right edge ``ur`` (px) both lie on the straight line
+    fitted to their side, or None when the outline is not a cone's: fewer than 60 % of the rows
+    on both lines, outward slopes (px of half-width per row) that differ by more than 25 %
+    (+0.06), or, with ``k_exp`` (the expected slope, base radius / height), a mean slope outside
+    [0.35, 2.5] k_exp. Blobs of fewer than 8 rows are not judged (all rows returned)."""
+    n = len(v)
+    if n < 8:
+        return np.ones(n, np.bool_)
+    tol = 1.0 + 0.05 * float(np.max(ur - ul))
+    _, b_left, in_left = _line_fit(v, ul, tol)
+    _, b_right, in_right = _line_fit(v, ur, tol)
+    on = in_left & in_right
+    s_left, s_right = -b_left, b_right
+    if np.count_nonzero(on) < 0.6 * n:
+        return None
+    if abs(s_left - s_right) > 0.25 * max(abs(s_left), abs(s_right)) + 0.06:
+        return None
+    if k_exp is not None and not 0.35 * k_exp <= 0.5 * (s_left + s_right) <= 2.5 * k_exp:
+        return None
+    return on
 
 
 def _stacked_group(stats: NDArray[np.int32], candidates: NDArray[np.intp], k: int) -> list[int]:

@@ -18,19 +18,27 @@ from lqd_hil.vision import (
 from sitl.camera import PylonConfig, Renderer, SceneConfig, SyntheticCameraConfig
 
 
-def _errors_deg(detector: PylonDetector, samples) -> np.ndarray:
+def _errors_deg(detector: PylonDetector, samples, max_unreliable: int = 0) -> np.ndarray:
+    """Bearing errors of the detections; a pylon not found must have been reported unreliable
+    (a same-colour object or a post joined to its outline), at most ``max_unreliable`` times."""
     errs = []
+    unreliable = []
     for s in samples:
         det = detector.detect(s.image)
-        assert det.detected, s.label
+        if not det.detected:
+            assert det.unreliable, s.label
+            unreliable.append(s.label)
+            continue
         errs.append(math.degrees(math.remainder(det.bearing_rad - s.bearing_rad, 2 * math.pi)))
+    assert len(unreliable) <= max_unreliable, unreliable
     return np.array(errs)
 
 
 def test_median_bearing_error_within_0p3_deg(rendered) -> None:
     detector = PylonDetector()
     clear = [s for s in rendered if not s.occluded_part]
-    errs = np.abs(_errors_deg(detector, clear))
+    # One view has the orange wrong-shape box, of the pylon's very colour, joined to its side.
+    errs = np.abs(_errors_deg(detector, clear, max_unreliable=1))
     assert len(clear) >= 60
     assert np.median(errs) <= 0.3, np.median(errs)
     assert np.percentile(errs, 90) <= 0.6, np.percentile(errs, 90)
@@ -43,10 +51,13 @@ def test_median_bearing_error_within_0p3_deg(rendered) -> None:
 
 def test_partially_occluded_pylon_bearing(rendered) -> None:
     occluded = [s for s in rendered if s.occluded_part]
-    errs = np.abs(_errors_deg(PylonDetector(), occluded))
+    # A post hiding most of one edge makes the outline check give up (no bearing rather than a
+    # biased one); the others keep the rows off the post.
+    errs = np.abs(_errors_deg(PylonDetector(), occluded, max_unreliable=3))
     assert len(occluded) == 8
-    assert np.median(errs) <= 0.3, errs
-    assert errs.max() <= 1.5, errs
+    assert len(errs) >= 5
+    assert np.median(errs) <= 0.1, errs
+    assert errs.max() <= 0.3, errs
 
 
 def test_no_detection_without_pylon(no_pylon) -> None:
@@ -67,7 +78,7 @@ def test_rough_range_and_confidence(rendered) -> None:
     for s in rendered:
         det = detector.detect(s.image)
         assert 0.0 <= det.confidence <= 1.0
-        if not s.occluded_part and not det.touches_border:
+        if det.detected and not s.occluded_part and not det.touches_border:
             assert det.range_m == pytest.approx(s.range_m, rel=0.12), s.label
             assert det.confidence > 0.3, s.label
             rel_errors.append(det.range_m / s.range_m - 1.0)
@@ -160,7 +171,7 @@ def test_detection_to_dict_is_json_ready() -> None:
     det = PylonDetector().detect(r.render(0.0, 0.0, 0.0, 5.0, 0.0))
     d = json.loads(json.dumps(det.to_dict()))
     assert set(d) == {"detected", "bearing_rad", "u_px", "v_px", "height_px", "range_m",
-                      "confidence", "touches_border", "edges_clipped"}
+                      "confidence", "touches_border", "edges_clipped", "unreliable"}
     assert d["detected"] is True and abs(d["bearing_rad"]) < 0.005
     with pytest.raises(AttributeError):
         det.bearing_rad = 1.0  # type: ignore[misc]
