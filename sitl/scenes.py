@@ -124,13 +124,31 @@ def _beside(rng: np.random.Generator, cn: float, ce: float, colour: tuple[int, i
             depth_frac: float, lateral_m: float, size: tuple[float, float, float],
             kind: str) -> SceneObject:
     """An object on the line of sight at ``depth_frac`` of the way from the pylon back to the
-    camera (0: beside the pylon), shifted ``lateral_m`` to one side."""
+    camera (0: beside the pylon, negative: behind it), shifted ``lateral_m`` to one side."""
     d = math.hypot(_PYLON_NE[0] - cn, _PYLON_NE[1] - ce)
     los = math.atan2(_PYLON_NE[1] - ce, _PYLON_NE[0] - cn)
     back = depth_frac * d
     n = _PYLON_NE[0] - back * math.cos(los) - lateral_m * math.sin(los)
     e = _PYLON_NE[1] - back * math.sin(los) + lateral_m * math.cos(los)
     return SceneObject(kind, n, e, size, colour, los + float(rng.uniform(-0.3, 0.3)))
+
+
+def _touching(rng: np.random.Generator, pose: tuple[float, float, float], pylon: PylonConfig,
+              hue: float) -> SceneObject:
+    """An orange box or drum of another shade just behind the pylon and to one side, so that in
+    the image it touches or overlaps the pylon's side without hiding any of it."""
+    colour = _similar_colour(rng, hue, float(rng.uniform(0, 5)))
+    w, dep = float(rng.uniform(0.25, 0.5)), float(rng.uniform(0.25, 0.5))
+    kind = "box" if rng.random() < 0.6 else "cylinder"
+    size = (w, dep, float(rng.uniform(0.15, 0.6))) if kind == "box" else (w, w, float(rng.uniform(0.15, 0.6)))
+    d = math.hypot(_PYLON_NE[0] - pose[0], _PYLON_NE[1] - pose[1])
+    behind = 0.5 * math.hypot(w, dep) + 0.5 * pylon.base_diameter_m + 0.02
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    # lateral offset at the pylon's distance that makes the object's inner edge meet the
+    # pylon's side (up to 5 cm of overlap behind it), scaled to the object's depth
+    lateral = side * (0.5 * pylon.base_diameter_m + 0.5 * w + float(rng.uniform(-0.05, 0.0)))
+    return _beside(rng, pose[0], pose[1], colour, -behind / d, lateral * (1 + behind / d),
+                   size, kind)
 
 
 def _shadow(rng: np.random.Generator, img: NDArray[np.uint8], u: float, v: float) -> NDArray[np.uint8]:
@@ -240,15 +258,7 @@ def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float
         dh = float(condition.removeprefix("floor_dh"))
         kw["ground_bgr"] = _similar_colour(rng, hue, dh)
     elif condition == "touching":
-        colour = _similar_colour(rng, hue, float(rng.uniform(0, 5)))
-        side = 1.0 if rng.random() < 0.5 else -1.0
-        size = (float(rng.uniform(0.25, 0.5)), float(rng.uniform(0.25, 0.5)),
-                float(rng.uniform(0.15, 0.6)))
-        lateral = side * (0.5 * pylon.base_diameter_m + 0.5 * size[0] + float(rng.uniform(-0.05, 0.02)))
-        kind = "box" if rng.random() < 0.6 else "cylinder"
-        objects = (_beside(rng, p0[0], p0[1], colour, 0.0, lateral,
-                           size if kind == "box" else (size[0], size[0], size[2]), kind),)
-        poses = [p0] + [_pose(rng, 1.5, 5.0, 10.0) for _ in range(n - 1)]
+        poses = [_pose(rng, 1.5, 5.0, 12.0) for _ in range(n)]
     elif condition == "cut":
         poses = [_pose(rng, 2.0, 5.0, 12.0) for _ in range(n)]
     elif condition == "negative":
@@ -268,6 +278,10 @@ def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float
         range_m = float(truth["range_m"])
         img = renderer.render(*pose, *_PYLON_NE, occluded=condition == "negative", t_s=t_s)
         visible = 1.0
+        if condition == "touching":
+            renderer = Renderer(camera=cam, pylon=pylon, seed=seed, scene=_base_scene(
+                rng, objects=(_touching(rng, pose, pylon, hue),)))
+            img = renderer.render(*pose, *_PYLON_NE, t_s=t_s)
         if condition == "cut":
             frac = float(rng.uniform(0.25, 0.45))
             w = float(rng.uniform(0.12, 0.2))

@@ -27,7 +27,7 @@ class VisionConfig:
     hue_max: int = 22
     sat_min: int = 120
     sat_max: int = 255
-    val_min: int = 60
+    val_min: int = 40
     val_max: int = 255
     min_area_px: int = 40
     """Smallest blob area in full-resolution pixels."""
@@ -55,7 +55,7 @@ class VisionConfig:
     """Vertical closing kernel (mask pixels) that bridges thin gaps such as a reflective band."""
     max_candidates: int = 4
     """How many of the largest blobs are refined and checked."""
-    edge_split: int = 80
+    edge_split: int = 50
     """Upper Canny threshold (gradient magnitude of the BGR frame, low threshold half of it) of
     the edges along which a colour region that fails the shape checks is split into parts (a
     pylon touching a wall, floor or object of a similar colour); 0 disables the split."""

@@ -19,7 +19,8 @@ Pipeline per frame (see docs/vision.md):
    similar colour: the joined region fails the shape checks, or its outline the check above) is
    split along the colour edges inside it (``cv2.Canny`` on the BGR region of interest, upper
    threshold ``edge_split``), the parts labelled with 4-connectivity (an 8-connected edge line
-   separates them), each part grown back by one pixel over the edge within the colour mask, and
+   separates them) after one erosion (a strip of mixed pixels along another edge must not join
+   them), each part grown back by two pixels within the colour mask, and
    every part checked as in 3-4;
 6. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
    angular centre between the blob's left and right edge (each edge pixel undistorted through the
@@ -199,7 +200,9 @@ class PylonDetector:
         # Smoothed first: a soft edge (blur, JPEG) stays, sensor noise would break the outline.
         smooth = cv2.GaussianBlur(roi, (5, 5), 1.0)
         edges = cv2.Canny(smooth, cfg.edge_split / 2, cfg.edge_split, L2gradient=True)
-        inner = (blob.mask & (edges == 0)).astype(np.uint8)
+        # Eroded once more: a strip of mixed pixels along another edge (a wall's foot, the
+        # horizon) must not join the parts; each part is grown back by two pixels below.
+        inner = cv2.erode((blob.mask & (edges == 0)).astype(np.uint8), _CROSS)
         _, labels_, stats_, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
         labels = np.asarray(labels_, np.int32)
         stats = np.asarray(stats_, np.int32)
@@ -214,10 +217,10 @@ class PylonDetector:
             if not (cfg.aspect_min * 0.8 <= bh / bw <= cfg.aspect_max * 1.25
                     and area / (bw * bh) >= cfg.fill_min * 0.8):
                 continue
-            x0, y0 = max(x - 1, 0), max(y - 1, 0)
-            x1, y1 = min(x + bw + 1, w), min(y + bh + 1, h)
+            x0, y0 = max(x - 2, 0), max(y - 2, 0)
+            x1, y1 = min(x + bw + 2, w), min(y + bh + 2, h)
             part = (labels[y0:y1, x0:x1] == k).astype(np.uint8)
-            grown = cv2.dilate(part, _CROSS) > 0
+            grown = cv2.dilate(part, _CROSS, iterations=2) > 0
             sel: NDArray[np.bool_] = grown & blob.mask[y0:y1, x0:x1]
             parts.append(_blob_of(sel, blob.x0 + x0, blob.y0 + y0, full_w, full_h))
         return parts
