@@ -265,6 +265,12 @@ def detect(argv: list[str]) -> int:
     return detect_main(argv)
 
 
+def calibrate(argv: list[str]) -> int:
+    from lqd_hil.vision.calibrate_cli import calibrate_main
+
+    return calibrate_main(argv)
+
+
 LOG_USAGE = "usage: lqd-hil log info LOG [--json]"
 
 
@@ -289,7 +295,7 @@ def replay(argv: list[str]) -> int:
 #: Commands with their own argument parser: ``lqd-hil NAME ARGS...`` hands ARGS over unparsed
 #: (an argparse REMAINDER would refuse ``-h`` and any option before the first positional).
 PASS_THROUGH: dict[str, Callable[[list[str]], int]] = {
-    "detect": detect, "log": log_tools, "replay": replay,
+    "calibrate": calibrate, "detect": detect, "log": log_tools, "replay": replay,
 }
 
 
@@ -404,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Listed for `lqd-hil -h`; main() hands their arguments to their own parsers (PASS_THROUGH).
     for name, help_ in (
+        ("calibrate", "Colour bounds and shape limits of a pylon from a few frames, as a [vision] "
+         "section: lqd-hil calibrate (IMAGE... | --source SRC) [--out FILE] [--overlay DIR] "
+         "[--config FILE] [--camera FILE]"),
         ("detect", "Segment the pylon in images: lqd-hil detect IMAGE... [--json] [--overlay DIR] "
          "[--config FILE] [--camera FILE]"),
         ("log", "Flight-log tools: lqd-hil log info LOG [--json]"),

@@ -218,11 +218,13 @@ def _visible_fraction(clear: NDArray[np.uint8], cut: NDArray[np.uint8],
 
 
 def make_scenes(condition: str, count: int, seed: int = 0,
-                pylon: PylonConfig | None = None) -> list[HardScene]:
+                pylon: PylonConfig | None = None,
+                range_m: tuple[float, float] | None = None) -> list[HardScene]:
     """``count`` scenes of ``condition`` (one of ``CONDITIONS``), reproducible from ``seed``.
 
     ``pylon`` (default: the emulator's orange cone) sets the pylon's shape and colour; the
-    similar-hue colours follow its hue."""
+    similar-hue colours follow its hue. ``range_m`` (low, high) overrides the condition's
+    camera-to-pylon distances (e.g. 1-3 m for calibration frames)."""
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}; one of {CONDITIONS}")
     if count < 0:
@@ -234,13 +236,14 @@ def make_scenes(condition: str, count: int, seed: int = 0,
     k = 0
     while len(out) < count:
         out.extend(_renderer_batch(condition, rng, k, hue, pylon,
-                                   min(_POSES_PER_RENDERER, count - len(out))))
+                                   min(_POSES_PER_RENDERER, count - len(out)), range_m))
         k += 1
     return out
 
 
 def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float,
-                    pylon: PylonConfig, n: int) -> list[HardScene]:
+                    pylon: PylonConfig, n: int,
+                    range_m: tuple[float, float] | None) -> list[HardScene]:
     cam = _camera(rng)
     seed = int(rng.integers(1 << 31))
     near, far = (1.0, 6.0)
@@ -269,13 +272,15 @@ def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float
             kw["ground_bgr"] = _similar_colour(rng, hue, float(rng.uniform(2, 9)))
         kw["similar_hue_clutter"] = True
         kw["clutter_radius_m"] = (2.0, 8.0)
+    if range_m is not None:
+        poses = [_pose(rng, *range_m, 15.0) for _ in range(n)]
     scene = _base_scene(rng, objects=objects, **kw)
     renderer = Renderer(camera=cam, pylon=pylon, scene=scene, seed=seed)
     out: list[HardScene] = []
     for j, pose in enumerate(poses):
         t_s = 0.9 * j
         truth = renderer.pylon_truth(*pose, *_PYLON_NE)
-        range_m = float(truth["range_m"])
+        dist_m = float(truth["range_m"])
         img = renderer.render(*pose, *_PYLON_NE, occluded=condition == "negative", t_s=t_s)
         visible = 1.0
         if condition == "touching":
@@ -308,7 +313,7 @@ def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float
             u, v = renderer.project_pylon(*pose, *_PYLON_NE)
             img = _shadow(rng, img, u + float(rng.uniform(-5, 5)), v)
         elif condition == "highlight":
-            img = _highlight(rng, img, renderer, pose, range_m)
+            img = _highlight(rng, img, renderer, pose, dist_m)
         elif condition == "white_balance":
             img = _white_balance(rng, img)
         elif condition == "motion_blur":
@@ -316,5 +321,5 @@ def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float
         has = condition != "negative"
         out.append(HardScene(_jpeg(img, cam), condition, f"{condition}-{k}-{j}", has,
                              float(truth["bearing_rad"]) if has else math.nan,
-                             range_m if has else math.nan, visible if has else 0.0))
+                             dist_m if has else math.nan, visible if has else 0.0))
     return out

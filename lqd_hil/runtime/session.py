@@ -36,6 +36,7 @@ from lqd_hil.vision.errors import VisionError
 from lqd_hil.vision.images import Frame
 from lqd_hil.vision.segmentation import PylonDetector
 from lqd_hil.vision.sources import (
+    CameraControls,
     FrameGrabber,
     FrameSource,
     SourceEvent,
@@ -100,7 +101,9 @@ def camera_source(cfg: Config, camera: CameraModel) -> FrameSource:
     folder = isinstance(spec, str) and Path(spec).is_dir()
     return open_source(spec, (camera.width, camera.height),
                        fps=(v.folder_fps or None) if folder else None, loop=v.folder_loop,
-                       frame_latency_s=v.frame_latency_s)
+                       frame_latency_s=v.frame_latency_s,
+                       controls=CameraControls(exposure=v.exposure,
+                                               white_balance_k=v.white_balance_k))
 
 
 def run_docking(

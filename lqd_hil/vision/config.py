@@ -72,6 +72,13 @@ class VisionConfig:
     """Frames per second at which an image folder given as the camera is replayed (a camera's
     rate, so a recorded folder lasts as long as the run that recorded it); 0 = as fast as the
     images decode (offline use); otherwise 1..1000."""
+    exposure: float | None = None
+    """Manual exposure of a USB camera, in the driver's ``CAP_PROP_EXPOSURE`` units (V4L2 UVC:
+    units of 100 us; DirectShow: log2 seconds); None (absent) = the camera's automatic
+    exposure. What the camera accepted is reported when it opens."""
+    white_balance_k: int | None = None
+    """Fixed white balance of a USB camera, colour temperature in kelvin (2000..10000); None
+    (absent) = automatic."""
     folder_loop: bool = False
     """Start an image folder again at its first image after the last (a bench test that never
     runs out of frames); false: the folder ends like a camera that stops."""
@@ -120,6 +127,12 @@ class VisionConfig:
         need(_is_real(self.folder_fps) and (self.folder_fps == 0 or 1.0 <= self.folder_fps <= 1000.0),
              "folder_fps", "must be 0 (as fast as read) or 1..1000 frames per second")
         need(isinstance(self.folder_loop, bool), "folder_loop", "must be true or false")
+        need(self.exposure is None or (_is_real(self.exposure) and math.isfinite(self.exposure)
+                                       and -20.0 <= self.exposure <= 100000.0),
+             "exposure", "must be a number -20..100000 (the driver's units) or absent")
+        need(self.white_balance_k is None or (_is_int(self.white_balance_k)
+                                              and 2000 <= self.white_balance_k <= 10000),
+             "white_balance_k", "must be an integer 2000..10000 K or absent")
 
     @property
     def hue_wraps(self) -> bool:

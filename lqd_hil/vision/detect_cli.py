@@ -20,7 +20,7 @@ from lqd_hil.vision.errors import InvalidFrameError, VisionError
 from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 
-__all__ = ["build_parser", "detect_main", "draw_overlay"]
+__all__ = ["build_parser", "detect_main", "draw_overlay", "read_vision_config"]
 
 EXIT_OK = 0
 EXIT_BAD_IMAGE = 1
@@ -103,7 +103,7 @@ def _describe(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def _vision_config(path: Path) -> VisionConfig:
+def read_vision_config(path: Path) -> VisionConfig:
     """The ``[vision]`` section of a full ``lqd-hil`` config (its other sections are checked and
     ignored), or of a file with only that section, or a file of vision keys at the top level. A
     relative ``camera_file`` is resolved against the file's folder."""
@@ -128,7 +128,7 @@ def detect_main(argv: list[str]) -> int:
     except SystemExit as exc:
         return EXIT_OK if exc.code == 0 else EXIT_USAGE
     try:
-        config = _vision_config(args.config) if args.config else VisionConfig()
+        config = read_vision_config(args.config) if args.config else VisionConfig()
         cam_file = args.camera if args.camera else config.camera_file
         fixed_camera = load_camera_yaml(cam_file) if cam_file else None
         if args.overlay:

@@ -44,7 +44,7 @@ from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.pylon_geometry import range_from_height_px
 
-__all__ = ["Detection", "PylonDetector"]
+__all__ = ["BlobShape", "Detection", "PylonDetector", "blob_shape"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +101,42 @@ class _Blob:
     touches: bool
 
 
+@dataclass(frozen=True, slots=True)
+class BlobShape:
+    """Shape figures of a blob mask (rows top to bottom): ``aspect`` = box height / width,
+    ``fill`` = area / box area, ``taper`` = mean width of the lower third / upper third; per
+    row of the box (``row_has``: the row has blob pixels) the leftmost and rightmost column."""
+
+    top_row: int
+    height_px: int
+    aspect: float
+    fill: float
+    taper: float
+    row_has: NDArray[np.bool_]
+    left: NDArray[np.intp]
+    right: NDArray[np.intp]
+
+
+def blob_shape(m: NDArray[np.bool_]) -> BlobShape:
+    """:class:`BlobShape` of a non-empty boolean mask (the detector's shape checks, calibration)."""
+    row_has: NDArray[np.bool_] = np.asarray(m.any(axis=1), np.bool_)
+    rows = np.flatnonzero(row_has)
+    r0, r1 = int(rows[0]), int(rows[-1])
+    sub = m[r0: r1 + 1]
+    has = row_has[r0: r1 + 1]
+    left = np.argmax(sub, axis=1)
+    right = sub.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1)
+    widths = np.where(has, right - left + 1, 0)
+    height = r1 - r0 + 1
+    cols = np.flatnonzero(m.any(axis=0))
+    box_w = int(cols[-1] - cols[0] + 1)
+    third = max(height // 3, 1)
+    upper = float(np.mean(widths[:third]))
+    lower = float(np.mean(widths[-third:]))
+    return BlobShape(r0, height, height / box_w, int(np.count_nonzero(sub)) / (height * box_w),
+                     lower / max(upper, 0.5), has, left, right)
+
+
 class PylonDetector:
     """Finds the pylon in BGR frames of the size of ``camera``. Stateless between frames."""
 
@@ -134,6 +170,11 @@ class PylonDetector:
 
     def detect(self, frame: object) -> Detection:
         """Detection of the pylon in one frame. Raises InvalidFrameError for a bad frame."""
+        return self.detect_with_mask(frame)[0]
+
+    def detect_with_mask(self, frame: object) -> tuple[Detection, NDArray[np.bool_] | None]:
+        """:meth:`detect`, and the full-frame mask of the pixels the detection was measured on
+        (None without a detection): for calibration and overlays."""
         cam, cfg = self.camera, self.config
         img = validate_frame(frame, (cam.width, cam.height))
         d = cfg.downscale
@@ -148,10 +189,10 @@ class PylonDetector:
         labels = np.asarray(labels_, np.int32)
         stats = np.asarray(stats_, np.int32)
         if n <= 1:
-            return NO_DETECTION
+            return NO_DETECTION, None
         areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64) * d * d
         order = np.argsort(-areas)
-        best: tuple[int, Detection] | None = None
+        best: tuple[int, Detection, _Blob] | None = None
         unreliable = False
         for idx in order[: cfg.max_candidates]:
             if areas[idx] < cfg.min_area_px:
@@ -167,28 +208,32 @@ class PylonDetector:
                 if blob is None:
                     continue
                 whole = whole if whole is not None else blob
-                for det, area in self._judge([blob]):
+                for det, b in self._judge([blob]):
                     unreliable |= det.unreliable
                     if det.detected:
                         found = True
-                        if best is None or area > best[0]:
-                            best = (area, det)
+                        if best is None or b.area > best[0]:
+                            best = (b.area, det, b)
             if not found and whole is not None and cfg.edge_split > 0:
-                for det, area in self._judge(self._split(img, whole)):
+                for det, b in self._judge(self._split(img, whole)):
                     unreliable |= det.unreliable
-                    if det.detected and (best is None or area > best[0]):
-                        best = (area, det)
-        if best is not None:
-            return best[1]
-        return UNRELIABLE if unreliable else NO_DETECTION
+                    if det.detected and (best is None or b.area > best[0]):
+                        best = (b.area, det, b)
+        if best is None:
+            return (UNRELIABLE if unreliable else NO_DETECTION), None
+        blob = best[2]
+        full = np.zeros((cam.height, cam.width), np.bool_)
+        bh, bw = blob.mask.shape
+        full[blob.y0: blob.y0 + bh, blob.x0: blob.x0 + bw] = blob.mask
+        return best[1], full
 
-    def _judge(self, blobs: list[_Blob]) -> list[tuple[Detection, int]]:
-        """The plausible (or unreliable) detections among ``blobs``, with their areas."""
+    def _judge(self, blobs: list[_Blob]) -> list[tuple[Detection, _Blob]]:
+        """The plausible (or unreliable) detections among ``blobs``, with their blobs."""
         out = []
         for blob in blobs:
             det = self._measure(blob)
             if det is not None:
-                out.append((det, blob.area))
+                out.append((det, blob))
         return out
 
     def _split(self, img: NDArray[np.uint8], blob: _Blob) -> list[_Blob]:
@@ -259,25 +304,10 @@ class PylonDetector:
 
     def _measure(self, blob: _Blob) -> Detection | None:
         cfg, cam = self.config, self.camera
-        m = blob.mask
-        row_has: NDArray[np.bool_] = np.asarray(m.any(axis=1), np.bool_)
-        rows = np.flatnonzero(row_has)
-        r0, r1 = int(rows[0]), int(rows[-1])
-        sub = m[r0: r1 + 1]
-        has = row_has[r0: r1 + 1]
-        wsub = sub.shape[1]
-        left = np.argmax(sub, axis=1)
-        right = wsub - 1 - np.argmax(sub[:, ::-1], axis=1)
-        widths = np.where(has, right - left + 1, 0)
-        height = r1 - r0 + 1
-        cols = np.flatnonzero(m.any(axis=0))
-        box_w = int(cols[-1] - cols[0] + 1)
-        aspect = height / box_w
-        fill = blob.area / (height * box_w)
-        third = max(height // 3, 1)
-        upper = float(np.mean(widths[:third]))
-        lower = float(np.mean(widths[-third:]))
-        taper = lower / max(upper, 0.5)
+        shape = blob_shape(blob.mask)
+        r0, height, has = shape.top_row, shape.height_px, shape.row_has
+        left, right = shape.left, shape.right
+        aspect, fill, taper = shape.aspect, shape.fill, shape.taper
         if not cfg.aspect_min <= aspect <= cfg.aspect_max:
             return None
         if not cfg.fill_min <= fill <= cfg.fill_max:
@@ -305,7 +335,7 @@ class PylonDetector:
         n = len(v_rows)
         bearing = float(np.median(0.5 * (b[:n] + b[n:])))
 
-        ys, xs = np.nonzero(m)
+        ys, xs = np.nonzero(blob.mask)
         u_c = float(xs.mean()) + blob.x0
         v_c = float(ys.mean()) + blob.y0
         range_m = range_from_height_px(height, bearing, cam.fy, cfg.pylon_height_m,

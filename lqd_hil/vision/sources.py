@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -45,7 +46,9 @@ from lqd_hil.vision.errors import (
 from lqd_hil.vision.images import Frame, estimate_exposure, same_image, validate_frame
 
 __all__ = [
+    "CameraControls",
     "CaptureSource",
+    "ControlResult",
     "FrameGrabber",
     "FrameSource",
     "GrabberStats",
@@ -69,6 +72,71 @@ class FrameSource(Protocol):
     def open(self) -> None: ...
     def read(self) -> Frame: ...
     def close(self) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class CameraControls:
+    """What to ask of a USB camera when it opens: frame size, and where given a manual exposure
+    (``vision.exposure``, the driver's units) and a fixed white balance (``vision.white_balance_k``,
+    kelvin); None leaves the camera's own setting (automatic)."""
+
+    size: tuple[int, int] | None = None
+    exposure: float | None = None
+    white_balance_k: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ControlResult:
+    """One capture property asked of the camera: what was requested, whether OpenCV's ``set``
+    returned True, what ``get`` reads back afterwards, and ``accepted`` (set and read back
+    within 1 %; a driver that ignores a property returns False or keeps its value)."""
+
+    name: str
+    requested: float
+    set_ok: bool
+    read_back: float
+    accepted: bool
+
+    def __str__(self) -> str:
+        verdict = "accepted" if self.accepted else "REFUSED"
+        return f"{self.name} {self.requested:g}: {verdict} (reads {self.read_back:g})"
+
+
+class _Capture(Protocol):
+    def set(self, prop: int, value: float) -> bool: ...
+    def get(self, prop: int) -> float: ...
+
+
+# V4L2 (Linux) reads CAP_PROP_AUTO_EXPOSURE as the UVC menu: 1 manual, 3 aperture priority
+# (automatic); DirectShow and MSMF as 0.25 manual / 0.75 automatic.
+_MANUAL_EXPOSURE = {"V4L2": 1.0}
+
+
+def apply_controls(cap: _Capture, controls: CameraControls,
+                   backend: str = "V4L2") -> tuple[ControlResult, ...]:
+    """Ask ``cap`` for the frame size, manual exposure and fixed white balance of ``controls``
+    (in that order: a driver may reset exposure on a size change) and report what it accepted.
+    Automatic modes are switched off first (CAP_PROP_AUTO_EXPOSURE, CAP_PROP_AUTO_WB)."""
+    asks: list[tuple[str, int, float]] = []
+    if controls.size is not None:
+        asks += [("frame_width", cv2.CAP_PROP_FRAME_WIDTH, float(controls.size[0])),
+                 ("frame_height", cv2.CAP_PROP_FRAME_HEIGHT, float(controls.size[1]))]
+    if controls.exposure is not None:
+        asks += [("auto_exposure", cv2.CAP_PROP_AUTO_EXPOSURE, _MANUAL_EXPOSURE.get(backend, 0.25)),
+                 ("exposure", cv2.CAP_PROP_EXPOSURE, float(controls.exposure))]
+    if controls.white_balance_k is not None:
+        asks += [("auto_wb", cv2.CAP_PROP_AUTO_WB, 0.0),
+                 ("wb_temperature", cv2.CAP_PROP_WB_TEMPERATURE, float(controls.white_balance_k))]
+    out = []
+    for name, prop, value in asks:
+        try:
+            ok = bool(cap.set(prop, value))
+            back = float(cap.get(prop))
+        except cv2.error:
+            ok, back = False, math.nan
+        accepted = ok and math.isfinite(back) and abs(back - value) <= 0.01 * max(abs(value), 1.0)
+        out.append(ControlResult(name, value, ok, back, accepted))
+    return tuple(out)
 
 
 class _Pacer:
@@ -125,12 +193,16 @@ class CaptureSource:
             MJPEG stream and the next read succeeds).
         frame_latency_s: exposure-to-receive delay assumed where the backend gives no capture
             time (``vision.frame_latency_s``).
+        controls: for a camera index, the exposure and white balance to ask for (the frame
+            size asked for is ``expected_size``); :attr:`controls_applied` says what the
+            camera accepted, and the grabber's "opened" event repeats it.
     """
 
     def __init__(self, spec: int | str, expected_size: tuple[int, int] | None = None,
                  timeout_s: float = 3.0, fps: float | None = None,
                  max_failed_reads: int = 5,
-                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> None:
+                 frame_latency_s: float = DEFAULT_FRAME_LATENCY_S,
+                 controls: CameraControls | None = None) -> None:
         if max_failed_reads < 1:
             raise ValueError("max_failed_reads must be >= 1")
         self.frame_latency_s = float(frame_latency_s)
@@ -155,6 +227,13 @@ class CaptureSource:
         self._pacer = _Pacer(fps)
         self._cap: cv2.VideoCapture | None = None
         self._ids = _Counter()
+        self.controls = controls if controls is not None else CameraControls()
+        self.controls_applied: tuple[ControlResult, ...] = ()
+
+    @property
+    def controls_summary(self) -> str:
+        """What the camera accepted of the controls asked for, one line ("" for none)."""
+        return ", ".join(str(r) for r in self.controls_applied)
 
     def open(self) -> None:
         self.close()
@@ -172,7 +251,14 @@ class CaptureSource:
         self._cap = cap
         self._failed = 0
         self._pacer.start()
-        self.backend_timestamps = self.kind == "camera" and _backend_name(cap) == "V4L2"
+        backend = _backend_name(cap)
+        self.backend_timestamps = self.kind == "camera" and backend == "V4L2"
+        if self.kind == "camera":
+            wanted = dataclasses.replace(self.controls, size=self.expected_size)
+            self.controls_applied = apply_controls(cap, wanted, backend)
+            for r in self.controls_applied:
+                _log.log(logging.INFO if r.accepted else logging.WARNING, "%s: %s",
+                         self.description, r)
 
     def read(self) -> Frame:
         if self._cap is None:
@@ -278,12 +364,14 @@ class ImageFolderSource:
 
 def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
                 fps: float | None = None, loop: bool = False,
-                frame_latency_s: float = DEFAULT_FRAME_LATENCY_S) -> FrameSource:
+                frame_latency_s: float = DEFAULT_FRAME_LATENCY_S,
+                controls: CameraControls | None = None) -> FrameSource:
     """The source for a ``--camera`` argument: an index ("0"), a URL, a video file or a folder.
 
     The source is returned unopened. ``fps`` paces files and folders (None: as fast as read);
     ``loop`` repeats a folder;
-    ``frame_latency_s`` (``vision.frame_latency_s``) dates frames without a backend timestamp.
+    ``frame_latency_s`` (``vision.frame_latency_s``) dates frames without a backend timestamp;
+    ``controls`` (exposure, white balance) are asked of a camera index.
     """
     if isinstance(spec, str) and not spec.isdigit() and not spec.lower().startswith(_URL_SCHEMES):
         p = Path(spec)
@@ -293,7 +381,8 @@ def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
         if not p.exists():
             raise SourceOpenError(f"camera source {spec!r} is neither a camera index, a URL, "
                                   "an existing video file nor an image folder")
-    return CaptureSource(spec, expected_size, fps=fps, frame_latency_s=frame_latency_s)
+    return CaptureSource(spec, expected_size, fps=fps, frame_latency_s=frame_latency_s,
+                         controls=controls)
 
 
 @dataclass(frozen=True, slots=True)
@@ -450,7 +539,8 @@ class FrameGrabber:
                     self._connected = True
                     if opened_once:
                         self._n_reconnect += 1
-                self._event("opened", src.description)
+                extra = getattr(src, "controls_summary", "")
+                self._event("opened", f"{src.description}; {extra}" if extra else src.description)
                 opened_once = True
                 delay = self.retry_s
                 if self._read_until_lost():

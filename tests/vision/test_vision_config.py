@@ -32,6 +32,12 @@ def test_defaults_are_valid() -> None:
         ("folder_fps", 1001.0, "folder_fps"),
         ("folder_fps", float("nan"), "folder_fps"),
         ("folder_loop", 1, "folder_loop"),
+        ("edge_split", -1, "edge_split"),
+        ("edge_split", 2.5, "edge_split"),
+        ("outline_check", 1, "outline_check"),
+        ("exposure", float("inf"), "exposure"),
+        ("white_balance_k", 1500, "white_balance_k"),
+        ("white_balance_k", 5000.0, "white_balance_k"),
     ],
 )
 def test_bad_values_rejected(key: str, value: object, match: str) -> None:

@@ -263,7 +263,7 @@ def test_vision_does_not_import_sitl() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, lqd_hil.vision, lqd_hil.vision.detect_cli; "
+    code = ("import sys, lqd_hil.vision, lqd_hil.vision.detect_cli, lqd_hil.vision.calibrate_cli; "
             "bad = [m for m in sys.modules if m.split('.')[0] == 'sitl']; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
@@ -331,3 +331,40 @@ def test_looped_folder_starts_again_in_its_slot(tmp_path: Path, renderer: Render
     assert [Path(f.source).name for f in frames] == ["000.png", "001.png"] * 2 + ["000.png"]
     assert [f.t_capture_s for f in frames] == pytest.approx([100.0 + 0.04 * i for i in range(5)])
     assert [f.frame_id for f in frames] == list(range(5))
+
+
+class _FakeCapture:
+    """A camera driver that takes the frame size, ignores manual exposure (set returns True,
+    the value stays) and has no white-balance control (set returns False)."""
+
+    def __init__(self) -> None:
+        self.props = {cv2.CAP_PROP_FRAME_WIDTH: 1280.0, cv2.CAP_PROP_FRAME_HEIGHT: 720.0,
+                      cv2.CAP_PROP_EXPOSURE: 156.0, cv2.CAP_PROP_AUTO_EXPOSURE: 3.0}
+
+    def set(self, prop: int, value: float) -> bool:
+        if prop in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT, cv2.CAP_PROP_AUTO_EXPOSURE):
+            self.props[prop] = value
+            return True
+        return prop == cv2.CAP_PROP_EXPOSURE
+
+    def get(self, prop: int) -> float:
+        return self.props.get(prop, 0.0)
+
+
+def test_camera_controls_report_what_the_camera_accepted() -> None:
+    from lqd_hil.vision.sources import CameraControls, apply_controls
+
+    got = apply_controls(_FakeCapture(), CameraControls((640, 480), exposure=80.0,
+                                                        white_balance_k=4500))
+    by_name = {r.name: r for r in got}
+    assert [r.name for r in got] == ["frame_width", "frame_height", "auto_exposure", "exposure",
+                                     "auto_wb", "wb_temperature"]
+    assert by_name["frame_width"].accepted and by_name["frame_height"].read_back == 480.0
+    assert by_name["auto_exposure"].accepted and by_name["auto_exposure"].requested == 1.0
+    # set() said yes but the driver kept its own value: not accepted
+    assert by_name["exposure"].set_ok and not by_name["exposure"].accepted
+    assert by_name["exposure"].read_back == 156.0
+    assert not by_name["wb_temperature"].set_ok and not by_name["wb_temperature"].accepted
+    assert "exposure 80: REFUSED (reads 156)" in [str(r) for r in got]
+    # nothing asked, nothing touched
+    assert apply_controls(_FakeCapture(), CameraControls()) == ()
