@@ -75,7 +75,14 @@ class _FakeCapture:
         self.image[0, 0, 0] += 1
         return True, self.image
 
+    def set(self, prop: int, value: float) -> bool:  # the frame size asked for at open
+        return prop in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT)
+
     def get(self, prop: int) -> float:
+        if prop == cv2.CAP_PROP_FRAME_WIDTH:
+            return 640.0
+        if prop == cv2.CAP_PROP_FRAME_HEIGHT:
+            return 480.0
         assert prop == cv2.CAP_PROP_POS_MSEC
         return self.pos_msec()
 
