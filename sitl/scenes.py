@@ -234,11 +234,10 @@ def make_scenes(condition: str, count: int, seed: int = 0,
     rng = np.random.default_rng([seed, CONDITIONS.index(condition)])
     out: list[HardScene] = []
     k = 0
-    while len(out) < count:
-        out.extend(_renderer_batch(condition, rng, k, hue, pylon,
-                                   min(_POSES_PER_RENDERER, count - len(out)), range_m))
+    while len(out) < count:  # whole batches: scene i does not depend on count
+        out.extend(_renderer_batch(condition, rng, k, hue, pylon, _POSES_PER_RENDERER, range_m))
         k += 1
-    return out
+    return out[:count]
 
 
 def _renderer_batch(condition: str, rng: np.random.Generator, k: int, hue: float,

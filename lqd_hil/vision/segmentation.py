@@ -7,7 +7,11 @@ Pipeline per frame (see docs/vision.md):
 2. connected components; the ``max_candidates`` largest above ``min_area_px`` are refined on the
    full-resolution region of interest (the colour mask again, restricted to the component);
 3. shape checks on the refined blob: bounding-box aspect (height / width), fill ratio (area /
-   box area) and taper (wider low than high, as a cone), within the configured limits;
+   box area) and taper (wider low than high, as a cone), within the configured limits; a blob
+   cut by the left or right image border on most rows (``edges_clipped``) must reach the bottom
+   border too (a pylon wider than the view is closer than its base), and a side of it inside
+   the image on 8 rows or more must be a cone's side (a line of the expected slope), else it is
+   not the pylon (a wall at the image border);
 4. outline check (``outline_check``): a straight line is fitted to each side of the blob's
    outline, row by row (deterministic RANSAC over pairs of rows, then least squares on the rows
    within tolerance). A cone's sides are a mirror-image pair of lines: the outward slopes agree,
@@ -17,11 +21,12 @@ Pipeline per frame (see docs/vision.md):
    blob is reported unreliable (``Detection.unreliable``) and gives no bearing;
 5. a component that yields no plausible blob (a pylon joined to a wall, floor or object of a
    similar colour: the joined region fails the shape checks, or its outline the check above) is
-   split along the colour edges inside it (``cv2.Canny`` on the BGR region of interest, upper
-   threshold ``edge_split``), the parts labelled with 4-connectivity (an 8-connected edge line
-   separates them) after one erosion (a strip of mixed pixels along another edge must not join
-   them), each part grown back by two pixels within the colour mask, and
-   every part checked as in 3-4;
+   split along the colour edges inside it (``cv2.Canny``, upper threshold ``edge_split``, on the
+   smoothed BGR region of interest and on its saturation), the parts labelled with
+   4-connectivity (an 8-connected edge line separates them) after one erosion (a strip of mixed
+   pixels along another edge must not join them), each part grown back by two pixels within the
+   colour mask; parts reaching the left, right or top border (what is left of the wall or floor)
+   are dropped, the others checked as in 3-4 (the taper always);
 6. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
    angular centre between the blob's left and right edge (each edge pixel undistorted through the
    camera model): for a cone standing upright in front of a level camera, the left and right
@@ -32,6 +37,7 @@ Pipeline per frame (see docs/vision.md):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -99,6 +105,8 @@ class _Blob:
     y0: int
     area: int
     touches: bool
+    part: bool = False
+    """A part split off a larger region (step 5): the taper is checked even at the border."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,10 +252,14 @@ class PylonDetector:
         roi = np.ascontiguousarray(img[blob.y0: blob.y0 + h, blob.x0: blob.x0 + w])
         # Smoothed first: a soft edge (blur, JPEG) stays, sensor noise would break the outline.
         smooth = cv2.GaussianBlur(roi, (5, 5), 1.0)
-        edges = cv2.Canny(smooth, cfg.edge_split / 2, cfg.edge_split, L2gradient=True)
+        lo, hi = cfg.edge_split / 2, cfg.edge_split
+        # The saturation too: a pylon against a duller wall of its own hue differs mostly there.
+        sat = np.ascontiguousarray(cv2.cvtColor(smooth, cv2.COLOR_BGR2HSV)[:, :, 1])
+        edges = (cv2.Canny(smooth, lo, hi, L2gradient=True) > 0) | (
+            cv2.Canny(sat, lo, hi, L2gradient=True) > 0)
         # Eroded once more: a strip of mixed pixels along another edge (a wall's foot, the
         # horizon) must not join the parts; each part is grown back by two pixels below.
-        inner = cv2.erode((blob.mask & (edges == 0)).astype(np.uint8), _CROSS)
+        inner = cv2.erode((blob.mask & ~edges).astype(np.uint8), _CROSS)
         _, labels_, stats_, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
         labels = np.asarray(labels_, np.int32)
         stats = np.asarray(stats_, np.int32)
@@ -266,8 +278,13 @@ class PylonDetector:
             x1, y1 = min(x + bw + 2, w), min(y + bh + 2, h)
             part = (labels[y0:y1, x0:x1] == k).astype(np.uint8)
             grown = cv2.dilate(part, _CROSS, iterations=2) > 0
+            # A part that reaches the left, right or top border is what is left of the region
+            # around the pylon (a wall, the floor), not a pylon.
+            if blob.x0 + x <= 0 or blob.y0 + y <= 0 or blob.x0 + x + bw >= full_w:
+                continue
             sel: NDArray[np.bool_] = grown & blob.mask[y0:y1, x0:x1]
-            parts.append(_blob_of(sel, blob.x0 + x0, blob.y0 + y0, full_w, full_h))
+            parts.append(dataclasses.replace(
+                _blob_of(sel, blob.x0 + x0, blob.y0 + y0, full_w, full_h), part=True))
         return parts
 
     def _refine(self, img: NDArray[np.uint8], labels: NDArray[np.int32],
@@ -312,7 +329,7 @@ class PylonDetector:
             return None
         if not cfg.fill_min <= fill <= cfg.fill_max:
             return None
-        if cfg.taper_min > 0 and not blob.touches and taper < cfg.taper_min:
+        if cfg.taper_min > 0 and (blob.part or not blob.touches) and taper < cfg.taper_min:
             return None
 
         # Bearing: median angular centre of the row edges (outer pixel boundaries), rows whose
@@ -322,6 +339,15 @@ class PylonDetector:
         ur = (blob.x0 + right[has]).astype(np.float64) + 0.5
         inside = (ul > 0.0) & (ur < cam.width - 1.0)
         clipped = np.count_nonzero(inside) < max(3, len(ul) // 4)
+        if clipped:
+            if blob.y0 + blob.mask.shape[0] < cam.height:
+                return None  # a pylon wider than the view is closer than its base: cut at the bottom
+            k_exp = 0.5 * cfg.pylon_base_diameter_m / cfg.pylon_height_m
+            for x_edge, side_in, outward in ((ul, ul > 0.0, -1.0), (ur, ur < cam.width - 1.0, 1.0)):
+                if cfg.outline_check and np.count_nonzero(side_in) >= 8 and not _cone_side(
+                        v_rows[side_in], x_edge[side_in], outward,
+                        k_exp if cfg.taper_min > 0 else None):
+                    return None  # the edge inside the image is not a cone's (a wall's)
         if not clipped:
             v_rows, ul, ur = v_rows[inside], ul[inside], ur[inside]
             if cfg.outline_check:
@@ -383,6 +409,18 @@ def _line_fit(v: NDArray[np.float64], x: NDArray[np.float64],
         if np.count_nonzero(inl2) >= np.count_nonzero(inl):
             return float(a_ls), float(b_ls), inl2
     return float(a[best]), float(b[best]), inl
+
+
+def _cone_side(v: NDArray[np.float64], x: NDArray[np.float64], outward: float,
+               k_exp: float | None) -> bool:
+    """One side of an outline (``outward`` -1 left, +1 right) is a cone's: at least 60 % of its
+    rows on one straight line whose outward slope is, with ``k_exp``, in [0.35, 2.5] k_exp
+    (else merely not leaning inwards by more than 0.06)."""
+    _, b, inl = _line_fit(v, x, 1.0 + 0.05 * float(np.ptp(x)))
+    slope = outward * b
+    if np.count_nonzero(inl) < 0.6 * len(v):
+        return False
+    return (0.35 * k_exp <= slope <= 2.5 * k_exp) if k_exp is not None else slope >= -0.06
 
 
 def _outline_rows(v: NDArray[np.float64], ul: NDArray[np.float64], ur: NDArray[np.float64],
