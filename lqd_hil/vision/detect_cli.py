@@ -67,7 +67,7 @@ def draw_overlay(
         text = (f"bearing {math.degrees(det.bearing_rad):+.2f} deg  range~{det.range_m:.2f} m  "
                 f"conf {det.confidence:.2f}{'  border' if det.touches_border else ''}")
     else:
-        text = "no pylon"
+        text = "unreliable outline: no bearing" if det.unreliable else "no pylon"
     cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1,
                 cv2.LINE_AA)
@@ -82,6 +82,9 @@ def side_of(bearing_rad: float) -> str:
 
 def _format(path: str, det: Detection) -> str:
     if not det.detected:
+        if det.unreliable:
+            return (f"{path}: no pylon (unreliable: a region of the pylon's colour whose outline "
+                    "is not a cone's, e.g. a same-colour object joined to it; no bearing)")
         return f"{path}: no pylon"
     side = side_of(det.bearing_rad)
     border = "  [touches border]" if det.touches_border else ""
