@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from lqd_hil.config import ConfigError, ensure_folder
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.config import VisionConfig
-from lqd_hil.vision.detect_cli import draw_overlay, read_vision_config
+from lqd_hil.vision.detect_cli import add_camera_option, draw_overlay, read_vision_config
 from lqd_hil.vision.errors import FrameSourceError, InvalidFrameError, VisionError
 from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector, blob_shape
@@ -232,9 +232,7 @@ def build_parser(prog: str = "lqd-hil calibrate") -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", type=Path,
                    help="lqd-hil TOML config whose [vision] settings the proposal starts from "
                    "(pylon size, camera_file, exposure, white balance)")
-    p.add_argument("--camera", metavar="FILE", type=Path,
-                   help="OpenCV calibration YAML (overrides vision.camera_file); without one, "
-                   "60 deg horizontal field of view at the frames' size")
+    add_camera_option(p)
     return p
 
 

@@ -20,7 +20,7 @@ from lqd_hil.vision.errors import InvalidFrameError, VisionError
 from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 
-__all__ = ["build_parser", "detect_main", "draw_overlay", "read_vision_config"]
+__all__ = ["add_camera_option", "build_parser", "detect_main", "draw_overlay", "read_vision_config"]
 
 EXIT_OK = 0
 EXIT_BAD_IMAGE = 1
@@ -41,11 +41,16 @@ def build_parser(prog: str = "lqd-hil detect") -> argparse.ArgumentParser:
                    help="write <name>.overlay.png per image: colour mask outline, centroid, axis")
     p.add_argument("--config", metavar="FILE", type=Path,
                    help="lqd-hil TOML config: its [vision] table is used (keys in docs/vision.md)")
+    add_camera_option(p)
+    return p
+
+
+def add_camera_option(p: argparse.ArgumentParser) -> None:
+    """``--camera FILE`` as ``detect`` and ``calibrate`` take it."""
     p.add_argument("--camera", metavar="FILE", type=Path,
                    help="OpenCV calibration YAML (overrides vision.camera_file); without one, "
                    "a distortion-free camera with 60 deg horizontal field of view at each "
                    "image's size")
-    return p
 
 
 def draw_overlay(
