@@ -26,7 +26,8 @@ Pipeline per frame (see docs/vision.md):
    4-connectivity (an 8-connected edge line separates them) after one erosion (a strip of mixed
    pixels along another edge must not join them), each part grown back by two pixels within the
    colour mask; parts reaching the left, right or top border (what is left of the wall or floor)
-   are dropped, the others checked as in 3-4 (the taper always);
+   are dropped, the others checked as in 3-4 (the taper always) alone, in adjacent pairs and as
+   clusters of three or more adjacent parts (a shading edge can cut the pylon into strips);
 6. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
    angular centre between the blob's left and right edge (each edge pixel undistorted through the
    camera model): for a cone standing upright in front of a level camera, the left and right
@@ -263,25 +264,62 @@ class PylonDetector:
         _, labels_, stats_, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
         labels = np.asarray(labels_, np.int32)
         stats = np.asarray(stats_, np.int32)
-        parts: list[_Blob] = []
-        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
         full_h, full_w = img.shape[:2]
+        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
+        # Candidates: the largest parts, none at the left, right or top border (what is left of
+        # the region around the pylon: a wall, the floor, not a pylon).
+        cands = []
         for k in order[: 4 * cfg.max_candidates]:
             x, y, bw, bh, area = (int(v) for v in stats[k])
             if area < cfg.min_area_px:
                 break
+            if not (blob.x0 + x <= 0 or blob.y0 + y <= 0 or blob.x0 + x + bw >= full_w):
+                cands.append(int(k))
+        # Single parts, then pairs of adjacent parts (a shading edge down the middle of the
+        # pylon splits it in two halves: neither half is a cone, the two together are).
+        groups: list[tuple[int, ...]] = [(k,) for k in cands]
+        adjacent: dict[int, set[int]] = {}
+        for a, k in enumerate(cands):
+            x, y, bw, bh, _ = (int(v) for v in stats[k])
+            ys0, xs0 = max(y - 3, 0), max(x - 3, 0)
+            near = cv2.dilate((labels[ys0: y + bh + 3, xs0: x + bw + 3] == k).astype(np.uint8),
+                              _CROSS, iterations=3) > 0
+            touching = set(np.unique(labels[ys0: y + bh + 3, xs0: x + bw + 3][near]).tolist())
+            adjacent[k] = touching & set(cands) - {k}
+            groups += [(k, j) for j in cands[a + 1:] if j in touching]
+        # ... and every cluster of three or more adjacent parts (two shading edges: three strips).
+        seen: set[int] = set()
+        for k in cands:
+            if k in seen:
+                continue
+            cluster, todo = {k}, [k]
+            while todo:
+                for j in adjacent[todo.pop()] - cluster:
+                    cluster.add(j)
+                    todo.append(j)
+            seen |= cluster
+            if len(cluster) > 2:
+                groups.append(tuple(sorted(cluster)))
+        parts: list[_Blob] = []
+        for ks in groups:
+            x = min(int(stats[k, 0]) for k in ks)
+            y = min(int(stats[k, 1]) for k in ks)
+            bw = max(int(stats[k, 0] + stats[k, 2]) for k in ks) - x
+            bh = max(int(stats[k, 1] + stats[k, 3]) for k in ks) - y
+            area = sum(int(stats[k, cv2.CC_STAT_AREA]) for k in ks)
             # The grown part may gain a pixel on every side: the limits with that margin.
             if not (cfg.aspect_min * 0.8 <= bh / bw <= cfg.aspect_max * 1.25
                     and area / (bw * bh) >= cfg.fill_min * 0.8):
                 continue
             x0, y0 = max(x - 2, 0), max(y - 2, 0)
             x1, y1 = min(x + bw + 2, w), min(y + bh + 2, h)
-            part = (labels[y0:y1, x0:x1] == k).astype(np.uint8)
+            part = np.isin(labels[y0:y1, x0:x1], ks).astype(np.uint8)
+            # Grown by two: back to the edge line (the erosion and the edge took two); two
+            # halves then meet across the edge between them, and a closing fills the rest.
             grown = cv2.dilate(part, _CROSS, iterations=2) > 0
-            # A part that reaches the left, right or top border is what is left of the region
-            # around the pylon (a wall, the floor), not a pylon.
-            if blob.x0 + x <= 0 or blob.y0 + y <= 0 or blob.x0 + x + bw >= full_w:
-                continue
+            if len(ks) > 1:
+                grown = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _CROSS,
+                                         iterations=2) > 0
             sel: NDArray[np.bool_] = grown & blob.mask[y0:y1, x0:x1]
             parts.append(dataclasses.replace(
                 _blob_of(sel, blob.x0 + x0, blob.y0 + y0, full_w, full_h), part=True))
