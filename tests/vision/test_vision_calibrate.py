@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from pathlib import Path
 
 import cv2
@@ -104,3 +105,18 @@ def test_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     assert calibrate_main(["a.png", "--source", "0"]) == 2
     assert calibrate_main([str(tmp_path / "missing.png")] * 3) == 2
     assert "cannot be read" in capsys.readouterr().err
+
+
+def test_frames_from_a_source(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # A video file stands in for a camera: --source reads frames as it would from one.
+    video = tmp_path / "pylon.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))
+    for s in make_scenes("clean", 4, seed=1, pylon=YELLOW, range_m=(1.0, 3.0)):
+        writer.write(s.image)
+    writer.release()
+    assert calibrate_main(["--source", str(video), "--frames", "4", "--interval", "0"]) == 0
+    out = capsys.readouterr()
+    cfg = VisionConfig.from_mapping(tomllib.loads(out.out)["vision"])
+    assert cfg.hue_min <= 28 <= cfg.hue_max
+    assert calibrate_main(["--source", str(video), "--frames", "9", "--interval", "0"]) == 2
+    assert "end of" in capsys.readouterr().err
