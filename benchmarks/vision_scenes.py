@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from lqd_hil.model import wrap_angle
 from lqd_hil.vision import PylonDetector, VisionConfig
 from sitl.scenes import CONDITIONS, HardScene, make_scenes
 
@@ -72,7 +73,7 @@ def score(detector: PylonDetector, scenes: list[HardScene]) -> Score:
             missed += int(half)
             unreliable += int(half and det.unreliable)
             continue
-        err = abs(math.degrees(math.remainder(det.bearing_rad - s.bearing_rad, 2 * math.pi)))
+        err = abs(math.degrees(wrap_angle(det.bearing_rad - s.bearing_rad)))
         if err > WRONG_DEG:
             wrong += 1
         errors.append(err)
