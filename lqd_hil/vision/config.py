@@ -27,7 +27,7 @@ class VisionConfig:
     hue_max: int = 22
     sat_min: int = 120
     sat_max: int = 255
-    val_min: int = 60
+    val_min: int = 40
     val_max: int = 255
     min_area_px: int = 40
     """Smallest blob area in full-resolution pixels."""
@@ -55,6 +55,14 @@ class VisionConfig:
     """Vertical closing kernel (mask pixels) that bridges thin gaps such as a reflective band."""
     max_candidates: int = 4
     """How many of the largest blobs are refined and checked."""
+    edge_split: int = 50
+    """Upper Canny threshold (gradient magnitude of the BGR frame, low threshold half of it) of
+    the edges along which a colour region that fails the shape checks is split into parts (a
+    pylon touching a wall, floor or object of a similar colour); 0 disables the split."""
+    outline_check: bool = True
+    """Fit a straight line to each side of the blob's outline and take the bearing from the rows
+    on both lines only; a blob whose sides are not a cone's mirror-image pair of lines (a
+    same-colour object joined to one side) is reported unreliable, not given a bearing."""
     frame_latency_s: float = DEFAULT_FRAME_LATENCY_S
     """Exposure-to-receive delay (s) assumed for frames whose source gives no usable capture
     timestamp (streams, files, cameras outside V4L2): t_exposure = receive time - this. USB
@@ -64,6 +72,13 @@ class VisionConfig:
     """Frames per second at which an image folder given as the camera is replayed (a camera's
     rate, so a recorded folder lasts as long as the run that recorded it); 0 = as fast as the
     images decode (offline use); otherwise 1..1000."""
+    exposure: float | None = None
+    """Manual exposure of a USB camera, in the driver's ``CAP_PROP_EXPOSURE`` units (V4L2 UVC:
+    units of 100 us; DirectShow: log2 seconds); None (absent) = the camera's automatic
+    exposure. What the camera accepted is reported when it opens."""
+    white_balance_k: int | None = None
+    """Fixed white balance of a USB camera, colour temperature in kelvin (2000..10000); None
+    (absent) = automatic."""
     folder_loop: bool = False
     """Start an image folder again at its first image after the last (a bench test that never
     runs out of frames); false: the folder ends like a camera that stops."""
@@ -104,11 +119,20 @@ class VisionConfig:
                  "must be an integer 0..31")
         need(_is_int(self.max_candidates) and 1 <= self.max_candidates <= 50, "max_candidates",
              "must be an integer 1..50")
+        need(_is_int(self.edge_split) and 0 <= self.edge_split <= 1000, "edge_split",
+             "must be an integer 0..1000 (0: no split)")
+        need(isinstance(self.outline_check, bool), "outline_check", "must be true or false")
         need(_is_real(self.frame_latency_s) and math.isfinite(self.frame_latency_s)
              and 0.0 <= self.frame_latency_s <= 1.0, "frame_latency_s", "must be 0..1 s")
         need(_is_real(self.folder_fps) and (self.folder_fps == 0 or 1.0 <= self.folder_fps <= 1000.0),
              "folder_fps", "must be 0 (as fast as read) or 1..1000 frames per second")
         need(isinstance(self.folder_loop, bool), "folder_loop", "must be true or false")
+        need(self.exposure is None or (_is_real(self.exposure) and math.isfinite(self.exposure)
+                                       and -20.0 <= self.exposure <= 100000.0),
+             "exposure", "must be a number -20..100000 (the driver's units) or absent")
+        need(self.white_balance_k is None or (_is_int(self.white_balance_k)
+                                              and 2000 <= self.white_balance_k <= 10000),
+             "white_balance_k", "must be an integer 2000..10000 K or absent")
 
     @property
     def hue_wraps(self) -> bool:

@@ -20,7 +20,7 @@ from lqd_hil.vision.errors import InvalidFrameError, VisionError
 from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 
-__all__ = ["build_parser", "detect_main", "draw_overlay"]
+__all__ = ["add_camera_option", "build_parser", "detect_main", "draw_overlay", "read_vision_config"]
 
 EXIT_OK = 0
 EXIT_BAD_IMAGE = 1
@@ -41,11 +41,16 @@ def build_parser(prog: str = "lqd-hil detect") -> argparse.ArgumentParser:
                    help="write <name>.overlay.png per image: colour mask outline, centroid, axis")
     p.add_argument("--config", metavar="FILE", type=Path,
                    help="lqd-hil TOML config: its [vision] table is used (keys in docs/vision.md)")
+    add_camera_option(p)
+    return p
+
+
+def add_camera_option(p: argparse.ArgumentParser) -> None:
+    """``--camera FILE`` as ``detect`` and ``calibrate`` take it."""
     p.add_argument("--camera", metavar="FILE", type=Path,
                    help="OpenCV calibration YAML (overrides vision.camera_file); without one, "
                    "a distortion-free camera with 60 deg horizontal field of view at each "
                    "image's size")
-    return p
 
 
 def draw_overlay(
@@ -67,7 +72,7 @@ def draw_overlay(
         text = (f"bearing {math.degrees(det.bearing_rad):+.2f} deg  range~{det.range_m:.2f} m  "
                 f"conf {det.confidence:.2f}{'  border' if det.touches_border else ''}")
     else:
-        text = "no pylon"
+        text = "unreliable outline: no bearing" if det.unreliable else "no pylon"
     cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1,
                 cv2.LINE_AA)
@@ -82,6 +87,9 @@ def side_of(bearing_rad: float) -> str:
 
 def _format(path: str, det: Detection) -> str:
     if not det.detected:
+        if det.unreliable:
+            return (f"{path}: no pylon (unreliable: a region of the pylon's colour whose outline "
+                    "is not a cone's, e.g. a same-colour object joined to it; no bearing)")
         return f"{path}: no pylon"
     side = side_of(det.bearing_rad)
     border = "  [touches border]" if det.touches_border else ""
@@ -103,7 +111,7 @@ def _describe(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def _vision_config(path: Path) -> VisionConfig:
+def read_vision_config(path: Path) -> VisionConfig:
     """The ``[vision]`` section of a full ``lqd-hil`` config (its other sections are checked and
     ignored), or of a file with only that section, or a file of vision keys at the top level. A
     relative ``camera_file`` is resolved against the file's folder."""
@@ -128,7 +136,7 @@ def detect_main(argv: list[str]) -> int:
     except SystemExit as exc:
         return EXIT_OK if exc.code == 0 else EXIT_USAGE
     try:
-        config = _vision_config(args.config) if args.config else VisionConfig()
+        config = read_vision_config(args.config) if args.config else VisionConfig()
         cam_file = args.camera if args.camera else config.camera_file
         fixed_camera = load_camera_yaml(cam_file) if cam_file else None
         if args.overlay:

@@ -7,18 +7,38 @@ Pipeline per frame (see docs/vision.md):
 2. connected components; the ``max_candidates`` largest above ``min_area_px`` are refined on the
    full-resolution region of interest (the colour mask again, restricted to the component);
 3. shape checks on the refined blob: bounding-box aspect (height / width), fill ratio (area /
-   box area) and taper (wider low than high, as a cone), within the configured limits;
-4. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
+   box area) and taper (wider low than high, as a cone), within the configured limits; a blob
+   cut by the left or right image border on most rows (``edges_clipped``) must reach the bottom
+   border too (a pylon wider than the view is closer than its base), and a side of it inside
+   the image on 8 rows or more must be a cone's side (a line of the expected slope), else it is
+   not the pylon (a wall at the image border);
+4. outline check (``outline_check``): a straight line is fitted to each side of the blob's
+   outline, row by row (deterministic RANSAC over pairs of rows, then least squares on the rows
+   within tolerance). A cone's sides are a mirror-image pair of lines: the outward slopes agree,
+   and with the taper check on they lie near base radius / height. Rows off either line (a
+   same-colour object joined to one side, a post hiding one edge) are left out of the bearing;
+   when fewer than 60 % of the rows are on both lines, or the slopes are not a mirror pair, the
+   blob is reported unreliable (``Detection.unreliable``) and gives no bearing;
+5. a component that yields no plausible blob (a pylon joined to a wall, floor or object of a
+   similar colour: the joined region fails the shape checks, or its outline the check above) is
+   split along the colour edges inside it (``cv2.Canny``, upper threshold ``edge_split``, on the
+   smoothed BGR region of interest and on its saturation), the parts labelled with
+   4-connectivity (an 8-connected edge line separates them) after one erosion (a strip of mixed
+   pixels along another edge must not join them), each part grown back by two pixels within the
+   colour mask; parts reaching the left, right or top border (what is left of the wall or floor)
+   are dropped, the others checked as in 3-4 (the taper always) alone, in adjacent pairs and as
+   clusters of three or more adjacent parts (a shading edge can cut the pylon into strips);
+6. of the plausible blobs the largest wins. Its bearing is the median over image rows of the
    angular centre between the blob's left and right edge (each edge pixel undistorted through the
    camera model): for a cone standing upright in front of a level camera, the left and right
    outline are mirror images about the axis in angle, so this is the axis bearing, unbiased also
    off-centre where the pixel centroid is not; the median keeps it when part of the pylon is
-   hidden. Range ~= fy * pylon_height / height_px / cos(bearing) (rough: ignores the nearer base
-   circle, a few percent short at 1 m).
+   hidden. Range from the apparent height (:mod:`lqd_hil.vision.pylon_geometry`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -31,7 +51,7 @@ from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.images import validate_frame
 from lqd_hil.vision.pylon_geometry import range_from_height_px
 
-__all__ = ["Detection", "PylonDetector"]
+__all__ = ["BlobShape", "Detection", "PylonDetector", "blob_shape"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +69,9 @@ class Detection:
         edges_clipped: the pylon's left or right edge is cut by the image border on most rows, so
             the bearing (the centre between the edges) is biased towards the image centre; the
             runtime then does not use it (a close pylon wider than the view).
+        unreliable: (with ``detected`` False) a region of the pylon's colour and shape was seen
+            but its outline is not a cone's (a same-colour object joined to or in front of part of
+            it): its bearing would be biased, so none is given.
     """
 
     detected: bool
@@ -60,18 +83,20 @@ class Detection:
     confidence: float = 0.0
     touches_border: bool = False
     edges_clipped: bool = False
+    unreliable: bool = False
 
     def to_dict(self) -> dict[str, bool | float | None]:
         """JSON-ready dict; NaN becomes None."""
         out: dict[str, bool | float | None] = {}
         for key in ("detected", "bearing_rad", "u_px", "v_px", "height_px", "range_m",
-                    "confidence", "touches_border", "edges_clipped"):
+                    "confidence", "touches_border", "edges_clipped", "unreliable"):
             val = getattr(self, key)
             out[key] = None if isinstance(val, float) and math.isnan(val) else val
         return out
 
 
 NO_DETECTION = Detection(detected=False)
+UNRELIABLE = Detection(detected=False, unreliable=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,6 +106,44 @@ class _Blob:
     y0: int
     area: int
     touches: bool
+    part: bool = False
+    """A part split off a larger region (step 5): the taper is checked even at the border."""
+
+
+@dataclass(frozen=True, slots=True)
+class BlobShape:
+    """Shape figures of a blob mask (rows top to bottom): ``aspect`` = box height / width,
+    ``fill`` = area / box area, ``taper`` = mean width of the lower third / upper third; per
+    row of the box (``row_has``: the row has blob pixels) the leftmost and rightmost column."""
+
+    top_row: int
+    height_px: int
+    aspect: float
+    fill: float
+    taper: float
+    row_has: NDArray[np.bool_]
+    left: NDArray[np.intp]
+    right: NDArray[np.intp]
+
+
+def blob_shape(m: NDArray[np.bool_]) -> BlobShape:
+    """:class:`BlobShape` of a non-empty boolean mask (the detector's shape checks, calibration)."""
+    row_has: NDArray[np.bool_] = np.asarray(m.any(axis=1), np.bool_)
+    rows = np.flatnonzero(row_has)
+    r0, r1 = int(rows[0]), int(rows[-1])
+    sub = m[r0: r1 + 1]
+    has = row_has[r0: r1 + 1]
+    left = np.argmax(sub, axis=1)
+    right = sub.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1)
+    widths = np.where(has, right - left + 1, 0)
+    height = r1 - r0 + 1
+    cols = np.flatnonzero(m.any(axis=0))
+    box_w = int(cols[-1] - cols[0] + 1)
+    third = max(height // 3, 1)
+    upper = float(np.mean(widths[:third]))
+    lower = float(np.mean(widths[-third:]))
+    return BlobShape(r0, height, height / box_w, int(np.count_nonzero(sub)) / (height * box_w),
+                     lower / max(upper, 0.5), has, left, right)
 
 
 class PylonDetector:
@@ -116,6 +179,11 @@ class PylonDetector:
 
     def detect(self, frame: object) -> Detection:
         """Detection of the pylon in one frame. Raises InvalidFrameError for a bad frame."""
+        return self.detect_with_mask(frame)[0]
+
+    def detect_with_mask(self, frame: object) -> tuple[Detection, NDArray[np.bool_] | None]:
+        """:meth:`detect`, and the full-frame mask of the pixels the detection was measured on
+        (None without a detection): for calibration and overlays."""
         cam, cfg = self.camera, self.config
         img = validate_frame(frame, (cam.width, cam.height))
         d = cfg.downscale
@@ -130,10 +198,11 @@ class PylonDetector:
         labels = np.asarray(labels_, np.int32)
         stats = np.asarray(stats_, np.int32)
         if n <= 1:
-            return NO_DETECTION
+            return NO_DETECTION, None
         areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64) * d * d
         order = np.argsort(-areas)
-        best: tuple[int, Detection] | None = None
+        best: tuple[int, Detection, _Blob] | None = None
+        unreliable = False
         for idx in order[: cfg.max_candidates]:
             if areas[idx] < cfg.min_area_px:
                 break
@@ -141,12 +210,120 @@ class PylonDetector:
             group = _stacked_group(stats, order[:64] + 1, k)
             # A cone split by a reflective band is one blob; if the group is implausible (an
             # unrelated orange object above or below), the component alone may still be.
+            whole: _Blob | None = None
+            found = False
             for ks in ([k], group) if len(group) > 1 else ([k],):
                 blob = self._refine(img, labels, stats, ks, d)
-                det = self._measure(blob) if blob is not None else None
-                if det is not None and blob is not None and (best is None or blob.area > best[0]):
-                    best = (blob.area, det)
-        return best[1] if best is not None else NO_DETECTION
+                if blob is None:
+                    continue
+                whole = whole if whole is not None else blob
+                for det, b in self._judge([blob]):
+                    unreliable |= det.unreliable
+                    if det.detected:
+                        found = True
+                        if best is None or b.area > best[0]:
+                            best = (b.area, det, b)
+            if not found and whole is not None and cfg.edge_split > 0:
+                for det, b in self._judge(self._split(img, whole)):
+                    unreliable |= det.unreliable
+                    if det.detected and (best is None or b.area > best[0]):
+                        best = (b.area, det, b)
+        if best is None:
+            return (UNRELIABLE if unreliable else NO_DETECTION), None
+        blob = best[2]
+        full = np.zeros((cam.height, cam.width), np.bool_)
+        bh, bw = blob.mask.shape
+        full[blob.y0: blob.y0 + bh, blob.x0: blob.x0 + bw] = blob.mask
+        return best[1], full
+
+    def _judge(self, blobs: list[_Blob]) -> list[tuple[Detection, _Blob]]:
+        """The plausible (or unreliable) detections among ``blobs``, with their blobs."""
+        out = []
+        for blob in blobs:
+            det = self._measure(blob)
+            if det is not None:
+                out.append((det, blob))
+        return out
+
+    def _split(self, img: NDArray[np.uint8], blob: _Blob) -> list[_Blob]:
+        """Parts of ``blob`` separated by colour edges (module doc, step 5), largest first; only
+        parts whose box already passes the aspect and fill limits are returned."""
+        cfg = self.config
+        h, w = blob.mask.shape
+        roi = np.ascontiguousarray(img[blob.y0: blob.y0 + h, blob.x0: blob.x0 + w])
+        # Smoothed first: a soft edge (blur, JPEG) stays, sensor noise would break the outline.
+        smooth = cv2.GaussianBlur(roi, (5, 5), 1.0)
+        lo, hi = cfg.edge_split / 2, cfg.edge_split
+        # The saturation too: a pylon against a duller wall of its own hue differs mostly there.
+        sat = np.ascontiguousarray(cv2.cvtColor(smooth, cv2.COLOR_BGR2HSV)[:, :, 1])
+        edges = (cv2.Canny(smooth, lo, hi, L2gradient=True) > 0) | (
+            cv2.Canny(sat, lo, hi, L2gradient=True) > 0)
+        # Eroded once more: a strip of mixed pixels along another edge (a wall's foot, the
+        # horizon) must not join the parts; each part is grown back by two pixels below.
+        inner = cv2.erode((blob.mask & ~edges).astype(np.uint8), _CROSS)
+        _, labels_, stats_, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
+        labels = np.asarray(labels_, np.int32)
+        stats = np.asarray(stats_, np.int32)
+        full_h, full_w = img.shape[:2]
+        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
+        # Candidates: the largest parts, none at the left, right or top border (what is left of
+        # the region around the pylon: a wall, the floor, not a pylon).
+        cands = []
+        for k in order[: 4 * cfg.max_candidates]:
+            x, y, bw, bh, area = (int(v) for v in stats[k])
+            if area < cfg.min_area_px:
+                break
+            if not (blob.x0 + x <= 0 or blob.y0 + y <= 0 or blob.x0 + x + bw >= full_w):
+                cands.append(int(k))
+        # Single parts, then pairs of adjacent parts (a shading edge down the middle of the
+        # pylon splits it in two halves: neither half is a cone, the two together are).
+        groups: list[tuple[int, ...]] = [(k,) for k in cands]
+        adjacent: dict[int, set[int]] = {}
+        for a, k in enumerate(cands):
+            x, y, bw, bh, _ = (int(v) for v in stats[k])
+            ys0, xs0 = max(y - 3, 0), max(x - 3, 0)
+            near = cv2.dilate((labels[ys0: y + bh + 3, xs0: x + bw + 3] == k).astype(np.uint8),
+                              _CROSS, iterations=3) > 0
+            touching = set(np.unique(labels[ys0: y + bh + 3, xs0: x + bw + 3][near]).tolist())
+            adjacent[k] = touching & set(cands) - {k}
+            groups += [(k, j) for j in cands[a + 1:] if j in touching]
+        # ... and every cluster of three or more adjacent parts (two shading edges: three strips).
+        seen: set[int] = set()
+        for k in cands:
+            if k in seen:
+                continue
+            cluster, todo = {k}, [k]
+            while todo:
+                for j in adjacent[todo.pop()] - cluster:
+                    cluster.add(j)
+                    todo.append(j)
+            seen |= cluster
+            if len(cluster) > 2:
+                groups.append(tuple(sorted(cluster)))
+        parts: list[_Blob] = []
+        for ks in groups:
+            x = min(int(stats[k, 0]) for k in ks)
+            y = min(int(stats[k, 1]) for k in ks)
+            bw = max(int(stats[k, 0] + stats[k, 2]) for k in ks) - x
+            bh = max(int(stats[k, 1] + stats[k, 3]) for k in ks) - y
+            area = sum(int(stats[k, cv2.CC_STAT_AREA]) for k in ks)
+            # The grown part may gain a pixel on every side: the limits with that margin.
+            if not (cfg.aspect_min * 0.8 <= bh / bw <= cfg.aspect_max * 1.25
+                    and area / (bw * bh) >= cfg.fill_min * 0.8):
+                continue
+            x0, y0 = max(x - 2, 0), max(y - 2, 0)
+            x1, y1 = min(x + bw + 2, w), min(y + bh + 2, h)
+            part = np.isin(labels[y0:y1, x0:x1], ks).astype(np.uint8)
+            # Grown by two: back to the edge line (the erosion and the edge took two); two
+            # halves then meet across the edge between them, and a closing fills the rest.
+            grown = cv2.dilate(part, _CROSS, iterations=2) > 0
+            if len(ks) > 1:
+                grown = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _CROSS,
+                                         iterations=2) > 0
+            sel: NDArray[np.bool_] = grown & blob.mask[y0:y1, x0:x1]
+            parts.append(dataclasses.replace(
+                _blob_of(sel, blob.x0 + x0, blob.y0 + y0, full_w, full_h), part=True))
+        return parts
 
     def _refine(self, img: NDArray[np.uint8], labels: NDArray[np.int32],
                 stats: NDArray[np.int32], ks: list[int], d: int) -> _Blob | None:
@@ -176,41 +353,21 @@ class PylonDetector:
                                         cv2.BORDER_CONSTANT, value=0)
             closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kc)[pad:-pad]
             sel = (closed > 0) & region
-        area = int(np.count_nonzero(sel))
-        if area < self.config.min_area_px:
+        if np.count_nonzero(sel) < self.config.min_area_px:
             return None
-        rows = np.flatnonzero(sel.any(axis=1))
-        cols = np.flatnonzero(sel.any(axis=0))
-        touches = (x0 + cols[0] == 0 or x0 + cols[-1] == w - 1 or y0 + rows[0] == 0
-                   or y0 + rows[-1] == h - 1)
-        return _Blob(sel, x0, y0, area, bool(touches))
+        return _blob_of(sel, x0, y0, w, h)
 
     def _measure(self, blob: _Blob) -> Detection | None:
         cfg, cam = self.config, self.camera
-        m = blob.mask
-        row_has: NDArray[np.bool_] = np.asarray(m.any(axis=1), np.bool_)
-        rows = np.flatnonzero(row_has)
-        r0, r1 = int(rows[0]), int(rows[-1])
-        sub = m[r0: r1 + 1]
-        has = row_has[r0: r1 + 1]
-        wsub = sub.shape[1]
-        left = np.argmax(sub, axis=1)
-        right = wsub - 1 - np.argmax(sub[:, ::-1], axis=1)
-        widths = np.where(has, right - left + 1, 0)
-        height = r1 - r0 + 1
-        cols = np.flatnonzero(m.any(axis=0))
-        box_w = int(cols[-1] - cols[0] + 1)
-        aspect = height / box_w
-        fill = blob.area / (height * box_w)
-        third = max(height // 3, 1)
-        upper = float(np.mean(widths[:third]))
-        lower = float(np.mean(widths[-third:]))
-        taper = lower / max(upper, 0.5)
+        shape = blob_shape(blob.mask)
+        r0, height, has = shape.top_row, shape.height_px, shape.row_has
+        left, right = shape.left, shape.right
+        aspect, fill, taper = shape.aspect, shape.fill, shape.taper
         if not cfg.aspect_min <= aspect <= cfg.aspect_max:
             return None
         if not cfg.fill_min <= fill <= cfg.fill_max:
             return None
-        if cfg.taper_min > 0 and not blob.touches and taper < cfg.taper_min:
+        if cfg.taper_min > 0 and (blob.part or not blob.touches) and taper < cfg.taper_min:
             return None
 
         # Bearing: median angular centre of the row edges (outer pixel boundaries), rows whose
@@ -220,14 +377,29 @@ class PylonDetector:
         ur = (blob.x0 + right[has]).astype(np.float64) + 0.5
         inside = (ul > 0.0) & (ur < cam.width - 1.0)
         clipped = np.count_nonzero(inside) < max(3, len(ul) // 4)
+        if clipped:
+            if blob.y0 + blob.mask.shape[0] < cam.height:
+                return None  # a pylon wider than the view is closer than its base: cut at the bottom
+            k_exp = 0.5 * cfg.pylon_base_diameter_m / cfg.pylon_height_m
+            for x_edge, side_in, outward in ((ul, ul > 0.0, -1.0), (ur, ur < cam.width - 1.0, 1.0)):
+                if cfg.outline_check and np.count_nonzero(side_in) >= 8 and not _cone_side(
+                        v_rows[side_in], x_edge[side_in], outward,
+                        k_exp if cfg.taper_min > 0 else None):
+                    return None  # the edge inside the image is not a cone's (a wall's)
         if not clipped:
             v_rows, ul, ur = v_rows[inside], ul[inside], ur[inside]
+            if cfg.outline_check:
+                k_exp = 0.5 * cfg.pylon_base_diameter_m / cfg.pylon_height_m
+                on_lines = _outline_rows(v_rows, ul, ur, k_exp if cfg.taper_min > 0 else None)
+                if on_lines is None:
+                    return UNRELIABLE
+                v_rows, ul, ur = v_rows[on_lines], ul[on_lines], ur[on_lines]
         pts = np.concatenate([np.column_stack([ul, v_rows]), np.column_stack([ur, v_rows])])
         b = cam.bearings(pts)
         n = len(v_rows)
         bearing = float(np.median(0.5 * (b[:n] + b[n:])))
 
-        ys, xs = np.nonzero(m)
+        ys, xs = np.nonzero(blob.mask)
         u_c = float(xs.mean()) + blob.x0
         v_c = float(ys.mean()) + blob.y0
         range_m = range_from_height_px(height, bearing, cam.fy, cfg.pylon_height_m,
@@ -241,6 +413,76 @@ class PylonDetector:
         conf = (size_s * fill_s * aspect_s * taper_s) ** 0.25 * (0.6 if blob.touches else 1.0)
         return Detection(True, bearing, u_c, v_c, float(height), float(range_m),
                          float(min(max(conf, 0.0), 1.0)), blob.touches, bool(clipped))
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def _blob_of(sel: NDArray[np.bool_], x0: int, y0: int, w: int, h: int) -> _Blob:
+    """The blob of mask ``sel`` placed at (x0, y0) in a ``w`` x ``h`` frame."""
+    rows = np.flatnonzero(sel.any(axis=1))
+    cols = np.flatnonzero(sel.any(axis=0))
+    touches = (x0 + cols[0] == 0 or x0 + cols[-1] == w - 1 or y0 + rows[0] == 0
+               or y0 + rows[-1] == h - 1)
+    return _Blob(sel, x0, y0, int(np.count_nonzero(sel)), bool(touches))
+
+
+def _line_fit(v: NDArray[np.float64], x: NDArray[np.float64],
+              tol: float) -> tuple[float, float, NDArray[np.bool_]]:
+    """Robust straight line x = a + b v through the points: the line through two of up to 12
+    evenly spaced rows with the most points within ``tol`` (px), refitted by least squares on
+    those points. Returns (a, b, inliers)."""
+    idx = np.unique(np.linspace(0, len(v) - 1, min(len(v), 12)).round().astype(np.intp))
+    i, j = np.triu_indices(len(idx), 1)
+    vi, vj, xi, xj = v[idx[i]], v[idx[j]], x[idx[i]], x[idx[j]]
+    ok = vj != vi
+    b = (xj[ok] - xi[ok]) / (vj[ok] - vi[ok])
+    a = xi[ok] - b * vi[ok]
+    counts = (np.abs(x[None, :] - (a[:, None] + b[:, None] * v[None, :])) <= tol).sum(axis=1)
+    best = int(np.argmax(counts))
+    inl = np.abs(x - (a[best] + b[best] * v)) <= tol
+    if np.count_nonzero(inl) >= 2:
+        b_ls, a_ls = np.polyfit(v[inl], x[inl], 1)
+        inl2 = np.abs(x - (a_ls + b_ls * v)) <= tol
+        if np.count_nonzero(inl2) >= np.count_nonzero(inl):
+            return float(a_ls), float(b_ls), inl2
+    return float(a[best]), float(b[best]), inl
+
+
+def _cone_side(v: NDArray[np.float64], x: NDArray[np.float64], outward: float,
+               k_exp: float | None) -> bool:
+    """One side of an outline (``outward`` -1 left, +1 right) is a cone's: at least 60 % of its
+    rows on one straight line whose outward slope is, with ``k_exp``, in [0.35, 2.5] k_exp
+    (else merely not leaning inwards by more than 0.06)."""
+    _, b, inl = _line_fit(v, x, 1.0 + 0.05 * float(np.ptp(x)))
+    slope = outward * b
+    if np.count_nonzero(inl) < 0.6 * len(v):
+        return False
+    return (0.35 * k_exp <= slope <= 2.5 * k_exp) if k_exp is not None else slope >= -0.06
+
+
+def _outline_rows(v: NDArray[np.float64], ul: NDArray[np.float64], ur: NDArray[np.float64],
+                  k_exp: float | None) -> NDArray[np.bool_] | None:
+    """Rows whose left edge ``ul`` and right edge ``ur`` (px) both lie on the straight line
+    fitted to their side, or None when the outline is not a cone's: fewer than 60 % of the rows
+    on both lines, outward slopes (px of half-width per row) that differ by more than 25 %
+    (+0.06), or, with ``k_exp`` (the expected slope, base radius / height), a mean slope outside
+    [0.35, 2.5] k_exp. Blobs of fewer than 8 rows are not judged (all rows returned)."""
+    n = len(v)
+    if n < 8:
+        return np.ones(n, np.bool_)
+    tol = 1.0 + 0.05 * float(np.max(ur - ul))
+    _, b_left, in_left = _line_fit(v, ul, tol)
+    _, b_right, in_right = _line_fit(v, ur, tol)
+    on = in_left & in_right
+    s_left, s_right = -b_left, b_right
+    if np.count_nonzero(on) < 0.6 * n:
+        return None
+    if abs(s_left - s_right) > 0.25 * max(abs(s_left), abs(s_right)) + 0.06:
+        return None
+    if k_exp is not None and not 0.35 * k_exp <= 0.5 * (s_left + s_right) <= 2.5 * k_exp:
+        return None
+    return on
 
 
 def _stacked_group(stats: NDArray[np.int32], candidates: NDArray[np.intp], k: int) -> list[int]:
