@@ -26,6 +26,7 @@ thread. The load average is printed at the start and the end: the machine is sha
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -38,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from small_computer import confined
 
 from lqd_hil.config import Config
 from lqd_hil.model import wrap_angle
@@ -108,15 +110,20 @@ def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, An
 
 
 def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
-            log_dir: Path | None = None) -> dict[str, Any]:
+            log_dir: Path | None = None, small_computer: bool = False) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
-    flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``)."""
+    flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``).
+    ``small_computer``: the runtime (not the emulator) confined as a Raspberry Pi 4 approximated
+    (:func:`small_computer.confined`), under normal scheduling."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
             Path(tmp), sitl_args(start, seed)) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
+        if small_computer:
+            c = c.replace(runtime={"realtime_priority": 0})
         t_start = time.monotonic()
         log_path = None if log_dir is None else log_dir / f"run-{seed}.mcap"
-        out: RunOutcome = run_docking(c, log_path)
+        with confined() if small_computer else contextlib.nullcontext("as it is") as where:
+            out: RunOutcome = run_docking(c, log_path)
         wall_s = time.monotonic() - t_start
         t = _at_rest(emu)
         emu.proc.send_signal(signal.SIGTERM)
@@ -128,7 +135,7 @@ def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: floa
     return {**start, "true_range_m": math.hypot(start["pylon_north_m"], start["pylon_east_m"]),
             "seed": seed, **verdict, "phase": str(out.phase), "reason": str(out.reason),
             "wall_s": wall_s, "late_ticks": out.late_ticks, "ticks": out.ticks,
-            "scheduling": out.scheduling,
+            "scheduling": out.scheduling, "confined": where,
             "samples": out.samples}
 
 
@@ -152,10 +159,15 @@ def print_timing(runs: list[dict[str, Any]]) -> dict[str, float]:
                        ("jitter_ms", "loop jitter |lateness| at 20 Hz")):
         v = pooled.get(key, [])
         figures[f"{key}_p50"], figures[f"{key}_p99"] = _pct(v, 50), _pct(v, 99)
+        figures[f"{key}_max"] = max(v, default=math.nan)
         print(f"  {label:<38} {_pct(v, 50):7.2f} / {_pct(v, 99):7.2f} / "
               f"{max(v, default=math.nan):7.2f}   n={len(v)}")
     late = sum(r["late_ticks"] for r in runs)
-    print(f"  late ticks {late} of {sum(r['ticks'] for r in runs)}")
+    missed = sum(r["reason"] == "deadline_missed" for r in runs)
+    print(f"  late ticks {late} of {sum(r['ticks'] for r in runs)}; runs ended by missed "
+          f"deadlines (ABORTED deadline_missed): {missed} of {len(runs)}")
+    confinement = {r.get("confined", "as it is") for r in runs}
+    print(f"  runtime confined: {'; '.join(sorted(confinement))}")
     return figures
 
 
@@ -171,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="FILE", help="also write every run's figures here")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="keep every run's flight log and emulator record here")
+    p.add_argument("--small-computer", action="store_true",
+                   help="the runtime on one core at 1/5 of its time, normal scheduling "
+                   "(a Raspberry Pi 4 approximated: benchmarks/small_computer.py)")
     args = p.parse_args(argv)
     pin_blas_threads()
     if args.log_dir is not None:
@@ -190,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = Config().replace(controller={"kind": kind})
         for i, start in enumerate(starts):
             seed = args.first_seed + i
-            r = one_run(cfg, start, seed, args.max_heading_deg, args.log_dir)
+            r = one_run(cfg, start, seed, args.max_heading_deg, args.log_dir, args.small_computer)
             r["controller"] = kind
             runs.append(r)
             extra = (f" crab {start['crab_deg']:+.1f} bias {start['gyro_bias_deg_s']:+.2f}"

@@ -64,6 +64,7 @@ class Reason(enum.StrEnum):
     PASSED_ABEAM = "passed_abeam"
     TELEMETRY_IMPLAUSIBLE = "telemetry_implausible"
     ESTIMATE_INCONSISTENT = "estimate_inconsistent"
+    VISION_FAILED = "vision_failed"
 
 
 #: Process exit code per outcome; 0 only for DOCKED. 2 is reserved for usage and config errors.
@@ -81,6 +82,7 @@ EXIT_CODES: dict[tuple[Phase, Reason], int] = {
     (Phase.STOPPED, Reason.PASSED_ABEAM): 12,
     (Phase.ABORTED, Reason.TELEMETRY_IMPLAUSIBLE): 13,
     (Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT): 14,
+    (Phase.ABORTED, Reason.VISION_FAILED): 15,
     (Phase.ABORTED, Reason.TIMEOUT): 3,
 }
 

@@ -30,7 +30,7 @@ POLL_S = 0.2
 GRACE_S = 5.0
 
 
-def _die_with_parent(parent_pid: int) -> None:
+def die_with_parent(parent_pid: int) -> None:
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -52,7 +52,7 @@ def main(argv: list[str]) -> None:
     if len(argv) < 2 or not argv[0].isdigit():
         sys.exit("usage: python -m lqd_hil.runtime.parent_watch PARENT_PID MODULE [ARGS...]")
     parent_pid, module = int(argv[0]), argv[1]
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     sys.argv = [module, *argv[2:]]
     runpy.run_module(module, run_name="__main__", alter_sys=True)
 

@@ -345,6 +345,10 @@ class Runtime:
                 self._safe_stop()
                 k += 1
                 continue
+            if self.vision.failure is not None:  # the vision process is gone: no camera
+                self._safe_stop()
+                return self._finish(outcome, Phase.ABORTED, Reason.VISION_FAILED,
+                                    f"{self.vision.failure}: stop sent", t0)
             if consecutive_late > rc.max_consecutive_late:
                 self._safe_stop()
                 return self._finish(outcome, Phase.ABORTED, Reason.DEADLINE_MISSED,

@@ -8,6 +8,7 @@ flight log and a trajectory plot.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import os
@@ -33,14 +34,7 @@ from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.sim.montecarlo import pin_blas_threads
 from lqd_hil.vision.camera_model import CameraModel, load_camera_yaml
 from lqd_hil.vision.errors import VisionError
-from lqd_hil.vision.images import Frame
-from lqd_hil.vision.segmentation import PylonDetector
-from lqd_hil.vision.sources import (
-    FrameGrabber,
-    FrameSource,
-    SourceEvent,
-    open_source,
-)
+from lqd_hil.vision.sources import FrameSource, SourceEvent, open_source
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -119,7 +113,7 @@ def run_docking(
     camera_file = cfg.vision.camera_file
     camera = _startup("vision.camera_file",
                       lambda: load_camera_yaml(camera_file) if camera_file else CameraModel.default())
-    source = _startup("runtime.camera", lambda: camera_source(cfg, camera))
+    _startup("runtime.camera", lambda: camera_source(cfg, camera))  # built again in the worker
     key_file = cfg.link.signing_key_file
     key = _startup("link.signing_key_file", lambda: load_signing_key(key_file) if key_file else None)
     endpoint = _startup("link.url", lambda: parse_url(cfg.link.url))
@@ -142,24 +136,29 @@ def run_docking(
         def hook(direction: str, packet: bytes) -> None:
             w.write_mavlink(max(time.monotonic() - t0, 0.0), direction, packet)
 
-        def on_frame(frame: Frame) -> None:
-            w.write_frame(max(frame.t_capture_s - t0, 0.0), frame.frame_id, frame.image)
+        def on_frame(t_capture_s: float, frame_id: int, jpeg: bytes) -> None:
+            # The vision process encodes exactly the frames this writer keeps (one in
+            # frame_decimation, counted the same way); the others pass as b"" and are skipped.
+            w.write_frame(max(t_capture_s - t0, 0.0), frame_id, jpeg)
 
     outcome: RunOutcome | None = None
     worker: DetectionWorker | None = None  # set once started
     conn: MavlinkConnection | None = None
     try:  # from here on the log is open: whatever happens, it is closed with a result
-        grabber = FrameGrabber(source, on_event=camera_event)
-        detector = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
+        detector = DetectionWorker(
+            functools.partial(camera_source, cfg, camera), cfg.vision, camera, on_frame=on_frame,
+            on_event=camera_event,
+            frame_decimation=writer.options.frame_decimation if writer is not None else 0,
+            jpeg_quality=writer.options.jpeg_quality if writer is not None else 80)
         conn = MavlinkConnection(endpoint, source_system=cfg.link.system_id, signing_key=key,
                                  link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
         runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0)
         runtime_ref.append(runtime)
-        detector.start()
         worker = detector
+        detector.start()
         with _signals_set(stop_event), realtime_python():
             outcome = runtime.run()
-        _report_inputs(runtime, outcome, conn, grabber, detector)
+        _report_inputs(runtime, outcome, conn, detector)
         return outcome
     finally:
         if worker is not None:
@@ -173,11 +172,11 @@ def run_docking(
 
 
 def _report_inputs(runtime: Runtime, outcome: RunOutcome, conn: MavlinkConnection,
-                   grabber: FrameGrabber, worker: DetectionWorker) -> None:
+                   worker: DetectionWorker) -> None:
     """Bad input seen during the run (link garbage, bad frames, camera losses): one event in the
     flight log with the counts, and a warning in the outcome for each kind that occurred."""
     ls = conn.status()
-    gs = grabber.stats()
+    gs = worker.stats()
     detail = {"link_bad_data": ls.bad_data, "link_rejected_telemetry": ls.rejected_telemetry,
               "link_losses": ls.transport_losses, "link_reconnects": ls.reconnects,
               "frames_read": gs.frames_read, "frames_repeated": gs.frames_repeated,

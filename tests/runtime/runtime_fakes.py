@@ -811,18 +811,30 @@ class FakeConnection:
 
 class FakeVision:
     """``DetectionWorker.latest()`` over the world's camera; records when each frame was first
-    handed out, and raises ``RuntimeError`` from ``raise_at_s`` on (a vision bug)."""
+    handed out, and raises ``RuntimeError`` from ``raise_at_s`` on (a vision bug). From
+    ``fail_at_s`` on the worker process is gone: ``failure`` says so and no new frame comes."""
 
-    def __init__(self, world: World, raise_at_s: float | None = None) -> None:
+    def __init__(self, world: World, raise_at_s: float | None = None,
+                 fail_at_s: float | None = None) -> None:
         self.world = world
         self.raise_at_s = raise_at_s
+        self.fail_at_s = fail_at_s
         self.handed_out: dict[int, tuple[float, Sighting]] = {}
+        self._last: Sighting | None = None
+
+    @property
+    def failure(self) -> str | None:
+        if self.fail_at_s is not None and self.world.clock.t >= self.fail_at_s:
+            return "vision process ended unexpectedly (exit code -9)"
+        return None
 
     def latest(self) -> Sighting | None:
         t = self.world.clock.t
         if self.raise_at_s is not None and t >= self.raise_at_s:
             raise RuntimeError("scripted vision failure")
-        s = self.world.latest_sighting()
+        if self.failure is not None:
+            return self._last  # the receiver keeps the last sighting it had
+        s = self._last = self.world.latest_sighting()
         if s is not None and s.frame_id not in self.handed_out:
             self.handed_out[s.frame_id] = (t, s)
         return s
@@ -893,8 +905,8 @@ class Rig:
 
 
 def make_rig(cfg: Config | None = None, *, stop_at_s: float | None = None,
-             vision_raise_at_s: float | None = None, log_writer: FlightLogWriter | None = None,
-             **world: Any) -> Rig:
+             vision_raise_at_s: float | None = None, vision_fail_at_s: float | None = None,
+             log_writer: FlightLogWriter | None = None, **world: Any) -> Rig:
     """A world (keyword arguments: :class:`World` fields), the fakes around it and a Runtime.
 
     ``log_writer``: a real flight-log writer for the Runtime instead of the :class:`RecordingLog`
@@ -904,7 +916,7 @@ def make_rig(cfg: Config | None = None, *, stop_at_s: float | None = None,
     cfg = cfg.replace(runtime={"realtime_priority": 0})
     w = World(**world)
     conn = FakeConnection(w, cfg.link.link_timeout_s)
-    vision = FakeVision(w, vision_raise_at_s)
+    vision = FakeVision(w, vision_raise_at_s, vision_fail_at_s)
     stop = SimStopEvent(w, stop_at_s)
     log = RecordingLog()
     rt = Runtime(cfg, cast(MavlinkConnection, conn), cast(DetectionWorker, vision),

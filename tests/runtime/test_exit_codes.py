@@ -1,6 +1,6 @@
 """Every exit code of ``lqd-hil run`` (the README's table) produced by a run that ends that way.
 
-Codes 0 and 3-14: the real Runtime in simulated time against the scripted world
+Codes 0 and 3-15: the real Runtime in simulated time against the scripted world
 (runtime_fakes.py), one fault each; asserted are the phase and reason of the outcome and its
 ``exit_code`` (``RunOutcome.exit_code``, which ``cmd_run`` returns: :func:`lqd_hil.docking.exit_code`),
 and that the run ended with a stop and HOLD. The solver and estimator failures are injected at
@@ -153,6 +153,8 @@ CASES = [
          lambda mp: make_rig(bad_speed=[(T_FAULT_S, INF, -100.0)]), _not_docked),
     Case("dock-contradicted", 14, Phase.ABORTED, Reason.ESTIMATE_INCONSISTENT,
          lambda mp: make_rig(CFG.replace(estimator={"initial_range_m": 0.6})), _not_docked),
+    Case("vision-process-died", 15, Phase.ABORTED, Reason.VISION_FAILED,
+         lambda mp: make_rig(vision_fail_at_s=T_FAULT_S), _driving_until_fault),
 ]
 
 

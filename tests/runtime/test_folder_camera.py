@@ -1,7 +1,7 @@
 """An image folder as ``run``'s camera replays like a camera (``vision.folder_fps``).
 
 Real threads and real time: the frame source ``run`` builds (:func:`camera_source`), the grabber
-and the segmentation worker, sampled at the control rate as the tick does. Before the pacing the
+and the segmentation worker process, sampled at the control rate as the tick does. Before the pacing the
 folder went by at the speed of the decoder, its frames' times as close together, and a recorded
 approach was over before the rover had moved: "pylon not seen". (``folder_fps = 0``, the offline
 setting, is covered with a fake clock in tests/vision/test_vision_sources.py.)
@@ -9,6 +9,7 @@ setting, is covered with a fake clock in tests/vision/test_vision_sources.py.)
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 from pathlib import Path
@@ -20,8 +21,7 @@ from lqd_hil.config import Config
 from lqd_hil.runtime.session import camera_source
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.vision.camera_model import CameraModel
-from lqd_hil.vision.segmentation import PylonDetector
-from lqd_hil.vision.sources import FrameGrabber, ImageFolderSource
+from lqd_hil.vision.sources import ImageFolderSource
 from sitl.camera import Renderer, SceneConfig
 
 N_IMAGES = 12
@@ -43,15 +43,14 @@ def _ticks_until_ended(cfg: Config) -> tuple[list[tuple[float, Sighting]], Detec
     """Sample the worker's newest sighting once a tick until the folder has ended (and one
     more tick); the new sightings with the time a tick first saw each."""
     camera = CameraModel.default()
-    source = camera_source(cfg, camera)
-    assert isinstance(source, ImageFolderSource)
-    grabber = FrameGrabber(source)
-    worker = DetectionWorker(grabber, PylonDetector(cfg.vision, camera)).start()
+    assert isinstance(camera_source(cfg, camera), ImageFolderSource)
+    worker = DetectionWorker(functools.partial(camera_source, cfg, camera), cfg.vision,
+                             camera).start()
     seen: list[tuple[float, Sighting]] = []
     try:
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + 30.0  # the worker process starts within it
         while time.monotonic() < deadline:
-            ended = grabber.stats().ended
+            ended = worker.stats().ended
             s = worker.latest()
             if s is not None and (not seen or s.frame_id != seen[-1][1].frame_id):
                 seen.append((time.monotonic(), s))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import statistics
 import threading
@@ -19,7 +20,6 @@ from lqd_hil.vision import (
     CameraModel,
     EndOfSourceError,
     Frame,
-    PylonDetector,
     VisionConfig,
     VisionConfigError,
 )
@@ -235,15 +235,16 @@ def test_worker_sightings_carry_the_exposure_time(tmp_path: Path, renderer: Rend
     other = renderer.render(0.0, 0.0, -0.05, 5.0, 0.0)
     for i, im in enumerate([img, img, other]):  # a repeat in the middle
         cv2.imwrite(str(tmp_path / f"{i}.png"), im)
-    grabber = FrameGrabber(ImageFolderSource(tmp_path, SIZE, frame_latency_s=0.09))
-    worker = DetectionWorker(grabber, PylonDetector(VisionConfig(), CameraModel.default()))
+    worker = DetectionWorker(functools.partial(ImageFolderSource, tmp_path, SIZE,
+                                               frame_latency_s=0.09),
+                             VisionConfig(), CameraModel.default())
     worker.start()
     try:
-        wait_for(lambda: grabber.stats().ended and worker.frames == 2, 10.0, "two segmented frames")
+        wait_for(lambda: worker.stats().ended and worker.frames == 2, 30.0, "two segmented frames")
         s = worker.latest()
         assert s is not None and s.detection.detected
         assert s.t_capture_s - s.t_exposure_s == pytest.approx(0.09)
-        assert grabber.stats().frames_repeated == 1
+        assert worker.stats().frames_repeated == 1
     finally:
         worker.stop()
 
