@@ -15,10 +15,15 @@ How the process is confined, the first that works:
 3. Neither writable (no root, no delegated group): a duty cycle, a helper process that sends
    SIGSTOP and SIGCONT to this process and its descendants, running them QUOTA of every PERIOD.
 
-QUOTA = PERIOD / ``factor``, PERIOD = ``PERIOD_US`` (10 ms: short against the 50 ms tick, so the
-throttling reads as a slower core rather than as 40 ms pauses). In every case every thread of the
-process is pinned to one core (``sched_setaffinity``); processes started meanwhile (the vision
-worker) inherit the core and the group. At exit the process goes back to its group and core.
+QUOTA = PERIOD / ``factor``, PERIOD = ``PERIOD_US`` (5 ms: short against the 50 ms tick, so the
+throttling reads as a slower core rather than as long pauses; a quota cannot be below 1 ms). A
+piece of work that runs into the end of its quota waits for the next period: up to 4 ms more than
+a uniformly slower core would take, which shows most in back-to-back computation (the offline
+part of ``runtime_bench.py``) and little in a tick that sleeps most of its 50 ms.
+
+In every case every thread of the process is pinned to one core (``sched_setaffinity``);
+processes started meanwhile (the vision worker) inherit the core and the group. At exit the
+process goes back to its group and core.
 
 The factor. Published single-thread scores (Geekbench 5, single core) put a Raspberry Pi 4 Model B
 (Cortex-A72 at 1.5 GHz) at about 250-280 and a Zen 3 EPYC server core, which this machine's is
@@ -41,7 +46,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 PI4_FACTOR = 5.0
-PERIOD_US = 10_000
+PERIOD_US = 5_000
 
 _DUTY_CYCLE = r"""
 import os, signal, sys, time

@@ -7,14 +7,16 @@ frozen and off during the run: its full collections paused the tick for up to 10
 of the tick's CPU time 14.6 ms with it, 5.1 ms without, in ``benchmarks/runtime_bench.py``); a run
 is bounded by ``docking.max_duration_s`` and the loop's objects are freed by reference counting. The
 GIL switch interval is 1 ms instead of 5 ms so that the tick thread gets the interpreter back
-quickly from the vision, link and recorder threads.
+quickly from the link, recorder and vision-receiver threads (decoding and segmentation run in
+their own process, :mod:`lqd_hil.runtime.vision_worker`).
 
 :func:`tick_thread_priority` (the calling thread only, around the loop): on Linux the thread runs
-under ``SCHED_FIFO`` at ``runtime.realtime_priority`` (1-99; 0 leaves it alone), so that a
-camera thread, the flight recorder or another process (on this machine the emulator and its
-renderer) cannot delay its wake-up: loop jitter p99 7.35 -> 1.21 ms, tick wall time p99 8.24 ->
-2.45 ms against the emulator on two loaded cores (docs/runtime.md). The threads that exist before the loop
-(camera, link reader, heartbeat, recorder) keep the normal policy; threads started from the loop's
+under ``SCHED_FIFO`` at ``runtime.realtime_priority`` (1-99; 0 leaves it alone), so that the
+flight recorder, the link threads or another process (the vision worker; on this machine the
+emulator and its renderer) cannot delay its wake-up (loop jitter and tick wall time p99 against
+the emulator on two loaded cores, with and without: docs/runtime.md#timing). The threads and
+processes that exist before the loop (vision worker and its receiver, link reader, heartbeat,
+recorder) keep the normal policy; threads started from the loop's
 thread would inherit it, and the runtime starts none. FIFO needs root or ``CAP_SYS_NICE``
 (systemd: ``CPUSchedulingPolicy=fifo`` or ``AmbientCapabilities=CAP_SYS_NICE``; or ``LimitRTPRIO``
 with ``ulimit -r``); without it the loop runs under the normal policy and the reason is returned,
