@@ -110,11 +110,11 @@ def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, An
 
 
 def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
-            log_dir: Path | None = None, small_computer: bool = False) -> dict[str, Any]:
+            log_dir: Path | None = None, small_computer: int = 0) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
     flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``).
-    ``small_computer``: the runtime (not the emulator) confined as a Raspberry Pi 4 approximated
-    (:func:`small_computer.confined`), under normal scheduling."""
+    ``small_computer`` > 0: the runtime (not the emulator) confined to that many cores of a
+    Raspberry Pi 4 approximated (:func:`small_computer.confined`), under normal scheduling."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
             Path(tmp), sitl_args(start, seed)) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
@@ -122,7 +122,8 @@ def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: floa
             c = c.replace(runtime={"realtime_priority": 0})
         t_start = time.monotonic()
         log_path = None if log_dir is None else log_dir / f"run-{seed}.mcap"
-        with confined() if small_computer else contextlib.nullcontext("as it is") as where:
+        with (confined(cores=small_computer) if small_computer
+              else contextlib.nullcontext("as it is")) as where:
             out: RunOutcome = run_docking(c, log_path)
         wall_s = time.monotonic() - t_start
         t = _at_rest(emu)
@@ -183,9 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="FILE", help="also write every run's figures here")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="keep every run's flight log and emulator record here")
-    p.add_argument("--small-computer", action="store_true",
-                   help="the runtime on one core at 1/5 of its time, normal scheduling "
-                   "(a Raspberry Pi 4 approximated: benchmarks/small_computer.py)")
+    p.add_argument("--small-computer", type=int, nargs="?", const=1, default=0, metavar="CORES",
+                   help="the runtime on CORES (default 1) cores at 1/5 of their time, normal "
+                   "scheduling (a Raspberry Pi 4 approximated: benchmarks/small_computer.py)")
     args = p.parse_args(argv)
     pin_blas_threads()
     if args.log_dir is not None:

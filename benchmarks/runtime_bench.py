@@ -1,7 +1,7 @@
 """Runtime timing: tick compute, frame capture -> command on the wire, loop jitter at 20 Hz.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001]
-        [--realtime-priority 0] [--small-computer]
+        [--realtime-priority 0] [--small-computer [CORES]]
 
 1. Offline: the docking core's tick (estimator + supervisor + LQD) timed inside
    ``DockingCore.tick`` along closed-loop fig8 runs of the offline simulator (``lqd_hil.bench``),
@@ -13,9 +13,9 @@
    and the time from a frame's capture stamp (when OpenCV handed the decoded frame over) to the
    setpoint computed from it being written to the socket.
 
-``--small-computer``: both parts with the runtime on one core at 1/5 of its time under normal
-scheduling, a Raspberry Pi 4 approximated (``benchmarks/small_computer.py``: how, and how the
-factor was chosen); the emulator runs outside.
+``--small-computer [CORES]``: both parts with the runtime on one core (or CORES) at 1/5 of its
+time under normal scheduling, a Raspberry Pi 4 approximated (``benchmarks/small_computer.py``:
+how, and how the factor was chosen); the emulator runs outside.
 
 BLAS on one thread (threadpoolctl). The load average is printed: the machine is shared, and the
 live figures (jitter above all) depend on it.
@@ -43,15 +43,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offline-runs", type=int, default=5)
     p.add_argument("--realtime-priority", type=int, default=Config().runtime.realtime_priority,
                    help="runtime.realtime_priority for the live runs (0: normal scheduling)")
-    p.add_argument("--small-computer", action="store_true",
-                   help="the runtime on one core at 1/5 of its time, normal scheduling, offline "
-                   "and live (a Raspberry Pi 4 approximated: benchmarks/small_computer.py)")
+    p.add_argument("--small-computer", type=int, nargs="?", const=1, default=0, metavar="CORES",
+                   help="the runtime on CORES (default 1) cores at 1/5 of their time, normal "
+                   "scheduling, offline and live (a Raspberry Pi 4 approximated: "
+                   "benchmarks/small_computer.py)")
     args = p.parse_args(argv)
     pin_blas_threads()
     load0 = os.getloadavg()
     print(f"runtime_bench: load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
           f"({os.cpu_count()} cores), BLAS 1 thread", flush=True)
-    with confined() if args.small_computer else contextlib.nullcontext("as it is") as where:
+    with (confined(cores=args.small_computer) if args.small_computer
+          else contextlib.nullcontext("as it is")) as where:
         report = bench_steps(Config(), runs=args.offline_runs, seed=1)
     print(f"\n1. offline (confined: {where}) " + report["table"], flush=True)
 

@@ -15,14 +15,15 @@ How the process is confined, the first that works:
 3. Neither writable (no root, no delegated group): a duty cycle, a helper process that sends
    SIGSTOP and SIGCONT to this process and its descendants, running them QUOTA of every PERIOD.
 
-QUOTA = PERIOD / ``factor``, PERIOD = ``PERIOD_US`` (5 ms: short against the 50 ms tick, so the
-throttling reads as a slower core rather than as long pauses; a quota cannot be below 1 ms). A
-piece of work that runs into the end of its quota waits for the next period: up to 4 ms more than
-a uniformly slower core would take, which shows most in back-to-back computation (the offline
-part of ``runtime_bench.py``) and little in a tick that sleeps most of its 50 ms.
+QUOTA = CORES x PERIOD / ``factor`` (CORES = 1 unless asked), PERIOD = ``PERIOD_US`` (5 ms: short
+against the 50 ms tick, so the throttling reads as a slower core rather than as long pauses; a
+quota cannot be below 1 ms). A piece of work that runs into the end of its quota waits for the
+next period: up to 4 ms more than a uniformly slower core would take, which shows most in back-to-back
+computation (the offline part of ``runtime_bench.py``) and little in a tick that sleeps most
+of its 50 ms.
 
-In every case every thread of the process is pinned to one core (``sched_setaffinity``);
-processes started meanwhile (the vision worker) inherit the core and the group. At exit the
+In every case every thread of the process is pinned to the core(s) (``sched_setaffinity``);
+processes started meanwhile (the vision worker) inherit the cores and the group. At exit the
 process goes back to its group and core.
 
 The factor. Published single-thread scores (Geekbench 5, single core) put a Raspberry Pi 4 Model B
@@ -120,9 +121,9 @@ def _cgroup_dirs() -> Iterator[tuple[str, Path, Path]]:
                 yield "cgroup1", Path(mnt) / own[key].lstrip("/"), Path(mnt)
 
 
-def _enter_cgroup(factor: float) -> tuple[str, Path, Path] | None:
+def _enter_cgroup(factor: float, cores: int) -> tuple[str, Path, Path] | None:
     """A new cpu group for this process; (description, its dir, the group it came from)."""
-    quota = int(PERIOD_US / factor)
+    quota = int(cores * PERIOD_US / factor)
     for kind, home, _mnt in _cgroup_dirs():
         group = home / f"lqd-small-{os.getpid()}"
         try:
@@ -142,17 +143,20 @@ def _enter_cgroup(factor: float) -> tuple[str, Path, Path] | None:
 
 
 @contextlib.contextmanager
-def confined(factor: float = PI4_FACTOR, cpu: int | None = None,
+def confined(factor: float = PI4_FACTOR, cores: int = 1,
              mechanism: str = "auto") -> Iterator[str]:
-    """This process (and the processes it starts in the block) on one core at 1/``factor`` of
-    its time (module doc); yields how. ``cpu``: the core (default: the last one allowed).
-    ``mechanism``: ``auto`` (a cgroup, else the duty cycle) or ``duty`` (the duty cycle)."""
+    """This process (and the processes it starts in the block) on ``cores`` cores (the last ones
+    allowed) at 1/``factor`` of their time (module doc); yields how. ``mechanism``: ``auto`` (a
+    cgroup, else the duty cycle) or ``duty`` (the duty cycle, which stops the processes
+    together: with more than one core it approximates a 1/``factor`` share, not ``cores``)."""
     if not factor >= 1.0:
         raise ValueError(f"factor must be >= 1, got {factor}")
     old_cpus = os.sched_getaffinity(0)
-    core = max(old_cpus) if cpu is None else cpu
-    _pin_threads({core})
-    entered = _enter_cgroup(factor) if mechanism == "auto" else None
+    if not 1 <= cores <= len(old_cpus):
+        raise ValueError(f"cores must be 1..{len(old_cpus)}, got {cores}")
+    on = set(sorted(old_cpus)[-cores:])
+    _pin_threads(on)
+    entered = _enter_cgroup(factor, cores) if mechanism == "auto" else None
     helper: subprocess.Popen[bytes] | None = None
     if entered is not None:
         how = entered[0]
@@ -164,7 +168,7 @@ def confined(factor: float = PI4_FACTOR, cpu: int | None = None,
         os.sched_setaffinity(helper.pid, old_cpus)
         how = f"duty cycle (SIGSTOP/SIGCONT): {quota_s * 1e6:.0f} us per {PERIOD_US} us"
     try:
-        yield f"one core (cpu {core}), {how}"
+        yield f"{cores} core(s) (cpu {','.join(map(str, sorted(on)))}), {how}"
     finally:
         if helper is not None:
             helper.send_signal(signal.SIGTERM)
@@ -172,9 +176,13 @@ def confined(factor: float = PI4_FACTOR, cpu: int | None = None,
             os.kill(os.getpid(), signal.SIGCONT)
         if entered is not None:
             _, group, home = entered
-            (home / "cgroup.procs").write_text(str(os.getpid()))
-            deadline = time.monotonic() + 10.0
-            while True:  # the group empties when the processes started in it have ended
+            deadline = time.monotonic() + 5.0
+            while True:
+                # This process and what it started in the group and left running (the
+                # multiprocessing resource tracker stays for the process's lifetime) go back.
+                for pid in (group / "cgroup.procs").read_text().split():
+                    with contextlib.suppress(OSError):  # ended meanwhile
+                        (home / "cgroup.procs").write_text(pid)
                 try:
                     group.rmdir()
                     break
