@@ -8,8 +8,7 @@ started with the ``spawn`` context (no state of the parent is inherited: its thr
 sockets stay where they are). Per segmented frame the child sends one small message through a pipe:
 the frame's id and times, the detection, the grabber's counters, and, for the frames the flight log
 keeps (one in ``frame_decimation``), the frame as JPEG, encoded in the child. The camera's events
-go the same way. The child runs at niceness ``VISION_NICE``: a core it shares with the tick
-thread goes to the tick first.
+go the same way.
 
 In the tick's process one receiver thread reads the pipe (blocked in ``recv`` without the
 interpreter lock; a message costs tens of microseconds to unpickle) and keeps only the newest
@@ -32,7 +31,6 @@ Timestamps are ``time.monotonic()``, one clock for all processes of the machine.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing as mp
 import os
@@ -55,11 +53,6 @@ log = logging.getLogger(__name__)
 STOP_TIMEOUT_S = 5.0
 #: How often the child checks for a stop request or a dead parent while no frame comes (s).
 POLL_S = 0.2
-#: The worker's niceness (``os.nice``; raising it needs no privilege): when the tick thread runs
-#: under normal scheduling and both want the same core, the kernel gives it to the tick first
-#: (a nice-10 process weighs about a tenth of a nice-0 thread). Under SCHED_FIFO it changes
-#: nothing for the tick; an idle core still runs the worker at full speed.
-VISION_NICE = 10
 
 _NO_STATS = GrabberStats(frames_read=0, frames_dropped=0, frames_repeated=0, invalid_frames=0,
                          losses=0, reconnects=0, connected=False, ended=False)
@@ -226,8 +219,6 @@ def _child_main(tx: Connection, stop: Connection, source_factory: Callable[[], F
 
     # Ctrl-C reaches the whole process group: the parent stops the rover, then this process.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(OSError):
-        os.nice(VISION_NICE)
     die_with_parent(parent_pid)
     send_lock = threading.Lock()
     grabber: FrameGrabber | None = None

@@ -21,7 +21,7 @@ import pytest
 from waiting import wait_for
 
 from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions
-from lqd_hil.runtime.vision_worker import VISION_NICE, DetectionWorker
+from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.sources import ImageFolderSource
@@ -62,9 +62,6 @@ def test_sightings_arrive_and_stop_ends_the_process(folder: Path) -> None:
     assert pid is not None and pid != os.getpid()
     try:
         wait_for(lambda: worker.frames >= 3, START_S, "three segmented frames")
-        # the tick's process keeps its priority; the worker yields a shared core to it
-        own = os.getpriority(os.PRIO_PROCESS, 0)
-        assert os.getpriority(os.PRIO_PROCESS, pid) == min(own + VISION_NICE, 19)
         s = worker.latest()
         assert s is not None and s.detection.detected
         assert worker.stats().frames_read >= 3
