@@ -24,7 +24,7 @@ from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 # name: (x centre, y centre, label, dashed = a part of the vehicle the emulator replaces)
 BOXES: dict[str, tuple[float, float, str, bool]] = {
     "camera": (0.9, 3.4, "camera\nUSB webcam / MJPEG", True),
-    "vision": (3.3, 3.4, "vision\npylon segmentation\n(own thread)", False),
+    "vision": (3.3, 3.4, "vision\npylon segmentation\n(own process)", False),
     "estimator": (6.1, 1.9, "estimator\nsquare-root EKF/UKF", False),
     "controller": (8.9, 1.9, "controller\nLQD (CARE each tick) | CE", False),
     "link": (11.7, 1.9, "link\nSET_ATTITUDE_TARGET", False),
