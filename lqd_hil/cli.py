@@ -259,6 +259,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from lqd_hil.doctor import doctor
+    from lqd_hil.link.connection import parse_url
+    from lqd_hil.link.errors import LinkConfigError
+
+    over: dict[str, dict[str, Any]] = {}
+    if args.connect:
+        try:
+            parse_url(args.connect)
+        except LinkConfigError as exc:
+            raise StartupError("--connect", str(exc)) from None
+        over["link"] = {"url": args.connect}
+    if args.camera:
+        over["runtime"] = {"camera": args.camera}
+    return doctor(_load(args, **over), args.connect, args.timeout, print)
+
+
 def detect(argv: list[str]) -> int:
     from lqd_hil.vision.detect_cli import detect_main
 
@@ -401,6 +418,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--controller", choices=("lqd", "ce"), default=None)
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
+
+    dr = add("doctor", cmd_doctor, "Check the rover's set-up (camera, serial device, SCHED_FIFO, "
+             "the autopilot's parameters) and print what to fix.")
+    dr.add_argument("--connect", metavar="URL", help="MAVLink URL of the autopilot (overrides "
+                    "link.url); without it the serial device and the autopilot are not checked")
+    dr.add_argument("--camera", metavar="SRC", help="camera source (overrides runtime.camera)")
+    dr.add_argument("--timeout", type=_in(Range(0.0, 120.0, lo_open=True)), default=10.0,
+                    metavar="S", help="seconds to wait for the autopilot's heartbeat (default 10)")
 
     # Listed for `lqd-hil -h`; main() hands their arguments to their own parsers (PASS_THROUGH).
     for name, help_ in (

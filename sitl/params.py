@@ -96,6 +96,14 @@ SPECS: tuple[ParamSpec, ...] = (
     _i8("MOT_THR_MAX", 100, 5, 100, "%, throttle limit"),
     _i16("SCHED_LOOP_RATE", 50, 50, 400, "Hz, main-loop rate: a message interval faster than "
          "0.8 x this is DENIED (the emulator's own loop stays at 100 Hz)"),
+    # The serial ports as ArduPilot Rover's defaults set them (only reported: the emulator's
+    # links are TCP, UDP and the pty, whatever these say); ``lqd-hil doctor`` reads them.
+    _i8("SERIAL0_PROTOCOL", 2, -1, 50, "USB port protocol: 1 MAVLink 1, 2 MAVLink 2"),
+    _i16("SERIAL0_BAUD", 115, 1, 2000, "USB port baud, kbaud code (115: 115200)"),
+    _i8("SERIAL1_PROTOCOL", 2, -1, 50, "TELEM1 protocol: 1 MAVLink 1, 2 MAVLink 2"),
+    _i16("SERIAL1_BAUD", 57, 1, 2000, "TELEM1 baud, kbaud code (57: 57600, 921: 921600)"),
+    _i8("SERIAL2_PROTOCOL", 2, -1, 50, "TELEM2 protocol: 1 MAVLink 1, 2 MAVLink 2"),
+    _i16("SERIAL2_BAUD", 57, 1, 2000, "TELEM2 baud, kbaud code (57: 57600, 921: 921600)"),
 )
 
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
