@@ -333,6 +333,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Modules of the optional extras (pyproject.toml) that a command may import.
+EXTRA_OF_MODULE = {"matplotlib": "research", "dask": "cluster", "distributed": "cluster"}
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lqd-hil", description="Vision-based LQD dual-control docking.")
     p.add_argument("--version", action="version", version=f"lqd-hil {__version__}")
@@ -464,6 +468,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("lqd-hil: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        print(f"lqd-hil: this command needs {exc.name}, which a rover install leaves out: "
+              f"pip install 'lqd-hil[{extra}]' (or, in the repository, pip install '.[{extra}]')",
+              file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
