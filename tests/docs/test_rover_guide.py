@@ -152,7 +152,8 @@ def test_every_command_of_the_guide_against_the_emulator_over_a_pty(tmp_path: Pa
         assert re.search(rf"^(OK|WARN|FAIL)\s+{name}\s", out, re.M), (name, tail)
     assert re.search(r"^FAIL\s+camera\s+no camera: /dev/video0 does not exist", out, re.M), tail
     assert re.search(rf"^WARN\s+serial\s+{re.escape(fake_serial)} is a pseudo-terminal", out, re.M)
-    assert re.search(r"^FAIL\s+heartbeat\s", out, re.M), tail
+    assert re.search(r"^FAIL\s+heartbeat\s.*timed out after 10.0 s waiting for a vehicle HEARTBEAT",
+                     out, re.M), tail
     assert "matplotlib not installed" in out  # pip install . brought only the runtime
     # the rehearsal: doctor against the emulator, detection, the docking, the log, the plots
     for name in ("camera", "heartbeat", "wp_speed", "gcs_failsafe", "serial_ports"):
