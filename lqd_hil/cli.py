@@ -273,7 +273,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
         over["link"] = {"url": args.connect}
     if args.camera:
         over["runtime"] = {"camera": args.camera}
-    return doctor(_load(args, **over), args.connect, args.timeout, print)
+    return doctor(_load(args, **over), args.connect, args.timeout, print, args.config)
 
 
 def detect(argv: list[str]) -> int:

@@ -359,11 +359,13 @@ def _serial_ports(baud: int | None, device: str, read: Callable[..., float | Non
                  "autopilot; or give the port's baud in --connect")
 
 
-def run_checks(cfg: Config, connect: str | None, timeout_s: float) -> Iterator[Check]:
-    """Every check in order (the autopilot's only with a ``connect`` URL)."""
+def run_checks(cfg: Config, connect: str | None, timeout_s: float,
+               config_file: str | None = None) -> Iterator[Check]:
+    """Every check in order (the autopilot's only with a ``connect`` URL); ``config_file`` is
+    where ``cfg`` came from (None: the defaults)."""
     yield from check_python()
     yield from check_packages()
-    yield _ok("config", "loaded")
+    yield _ok("config", f"{config_file} loaded" if config_file else "no --config: the defaults")
     cal, camera = check_calibration(cfg)
     yield from cal
     yield from check_camera(cfg, camera)
@@ -376,10 +378,11 @@ def run_checks(cfg: Config, connect: str | None, timeout_s: float) -> Iterator[C
         yield from check_autopilot(cfg, timeout_s)
 
 
-def doctor(cfg: Config, connect: str | None, timeout_s: float, out: Callable[[str], None]) -> int:
+def doctor(cfg: Config, connect: str | None, timeout_s: float, out: Callable[[str], None],
+           config_file: str | None = None) -> int:
     """Print every check through ``out`` and return the exit status (module doc)."""
     counts = dict.fromkeys(Status, 0)
-    for check in run_checks(cfg, connect, timeout_s):
+    for check in run_checks(cfg, connect, timeout_s, config_file):
         counts[check.status] += 1
         for line in check.lines():
             out(line)
