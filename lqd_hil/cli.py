@@ -265,6 +265,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from lqd_hil.doctor import doctor
+    from lqd_hil.link.connection import parse_url
+    from lqd_hil.link.errors import LinkConfigError
+
+    over: dict[str, dict[str, Any]] = {}
+    if args.connect:
+        try:
+            parse_url(args.connect)
+        except LinkConfigError as exc:
+            raise StartupError("--connect", str(exc)) from None
+        over["link"] = {"url": args.connect}
+    if args.camera:
+        over["runtime"] = {"camera": args.camera}
+    return doctor(_load(args, **over), args.connect, args.timeout, print, args.config)
+
+
 def detect(argv: list[str]) -> int:
     from lqd_hil.vision.detect_cli import detect_main
 
@@ -326,6 +343,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(f"lqd-hil plot: --sitl-record {args.sitl_record}: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+#: Modules of the optional extras (pyproject.toml) that a command may import.
+EXTRA_OF_MODULE = {"matplotlib": "research", "dask": "cluster", "distributed": "cluster"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -419,6 +440,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
 
+    dr = add("doctor", cmd_doctor, "Check the rover's set-up (camera, serial device, SCHED_FIFO, "
+             "the autopilot's parameters) and print what to fix.")
+    dr.add_argument("--connect", metavar="URL", help="MAVLink URL of the autopilot (overrides "
+                    "link.url); without it the serial device and the autopilot are not checked")
+    dr.add_argument("--camera", metavar="SRC", help="camera source (overrides runtime.camera)")
+    dr.add_argument("--timeout", type=_in(Range(0.0, 120.0, lo_open=True)), default=10.0,
+                    metavar="S", help="seconds to wait for the autopilot's heartbeat (default 10)")
+
     # Listed for `lqd-hil -h`; main() hands their arguments to their own parsers (PASS_THROUGH).
     for name, help_ in (
         ("calibrate", "Colour bounds and shape limits of a pylon from a few frames, as a [vision] "
@@ -459,6 +488,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("lqd-hil: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        print(f"lqd-hil: this command needs {exc.name}, which a rover install leaves out: "
+              f"pip install 'lqd-hil[{extra}]' (or, in the repository, pip install '.[{extra}]')",
+              file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
