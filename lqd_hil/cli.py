@@ -8,11 +8,12 @@ unwritable log), others per :data:`lqd_hil.docking.EXIT_CODES`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ SEED = Range(0, math.inf)
 HORIZON_S = RANGES["docking.max_duration_s"]
 INTERVAL_S = Range(0.0, 10.0, lo_open=True)
 TRUE_RANGE_M = Range(1.0, 20.0)
+PORT = Range(0, 65535)
 
 
 def _in(rng: Range, kind: type[int] | type[float] = float) -> Callable[[str], Any]:
@@ -216,6 +218,33 @@ def _setup_logging(verbose: bool) -> None:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
+@contextlib.contextmanager
+def _live_view(args: argparse.Namespace) -> Iterator[Any]:
+    """The live view of ``--live [PORT]`` (None without it), closed with its figures printed."""
+    if args.live is None:
+        yield None
+        return
+    from lqd_hil.runtime.live import LiveOptions, LiveView
+
+    view = LiveView(LiveOptions(host=args.live_host, port=args.live))
+    print(f"live view: {view.url} (Foxglove app: Open connection, Foxglove WebSocket; "
+          "layout docs/foxglove-layout.json)", flush=True)
+    try:
+        yield view
+    finally:
+        st = view.close()
+        print("live view: published " + ", ".join(f"{v} {k}s" for k, v in st.published.items())
+              + "; dropped " + (", ".join(f"{v} {k}s" for k, v in st.dropped.items() if v) or "none"))
+
+
+def _add_live(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", type=_in(PORT, int), const=8765, default=None, metavar="PORT",
+                   help="stream ticks, events and camera frames to the Foxglove app over WebSocket "
+                   "(default port 8765; 0: a free port; needs the 'live' extra)")
+    p.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
+                   help="address the live view listens on (0.0.0.0: reachable from the network)")
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from lqd_hil.runtime.session import EmulatorError, demo
 
@@ -231,7 +260,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"filter starts at {cfg.estimator.initial_range_m:g} m, controller "
           f"{args.controller.upper()}", flush=True)
     try:
-        outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args)
+        with _live_view(args) as live:
+            outcome, log_path, pngs = demo(cfg, Path(args.out), sitl_args, live)
     except EmulatorError as exc:
         print(f"lqd-hil demo: {exc}", file=sys.stderr)
         return 1
@@ -252,7 +282,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.controller:
         over["controller"] = {"kind": args.controller}
     cfg = _load(args, **over)
-    outcome = run_docking(cfg, Path(args.log) if args.log else None)
+    with _live_view(args) as live:
+        outcome = run_docking(cfg, Path(args.log) if args.log else None, live=live)
     for w in outcome.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(outcome.summary())
@@ -392,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="emulated autopilot's steering/speed gains (default: the profile's, "
                    "ArduPilot's defaults)")
     d.add_argument("-v", "--verbose", action="store_true")
+    _add_live(d)
 
     g = add("run", cmd_run, "Dock a rover: camera -> LQD -> MAVLink, until docked or a failsafe.")
     g.add_argument("--connect", metavar="URL", help="MAVLink URL (overrides link.url), e.g. "
@@ -401,6 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--controller", choices=("lqd", "ce"), default=None)
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
+    _add_live(g)
 
     # Listed for `lqd-hil -h`; main() hands their arguments to their own parsers (PASS_THROUGH).
     for name, help_ in (

@@ -6,11 +6,12 @@ Every channel carries JSON messages described by a JSON schema (MCAP schema enco
 
 from __future__ import annotations
 
+import base64
 import json
 from dataclasses import dataclass
 from typing import Any
 
-from .record import SCHEMA_VERSION, event_json_schema, tick_json_schema
+from .record import SCHEMA_VERSION, Event, TickRecord, event_json_schema, tick_json_schema
 
 TOPIC_TICK = "/lqd/tick"
 TOPIC_CONFIG = "/lqd/config"
@@ -113,6 +114,24 @@ def channel_defs() -> tuple[ChannelDef, ...]:
         ChannelDef(TOPIC_IMAGE, "foxglove.CompressedImage", FOXGLOVE_COMPRESSED_IMAGE_SCHEMA),
         ChannelDef(TOPIC_MAVLINK, "lqd_hil.MavlinkRaw", MAVLINK_RAW_SCHEMA),
     )
+
+
+def record_message(record: TickRecord | Event) -> bytes:
+    """The JSON message of a tick or event record as its channel carries it (log and live view)."""
+    return json.dumps(record.to_dict(), separators=(",", ":"), allow_nan=False).encode()
+
+
+def image_message(t_ns: int, jpeg: bytes) -> bytes:
+    """The ``foxglove.CompressedImage`` JSON message of one JPEG frame stamped ``t_ns``.
+
+    Assembled directly: base64 needs no escaping, and ``json.dumps`` would copy and scan the
+    ~150 kB string once more."""
+    head = json.dumps(
+        {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
+         "frame_id": IMAGE_FRAME_ID, "format": "jpeg"},
+        separators=(",", ":"),
+    ).encode()
+    return b"".join((head[:-1], b',"data":"', base64.b64encode(jpeg), b'"}'))
 
 
 def seconds_to_ns(t_s: float) -> int:

@@ -31,7 +31,6 @@ from mcap.writer import CompressionType, IndexType, Writer
 from .channels import (
     CHANNEL_VERSION_KEY,
     DIRECTIONS,
-    IMAGE_FRAME_ID,
     LIBRARY_PREFIX,
     MCAP_PROFILE,
     META_NAME,
@@ -42,6 +41,8 @@ from .channels import (
     TOPIC_MAVLINK,
     TOPIC_TICK,
     channel_defs,
+    image_message,
+    record_message,
     seconds_to_ns,
     tlog_path_for,
 )
@@ -353,27 +354,18 @@ class FlightLogWriter:
     def _write_item(self, kind: str, item: Any) -> None:
         if kind == _TICK:
             t_ns = seconds_to_ns(item.t_s)
-            data = json.dumps(item.to_dict(), separators=(",", ":"), allow_nan=False).encode()
-            self._mcap.add_message(self._channel[TOPIC_TICK], t_ns, data, t_ns, item.seq)
+            self._mcap.add_message(self._channel[TOPIC_TICK], t_ns, record_message(item), t_ns,
+                                   item.seq)
         elif kind == _EVENT:
             t_ns = seconds_to_ns(item.t_s)
-            data = json.dumps(item.to_dict(), separators=(",", ":"), allow_nan=False).encode()
-            self._mcap.add_message(self._channel[TOPIC_EVENTS], t_ns, data, t_ns)
+            self._mcap.add_message(self._channel[TOPIC_EVENTS], t_ns, record_message(item), t_ns)
         elif kind == _FRAME:
             t_s, frame_id, image = item
             if not isinstance(image, bytes):
                 image = _encode_jpeg(image, self.options.jpeg_quality)
             t_ns = seconds_to_ns(t_s)
-            # foxglove.CompressedImage as JSON, assembled directly: base64 needs no escaping, and
-            # json.dumps would copy and scan the ~150 kB string once more
-            head = json.dumps(
-                {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
-                 "frame_id": IMAGE_FRAME_ID, "format": "jpeg"},
-                separators=(",", ":"),
-            ).encode()
-            data = b"".join((head[:-1], b',"data":"', base64.b64encode(image), b'"}'))
-            self._mcap.add_message(self._channel[TOPIC_IMAGE], t_ns, data, t_ns,
-                                   frame_id & 0xFFFFFFFF)
+            self._mcap.add_message(self._channel[TOPIC_IMAGE], t_ns, image_message(t_ns, image),
+                                   t_ns, frame_id & 0xFFFFFFFF)
         elif kind == _MAVLINK:
             t_s, wall, direction, raw = item
             t_ns = seconds_to_ns(t_s)

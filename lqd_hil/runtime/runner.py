@@ -54,6 +54,7 @@ import numpy as np
 from lqd_hil.config import Config, to_dict
 from lqd_hil.docking import Phase, Reason, exit_code
 from lqd_hil.flightlog.convert import tick_record
+from lqd_hil.flightlog.record import Event
 from lqd_hil.flightlog.writer import FlightLogWriter
 from lqd_hil.link import frames
 from lqd_hil.link.ardupilot import ArduPilotRover, RoverMode, SteeringSetpoint
@@ -70,6 +71,7 @@ from lqd_hil.link.errors import (
 from lqd_hil.link.telemetry import TelemetrySnapshot
 from lqd_hil.observation import Observation, TravelOffsetTracker
 from lqd_hil.plausibility import TelemetryLimits
+from lqd_hil.runtime.live import LiveView
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
@@ -149,8 +151,9 @@ class RunOutcome:
 class Runtime:
     """One docking run against an autopilot over ``conn`` with camera detections from ``vision``.
 
-    ``log_writer`` (optional) receives every tick and event; ``t0_s`` is the origin of the run
-    clock that the ticks, events, frames and MAVLink packets of the log share. ``stop_event``
+    ``log_writer`` (optional) receives every tick and event; so does ``live`` (the live view,
+    :mod:`lqd_hil.runtime.live`). ``t0_s`` is the origin of the run clock that the ticks, events,
+    frames and MAVLink packets of the log share. ``stop_event``
     ends the run cleanly (the signal handlers set it). ``clock`` is the monotonic clock
     (injectable for tests).
     """
@@ -164,6 +167,7 @@ class Runtime:
         stop_event: threading.Event | None = None,
         clock: Callable[[], float] = time.monotonic,
         t0_s: float | None = None,
+        live: LiveView | None = None,
     ) -> None:
         self.cfg = cfg
         self.conn = conn
@@ -174,6 +178,7 @@ class Runtime:
                                     max_speed_m_s=self.limits.max_speed_m_s, cancel=self.stop_event)
         self.vision = vision
         self.log = log_writer
+        self.live = live
         self.clock = clock
         self.t0_s = t0_s  # origin of the run clock (monotonic s); default: when run() starts
         self.phase = Phase.WAIT_LINK
@@ -197,6 +202,9 @@ class Runtime:
         log.info("%s %s %s %s", kind, self.phase, reason, detail or "")
         if self.log is not None:
             self.log.event(t_s, kind, str(self.phase), reason, detail)
+        if self.live is not None:
+            self.live.offer(Event(t_s=t_s, kind=kind, phase=str(self.phase), reason=reason,
+                                  detail=detail))
 
     def report(self, kind: str, reason: str, detail: dict[str, Any] | None = None) -> None:
         """An event from another component (camera, link) into the flight log, on the run clock
@@ -425,7 +433,7 @@ class Runtime:
             compute.append((time.perf_counter() - tick_start) * 1e3)
             self._control_compute_ms.append(compute[-1])
             self._control_cpu_ms.append((time.thread_time() - cpu_start) * 1e3)
-            if self.log is not None:
+            if self.log is not None or self.live is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
                     self.seq, res, time.time(), obs=obs, aux_names=core.estimator.aux,
@@ -436,7 +444,10 @@ class Runtime:
                                                   "thrust": sp.thrust},
                     late=late,
                 )
-                self.log.write_tick(rec)
+                if self.log is not None:
+                    self.log.write_tick(rec)
+                if self.live is not None:
+                    self.live.offer(rec)
             self.seq += 1
             k += 1
             if res.phase.terminal:

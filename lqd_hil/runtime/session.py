@@ -27,6 +27,7 @@ from lqd_hil.flightlog.errors import FlightLogError
 from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions, software_versions
 from lqd_hil.link.connection import MavlinkConnection, load_signing_key, parse_url
 from lqd_hil.link.errors import LinkConfigError
+from lqd_hil.runtime.live import LiveView
 from lqd_hil.runtime.realtime import realtime_python
 from lqd_hil.runtime.runner import RunOutcome, Runtime
 from lqd_hil.runtime.vision_worker import DetectionWorker
@@ -108,9 +109,11 @@ def run_docking(
     log_path: Path | None,
     stop_event: threading.Event | None = None,
     meta: dict[str, str] | None = None,
+    live: LiveView | None = None,
 ) -> RunOutcome:
     """One live docking with ``cfg.link.url`` and ``cfg.runtime.camera``; the flight log (MCAP,
-    with a .tlog beside it) goes to ``log_path`` when given.
+    with a .tlog beside it) goes to ``log_path`` when given, and ticks, events and annotated
+    frames to the live view ``live`` when given (the caller closes it).
 
     Raises :class:`StartupError` (nothing written or sent) when the camera calibration, the camera
     source, the signing key, the link URL or the log path cannot be used."""
@@ -135,31 +138,40 @@ def run_docking(
     t0 = time.monotonic()
     writer = _open_log(cfg, log_path, meta, t0) if log_path is not None else None
     hook = None
-    on_frame = None
     if writer is not None:
         w = writer
 
         def hook(direction: str, packet: bytes) -> None:
             w.write_mavlink(max(time.monotonic() - t0, 0.0), direction, packet)
 
-        def on_frame(frame: Frame) -> None:
-            w.write_frame(max(frame.t_capture_s - t0, 0.0), frame.frame_id, frame.image)
+    def on_frame(frame: Frame) -> None:
+        t_s = max(frame.t_capture_s - t0, 0.0)
+        if writer is not None:
+            writer.write_frame(t_s, frame.frame_id, frame.image)
+        if live is not None:
+            # called on the vision thread right after it published this frame's sighting
+            s = detector.latest()
+            live.offer_frame(t_s, frame.frame_id, frame.image,
+                             s.detection if s is not None and s.frame_id == frame.frame_id else None)
 
     outcome: RunOutcome | None = None
     worker: DetectionWorker | None = None  # set once started
     conn: MavlinkConnection | None = None
     try:  # from here on the log is open: whatever happens, it is closed with a result
         grabber = FrameGrabber(source, on_event=camera_event)
-        detector = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
+        detector = DetectionWorker(grabber, PylonDetector(cfg.vision, camera),
+                                   on_frame if writer is not None or live is not None else None)
         conn = MavlinkConnection(endpoint, source_system=cfg.link.system_id, signing_key=key,
                                  link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
-        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0)
+        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0, live=live)
         runtime_ref.append(runtime)
         detector.start()
         worker = detector
         with _signals_set(stop_event), realtime_python():
             outcome = runtime.run()
         _report_inputs(runtime, outcome, conn, grabber, detector)
+        if live is not None:
+            runtime.report("info", "live_stats", live.stats().to_dict())
         return outcome
     finally:
         if worker is not None:
@@ -274,9 +286,10 @@ def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> I
 
 
 def demo(
-    cfg: Config, out: Path, sitl_args: list[str] | None = None
+    cfg: Config, out: Path, sitl_args: list[str] | None = None, live: LiveView | None = None
 ) -> tuple[RunOutcome, Path, list[Path]]:
     """Dock the emulated rover on loopback; returns the outcome, the flight log and the plots.
+    ``live``: the live view to stream the run to.
 
     Everything goes into ``out``: the flight log, the plots, and the emulator's files in
     ``out/emulator/`` (no temporary directory, so a killed demo leaves nothing elsewhere)."""
@@ -291,7 +304,8 @@ def demo(
     ) as emu:
         run_cfg = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         log_path = out / "flight.mcap"
-        outcome = run_docking(run_cfg, log_path, meta={"mode": "demo", **software_versions()})
+        outcome = run_docking(run_cfg, log_path, meta={"mode": "demo", **software_versions()},
+                              live=live)
         emu.proc.send_signal(signal.SIGTERM)
         emu.proc.wait(timeout=10)
         record = json.loads(emu.record.read_text()) if emu.record.exists() else None

@@ -1,0 +1,325 @@
+"""Live view: a docking streamed to the Foxglove app over its WebSocket protocol, off the tick thread.
+
+``lqd-hil run --live [PORT]`` and ``lqd-hil demo --live [PORT]`` start a :class:`LiveView`. It
+serves the flight log's own channels (:func:`lqd_hil.flightlog.channels.channel_defs`: the same
+topics, schema names and JSON schemas, and the same message bytes, :func:`record_message` and
+:func:`image_message`), so a Foxglove layout made for the live view opens the ``.mcap`` of the same
+run afterwards (``docs/foxglove-layout.json``, ``docs/live.md``):
+
+``/lqd/tick``     every tick record (phase, estimate ``x_hat`` with its covariance square root
+                  ``lam``, command, timing), timestamped with the run clock as in the log;
+``/lqd/events``   phase changes, failsafes, errors, information;
+``/camera/image`` camera frames with the pylon's detection drawn, JPEG, at most
+                  :attr:`LiveOptions.image_fps` per second.
+
+``/lqd/config`` and ``/mavlink/raw`` stay in the flight log only: the configuration is one message
+at start (a client that connects later would never see it), the raw link is ~100 packets/s that no
+panel shows.
+
+The tick thread never waits for the network: :meth:`LiveView.offer` appends the immutable record
+to a bounded queue under a lock (a few microseconds) and returns. When the queue is full the
+oldest item makes room (newest wins) and is counted as dropped. A publisher thread encodes the
+JSON, draws the detection into the frame, JPEG-encodes it and hands the bytes to the Foxglove
+SDK, whose server (native threads, outside the interpreter) sends them to every subscribed client;
+with no client subscribed nothing is encoded. Frames are rate-limited where they are offered (the
+vision thread), before any copy. Drops are reported on ``/lqd/events`` as an ``error`` event
+``live_queue_overflow`` and in :meth:`LiveView.close`'s :class:`LiveStats`.
+
+The ``foxglove-sdk`` package is an optional extra (``pip install 'lqd-hil[live]'``); without it
+:class:`LiveView` raises :class:`StartupError` naming the extra.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, cast
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from lqd_hil.config import StartupError
+from lqd_hil.flightlog.channels import (
+    CHANNEL_VERSION_KEY,
+    TOPIC_EVENTS,
+    TOPIC_IMAGE,
+    TOPIC_TICK,
+    channel_defs,
+    image_message,
+    record_message,
+    seconds_to_ns,
+)
+from lqd_hil.flightlog.record import SCHEMA_VERSION, Event, TickRecord
+from lqd_hil.vision.segmentation import Detection
+
+log = logging.getLogger(__name__)
+
+LIVE_TOPICS = (TOPIC_TICK, TOPIC_EVENTS, TOPIC_IMAGE)
+"""The flight-log channels the live view serves."""
+DEFAULT_PORT = 8765
+"""The Foxglove app's default WebSocket port."""
+EXTRA = "live"
+"""The optional dependency set that installs the Foxglove SDK."""
+
+KINDS = ("tick", "event", "frame")
+
+
+@dataclass(frozen=True, slots=True)
+class LiveOptions:
+    """Where the live view listens and how much it sends."""
+
+    host: str = "127.0.0.1"
+    """Address to listen on; ``0.0.0.0`` to let a laptop on the rover's network connect."""
+    port: int = DEFAULT_PORT
+    """TCP port; 0 picks a free one (:attr:`LiveView.port` tells which)."""
+    queue_size: int = 256
+    """Ticks and events waiting for the publisher thread; beyond it the oldest is dropped."""
+    image_fps: float = 5.0
+    """Camera frames published per second at most (0: no frames)."""
+    jpeg_quality: int = 70
+    """JPEG quality of the published frames (1-100)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.port, int) or not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be an int in 0..65535, got {self.port!r}")
+        if not isinstance(self.queue_size, int) or self.queue_size < 1:
+            raise ValueError(f"queue_size must be an int >= 1, got {self.queue_size!r}")
+        if not (math.isfinite(self.image_fps) and self.image_fps >= 0.0):
+            raise ValueError(f"image_fps must be finite and >= 0, got {self.image_fps!r}")
+        if not isinstance(self.jpeg_quality, int) or not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality must be an int in 1..100, got {self.jpeg_quality!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class LiveStats:
+    """What a :class:`LiveView` did, per kind (``tick``, ``event``, ``frame``)."""
+
+    published: dict[str, int]
+    """Messages handed to the server with at least one client subscribed."""
+    unwatched: dict[str, int]
+    """Items not encoded because no client was subscribed to their channel."""
+    dropped: dict[str, int]
+    """Items pushed out of the full queue (ticks, events) or replaced in the frame slot by a
+    newer frame before the publisher took them."""
+    frames_rate_limited: int
+    """Frames not taken because of :attr:`LiveOptions.image_fps` (by design, not a drop)."""
+    offer_us_max: float
+    """Longest :meth:`LiveView.offer` on the caller's thread, microseconds."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"published": dict(self.published), "unwatched": dict(self.unwatched),
+                "dropped": dict(self.dropped), "frames_rate_limited": self.frames_rate_limited,
+                "offer_us_max": self.offer_us_max}
+
+
+def _sdk() -> Any:
+    try:
+        import foxglove
+    except ImportError:
+        raise StartupError("--live", "the live view needs the foxglove-sdk package, which is not "
+                           f"installed: pip install 'lqd-hil[{EXTRA}]'") from None
+    return foxglove
+
+
+class LiveView:
+    """A Foxglove WebSocket server carrying one run's ticks, events and annotated frames.
+
+    Start it before the run, hand it to :func:`lqd_hil.runtime.session.run_docking`, close it
+    after. Raises :class:`StartupError` (key ``--live``) when the SDK is missing or the port cannot
+    be bound."""
+
+    def __init__(self, options: LiveOptions | None = None) -> None:
+        self.options = opts = options if options is not None else LiveOptions()
+        fg = _sdk()
+        self._ctx = fg.Context()
+        self._channels: dict[str, Any] = {}
+        for cdef in channel_defs():
+            if cdef.topic in LIVE_TOPICS:
+                schema = fg.Schema(name=cdef.schema_name, encoding="jsonschema",
+                                   data=cdef.schema_bytes())
+                self._channels[cdef.topic] = fg.Channel(
+                    cdef.topic, schema=schema, message_encoding="json", context=self._ctx,
+                    metadata={CHANNEL_VERSION_KEY: str(SCHEMA_VERSION)})
+        try:
+            self._server = fg.start_server(name="lqd-hil", host=opts.host, port=opts.port,
+                                           context=self._ctx)
+        except RuntimeError as exc:  # the SDK's FoxgloveError: bind failed, bad address
+            raise StartupError("--live", f"cannot listen on {opts.host}:{opts.port}: {exc}") from None
+        self.port: int = int(self._server.port)
+        self._cond = threading.Condition()
+        self._items: deque[TickRecord | Event] = deque()
+        self._frame: tuple[float, int, NDArray[np.uint8], Detection | None] | None = None
+        self._frame_period_s = 1.0 / opts.image_fps if opts.image_fps > 0 else math.inf
+        self._next_frame_s = -math.inf
+        self._published = dict.fromkeys(KINDS, 0)
+        self._unwatched = dict.fromkeys(KINDS, 0)
+        self._dropped = dict.fromkeys(KINDS, 0)
+        self._rate_limited = 0
+        self._offer_s_max = 0.0
+        self._last_t_s = 0.0
+        self._last_phase = ""
+        self._stopping = False
+        self._closed: LiveStats | None = None
+        self._thread = threading.Thread(target=self._run, name="lqd-live", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        """The WebSocket address to open in the Foxglove app."""
+        return f"ws://{self.options.host}:{self.port}"
+
+    # ---- producer side: the tick thread, the vision thread, any thread for events -------------
+
+    def offer(self, item: TickRecord | Event) -> bool:
+        """Queue a tick record or an event; never blocks on the network. False when the queue was
+        full (the oldest item was dropped to make room) or the view is closed."""
+        t = time.perf_counter()
+        with self._cond:
+            if self._stopping:
+                return False
+            full = len(self._items) >= self.options.queue_size
+            if full:
+                old = self._items.popleft()
+                self._dropped["tick" if type(old) is TickRecord else "event"] += 1
+            self._items.append(item)
+            self._cond.notify()
+        self._offer_s_max = max(self._offer_s_max, time.perf_counter() - t)
+        return not full
+
+    def offer_frame(self, t_s: float, frame_id: int, image: NDArray[np.uint8],
+                    detection: Detection | None) -> bool:
+        """Offer a camera frame (BGR or gray uint8, read-only: not copied here) with the
+        detection segmented from it (None: not segmented). Taken at most
+        :attr:`LiveOptions.image_fps` per second; a frame still waiting is replaced (newest
+        wins). True when taken."""
+        now = time.monotonic()
+        if now < self._next_frame_s or self._frame_period_s == math.inf:
+            self._rate_limited += 1
+            return False
+        self._next_frame_s = now + self._frame_period_s
+        with self._cond:
+            if self._stopping:
+                return False
+            if self._frame is not None:
+                self._dropped["frame"] += 1
+            self._frame = (t_s, frame_id, image, detection)
+            self._cond.notify()
+        return True
+
+    # ---- publisher thread ---------------------------------------------------------------------
+
+    def _run(self) -> None:
+        reported = 0
+        while True:
+            with self._cond:
+                while not self._items and self._frame is None and not self._stopping:
+                    self._cond.wait()
+                if not self._items and self._frame is None:
+                    return  # stopping, and everything offered before is out
+                items = list(self._items)
+                self._items.clear()
+                frame, self._frame = self._frame, None
+            for item in items:
+                self._publish(item)
+            if frame is not None:
+                self._publish_frame(*frame)
+            dropped = sum(self._dropped.values())
+            if dropped > reported:
+                reported = dropped
+                self._publish(Event(t_s=self._last_t_s, kind="error", phase=self._last_phase,
+                                    reason="live_queue_overflow",
+                                    detail={"dropped": dict(self._dropped)}))
+
+    def _publish(self, item: TickRecord | Event) -> None:
+        is_tick = type(item) is TickRecord
+        kind = "tick" if is_tick else "event"
+        self._last_t_s = max(self._last_t_s, item.t_s)
+        self._last_phase = item.phase or self._last_phase
+        channel = self._channels[TOPIC_TICK if is_tick else TOPIC_EVENTS]
+        if not channel.has_sinks():
+            self._unwatched[kind] += 1
+            return
+        channel.log(record_message(item), log_time=seconds_to_ns(item.t_s))
+        self._published[kind] += 1
+
+    def _publish_frame(self, t_s: float, frame_id: int, image: NDArray[np.uint8],
+                       detection: Detection | None) -> None:
+        channel = self._channels[TOPIC_IMAGE]
+        if not channel.has_sinks():
+            self._unwatched["frame"] += 1
+            return
+        ok, buf = cv2.imencode(".jpg", annotate(image, detection),
+                               [cv2.IMWRITE_JPEG_QUALITY, self.options.jpeg_quality])
+        if not ok:
+            log.warning("live view: JPEG encoding failed for frame %d", frame_id)
+            return
+        t_ns = seconds_to_ns(t_s)
+        channel.log(image_message(t_ns, bytes(buf)), log_time=t_ns)
+        self._published["frame"] += 1
+
+    # ---- close --------------------------------------------------------------------------------
+
+    def close(self) -> LiveStats:
+        """Publish what is queued, stop the server; the figures of the run (idempotent)."""
+        if self._closed is not None:
+            return self._closed
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        self._thread.join(timeout=5.0)
+        self._server.stop()
+        for ch in self._channels.values():
+            ch.close()
+        self._closed = self.stats()
+        return self._closed
+
+    def stats(self) -> LiveStats:
+        """The counters so far."""
+        return LiveStats(dict(self._published), dict(self._unwatched), dict(self._dropped),
+                         self._rate_limited, self._offer_s_max * 1e6)
+
+    def __enter__(self) -> LiveView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_GREEN = (60, 220, 60)
+_ORANGE = (0, 160, 255)
+_RED = (60, 60, 240)
+
+
+def annotate(image: NDArray[np.uint8], detection: Detection | None) -> NDArray[np.uint8]:
+    """A BGR copy of ``image`` with the detection drawn: a cross on the blob's centroid
+    (``u_px``, ``v_px``, px) and a bar of the pylon's apparent height (``height_px``) through it,
+    green, or orange when the blob touches the image border (its bearing and range less
+    reliable); a line of text with the bearing (deg, positive left), the size-based range (m) and
+    the confidence; "no pylon" (red) when nothing was found, "not segmented" when the frame had
+    no detection."""
+    out = cast(NDArray[np.uint8], cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)) if image.ndim == 2 \
+        else image.copy()
+    if detection is None:
+        colour, text = _RED, "not segmented"
+    elif not detection.detected:
+        colour, text = _RED, "no pylon"
+    else:
+        d = detection
+        colour = _ORANGE if (d.touches_border or d.edges_clipped) else _GREEN
+        if math.isfinite(d.u_px) and math.isfinite(d.v_px):
+            u, v = round(d.u_px), round(d.v_px)
+            cv2.drawMarker(out, (u, v), colour, cv2.MARKER_CROSS, 24, 2)
+            if math.isfinite(d.height_px):
+                half = round(d.height_px / 2)
+                cv2.line(out, (u, v - half), (u, v + half), colour, 2)
+        rng = f"{d.range_m:.2f} m" if math.isfinite(d.range_m) else "-"
+        text = (f"bearing {math.degrees(d.bearing_rad):+.1f} deg  range {rng}  "
+                f"conf {d.confidence:.2f}")
+    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour, 1, cv2.LINE_AA)
+    return out
