@@ -41,6 +41,7 @@ import numpy as np
 
 from lqd_hil.config import Config
 from lqd_hil.model import wrap_angle
+from lqd_hil.runtime.live import LiveView
 from lqd_hil.runtime.runner import RunOutcome
 from lqd_hil.runtime.session import EmulatorProcess, emulator, run_docking
 from lqd_hil.sim.closed_loop import Scenario
@@ -108,15 +109,16 @@ def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, An
 
 
 def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
-            log_dir: Path | None = None) -> dict[str, Any]:
+            log_dir: Path | None = None, live: LiveView | None = None) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
-    flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``)."""
+    flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``);
+    with ``live`` the run is streamed to that live view."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
             Path(tmp), sitl_args(start, seed)) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         t_start = time.monotonic()
         log_path = None if log_dir is None else log_dir / f"run-{seed}.mcap"
-        out: RunOutcome = run_docking(c, log_path)
+        out: RunOutcome = run_docking(c, log_path, live=live)
         wall_s = time.monotonic() - t_start
         t = _at_rest(emu)
         emu.proc.send_signal(signal.SIGTERM)

@@ -1,16 +1,21 @@
 """Runtime timing: tick compute, frame capture -> command on the wire, loop jitter at 20 Hz.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001] [--live]
 
 1. Offline: the docking core's tick (estimator + supervisor + LQD) timed inside
    ``DockingCore.tick`` along closed-loop fig8 runs of the offline simulator (``lqd_hil.bench``),
    LQD and CE in the same process.
 2. Live: ``--runs`` dockings of the runtime against the emulator (``python -m sitl``, real time,
-   6 m true range, filter at 5 m, tuned gains) on loopback. Per tick, pooled over the runs:
-   the whole tick's compute (snapshot, failsafes, core, MAVLink write), the same for the ticks
-   that ran the core, the lateness of each tick against its 20 Hz monotonic schedule (jitter),
-   and the time from a frame's capture stamp (when OpenCV handed the decoded frame over) to the
-   setpoint computed from it being written to the socket.
+   6 m true range, filter at 5 m, tuned gains, ideal profile) on loopback. Per tick, pooled over
+   the runs: the whole tick's compute (snapshot, failsafes, core, MAVLink write), the same for the
+   ticks that ran the core, the lateness of each tick against its 20 Hz monotonic schedule
+   (jitter), and the time from a frame's capture stamp (when OpenCV handed the decoded frame
+   over) to the setpoint computed from it being written to the socket.
+3. With ``--live``: every docking of 2. runs twice on the same seed, first without and then with
+   the live view (``lqd_hil.runtime.live``) and a WebSocket client connected and subscribed to all
+   its channels, as the Foxglove app is; both write the flight log, as ``demo`` does. The two arms
+   are pooled apart and their p99 compared; the client's message counts and the view's drops are
+   printed.
 
 BLAS on one thread (threadpoolctl). The load average is printed: the machine is shared, and the
 live figures (jitter above all) depend on it.
@@ -21,12 +26,46 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
+from pathlib import Path
+from typing import Any
 
 from e2e_rate import one_run, print_timing
 
 from lqd_hil.bench import bench_steps
 from lqd_hil.config import Config
 from lqd_hil.sim.montecarlo import pin_blas_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+START = {"profile": "ideal", "pylon_north_m": 6.0, "pylon_east_m": 0.0, "tuning": "tuned"}
+MAX_HEADING_DEG = 5.0
+
+
+def _docking(cfg: Config, seed: int, log_dir: Path | None, live: bool) -> dict[str, Any]:
+    """One docking of 2.; with ``live`` streamed to a live view that a client watches."""
+    if not live:
+        return one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir)
+    from live_client import LiveClient
+
+    from lqd_hil.runtime.live import LiveOptions, LiveView
+
+    with LiveView(LiveOptions(port=0)) as view:
+        client = LiveClient(view.url)
+        client.subscribe()
+        client.collect()
+        try:
+            r = one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, live=view)
+        finally:
+            client.close()
+        r["live_received"] = {t: len(v) for t, v in client.received.items()}
+        r["live_stats"] = view.close()
+    return r
+
+
+def _line(r: dict[str, Any]) -> str:
+    return (f"runtime {r['phase']}/{r['reason']}, truth range {r['final_range_m']:.2f} m, "
+            f"{r['ticks']} ticks, {r['late_ticks']} late, tick thread {r['scheduling']}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offline-runs", type=int, default=5)
     p.add_argument("--realtime-priority", type=int, default=Config().runtime.realtime_priority,
                    help="runtime.realtime_priority for the live runs (0: normal scheduling)")
+    p.add_argument("--live", action="store_true",
+                   help="run each docking without and with the live view and a client connected")
     args = p.parse_args(argv)
     pin_blas_threads()
     load0 = os.getloadavg()
@@ -44,21 +85,41 @@ def main(argv: list[str] | None = None) -> int:
     report = bench_steps(Config(), runs=args.offline_runs, seed=1)
     print("\n1. offline " + report["table"], flush=True)
 
-    print(f"\n2. live: {args.runs} dockings against the emulator (6 m, tuned gains, 20 Hz)",
-          flush=True)
-    runs = []
-    for i in range(args.runs):
-        cfg = Config().replace(runtime={"realtime_priority": args.realtime_priority})
-        r = one_run(cfg, 6.0, args.seed + i, "tuned")
-        runs.append(r)
-        print(f"  seed {args.seed + i}: runtime {r['phase']}/{r['reason']}, truth range "
-              f"{r['final_range_m']:.2f} m, {r['ticks']} ticks, {r['late_ticks']} late, tick thread "
-              f"{r['scheduling']}", flush=True)
-    fig = print_timing(runs)
+    print(f"\n2. live: {args.runs} dockings against the emulator (6 m, tuned gains, 20 Hz)"
+          + (", each without and with the live view" if args.live else ""), flush=True)
+    cfg = Config().replace(runtime={"realtime_priority": args.realtime_priority})
+    arms: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
+    with tempfile.TemporaryDirectory(prefix="lqd-runtime-bench-") as tmp:
+        for i in range(args.runs):
+            for live in (False, True) if args.live else (False,):
+                r = _docking(cfg, args.seed + i, Path(tmp) if args.live else None, live)
+                arms[live].append(r)
+                extra = ""
+                if live:
+                    st = r["live_stats"]
+                    extra = (f"; live: received {r['live_received']}, dropped "
+                             f"{sum(st.dropped.values())}, offer max {st.offer_us_max:.0f} us")
+                print(f"  seed {args.seed + i}{' live' if live else ''}: {_line(r)}{extra}",
+                      flush=True)
+    fig = {}
+    for live in (False, True) if args.live else (False,):
+        if args.live:
+            print(f"\n{'with' if live else 'without'} the live view:")
+        fig[live] = print_timing(arms[live])
     load1 = os.getloadavg()
     print(f"\nload average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
-    print(f"targets: tick compute p99 <= 5 ms: {fig['compute_ms_p99']:.2f} ms; "
-          f"loop jitter p99 <= 2 ms: {fig['jitter_ms_p99']:.2f} ms")
+    f = fig[False]
+    print(f"targets: tick compute p99 <= 5 ms: {f['compute_ms_p99']:.2f} ms; "
+          f"loop jitter p99 <= 2 ms: {f['jitter_ms_p99']:.2f} ms")
+    if args.live:
+        g = fig[True]
+        for key, label in (("compute_ms", "tick compute"),
+                           ("control_compute_ms", "tick compute, ticks running the core"),
+                           ("jitter_ms", "loop jitter")):
+            a, b = f[f"{key}_p99"], g[f"{key}_p99"]
+            print(f"live view: {label} p99 {a:.2f} -> {b:.2f} ms ({b - a:+.2f} ms)")
+        print(f"target: tick compute p99 grows <= 0.5 ms with a client connected: "
+              f"{g['compute_ms_p99'] - f['compute_ms_p99']:+.2f} ms")
     return 0
 
 
