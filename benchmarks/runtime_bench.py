@@ -98,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                 if live:
                     st = r["live_stats"]
                     extra = (f"; live: received {r['live_received']}, dropped "
-                             f"{sum(st.dropped.values())}, offer max {st.offer_us_max:.0f} us")
+                             f"{sum(st.dropped.values())}, offer p50/p99/max "
+                             + "/".join(f"{v:.0f}" for v in st.offer_us) + " us")
                 print(f"  seed {args.seed + i}{' live' if live else ''}: {_line(r)}{extra}",
                       flush=True)
     fig = {}

@@ -90,6 +90,11 @@ def _band(name: str, unit: str, label: str, color: str, light: str) -> list[dict
             _series(f"{e}.{name}_hi_{unit}", f"{label} +1 sd", light, lineStyle="dashed")]
 
 
+def _split(percent: float, first: Any, second: Any, direction: str = "column") -> dict[str, Any]:
+    """Two panels (or splits) side by side (``row``) or one above the other (``column``)."""
+    return {"direction": direction, "splitPercentage": percent, "first": first, "second": second}
+
+
 def layout() -> dict[str, Any]:
     """The layout as a JSON-ready dict."""
     t, ev = TOPIC_TICK, TOPIC_EVENTS
@@ -127,21 +132,13 @@ def layout() -> dict[str, Any]:
             _series(f"{t}.trace_p", "Tr P", _GREY),
         ], ""),
     }
-    arrangement = {
-        "direction": "row", "splitPercentage": 45,
-        "first": {"direction": "column", "splitPercentage": 55, "first": "Image!lqdcamera",
-                  "second": {"direction": "column", "splitPercentage": 30,
-                             "first": "Indicator!lqdphase",
-                             "second": {"direction": "column", "splitPercentage": 35,
-                                        "first": "StateTransitions!lqdphases",
-                                        "second": "RawMessages!lqdevents"}}},
-        "second": {"direction": "column", "splitPercentage": 35, "first": "Plot!lqdrange",
-                   "second": {"direction": "column", "splitPercentage": 40,
-                              "first": "Plot!lqdangles",
-                              "second": {"direction": "column", "splitPercentage": 55,
-                                         "first": "Plot!lqdcommand",
-                                         "second": "Plot!lqdtiming"}}},
-    }
+    arrangement = _split(
+        45, _split(55, "Image!lqdcamera",
+                   _split(30, "Indicator!lqdphase",
+                          _split(35, "StateTransitions!lqdphases", "RawMessages!lqdevents"))),
+        _split(35, "Plot!lqdrange",
+               _split(40, "Plot!lqdangles", _split(55, "Plot!lqdcommand", "Plot!lqdtiming"))),
+        direction="row")
     return {
         "configById": config_by_id,
         "globalVariables": {},

@@ -108,13 +108,14 @@ class LiveStats:
     newer frame before the publisher took them."""
     frames_rate_limited: int
     """Frames not taken because of :attr:`LiveOptions.image_fps` (by design, not a drop)."""
-    offer_us_max: float
-    """Longest :meth:`LiveView.offer` on the caller's thread, microseconds."""
+    offer_us: tuple[float, float, float]
+    """Wall time of :meth:`LiveView.offer` on the caller's thread (the tick's cost of the live
+    view), p50 / p99 / max, microseconds (NaN before the first offer)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"published": dict(self.published), "unwatched": dict(self.unwatched),
                 "dropped": dict(self.dropped), "frames_rate_limited": self.frames_rate_limited,
-                "offer_us_max": self.offer_us_max}
+                "offer_us_p50_p99_max": list(self.offer_us)}
 
 
 def _sdk() -> Any:
@@ -160,7 +161,7 @@ class LiveView:
         self._unwatched = dict.fromkeys(KINDS, 0)
         self._dropped = dict.fromkeys(KINDS, 0)
         self._rate_limited = 0
-        self._offer_s_max = 0.0
+        self._offer_s: list[float] = []
         self._last_t_s = 0.0
         self._last_phase = ""
         self._stopping = False
@@ -188,7 +189,7 @@ class LiveView:
                 self._dropped["tick" if type(old) is TickRecord else "event"] += 1
             self._items.append(item)
             self._cond.notify()
-        self._offer_s_max = max(self._offer_s_max, time.perf_counter() - t)
+        self._offer_s.append(time.perf_counter() - t)  # list.append: atomic, and cheap
         return not full
 
     def offer_frame(self, t_s: float, frame_id: int, image: NDArray[np.uint8],
@@ -280,8 +281,13 @@ class LiveView:
 
     def stats(self) -> LiveStats:
         """The counters so far."""
+        offers = np.asarray(self._offer_s) * 1e6
+        figures = (math.nan,) * 3
+        if offers.size:
+            p50, p99 = np.percentile(offers, [50, 99])
+            figures = (float(p50), float(p99), float(offers.max()))
         return LiveStats(dict(self._published), dict(self._unwatched), dict(self._dropped),
-                         self._rate_limited, self._offer_s_max * 1e6)
+                         self._rate_limited, figures)
 
     def __enter__(self) -> LiveView:
         return self

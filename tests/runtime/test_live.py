@@ -108,7 +108,9 @@ def test_ticks_events_and_annotated_frames_arrive_as_the_log_writes_them(view):
     for v in (150, 120, 185):
         assert decoded[v, 200, 1] > 150 > image[v, 200, 1], v
     assert decoded[20, 300, 1] < 100  # away from the marks the frame is the camera's
-    assert view.stats().published == {"tick": len(ticks), "event": 1, "frame": 1}
+    stats = view.stats()
+    assert stats.published == {"tick": len(ticks), "event": 1, "frame": 1}
+    assert 0.0 < stats.offer_us[0] <= stats.offer_us[1] <= stats.offer_us[2]  # 21 offers timed
 
 
 def test_nothing_is_encoded_without_a_subscriber(view):
