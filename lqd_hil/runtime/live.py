@@ -226,15 +226,24 @@ class LiveView:
                 self._items.clear()
                 frame, self._frame = self._frame, None
             for item in items:
-                self._publish(item)
+                self._guarded(self._publish, item)
             if frame is not None:
-                self._publish_frame(*frame)
+                self._guarded(self._publish_frame, *frame)
             dropped = sum(self._dropped.values())
             if dropped > reported:
                 reported = dropped
                 self._publish(Event(t_s=self._last_t_s, kind="error", phase=self._last_phase,
                                     reason="live_queue_overflow",
                                     detail={"dropped": dict(self._dropped)}))
+
+    @staticmethod
+    def _guarded(publish: Any, *args: Any) -> None:
+        """``publish(*args)``; an exception (a frame OpenCV cannot draw on, a failing server) is
+        logged and the view goes on with the next item."""
+        try:
+            publish(*args)
+        except Exception as exc:
+            log.warning("live view: not published: %r", exc)
 
     def _publish(self, item: TickRecord | Event) -> None:
         is_tick = type(item) is TickRecord

@@ -216,3 +216,18 @@ def test_cli_default_port_is_the_apps():
     args = cli.build_parser().parse_args(["demo", "--live"])
     assert args.live == DEFAULT_PORT and args.live_host == "127.0.0.1"
     assert cli.build_parser().parse_args(["run"]).live is None
+
+
+def test_a_frame_that_cannot_be_drawn_does_not_stop_the_view(view, caplog):
+    rng = np.random.default_rng(11)
+    tick = synthetic_tick(0, 2.0, rng)
+    with LiveClient(view.url, TIMEOUT_S) as client:
+        client.subscribe()
+        wait_for(lambda: all(ch.has_sinks() for ch in view._channels.values()), TIMEOUT_S,
+                 "the subscriptions to reach the server")
+        assert view.offer_frame(2.0, 1, np.zeros((8, 8, 5), np.uint8), DET)  # 5 channels
+        wait_for(lambda: "not published" in caplog.text, TIMEOUT_S, "the failure to be logged")
+        view.offer(tick)
+        got = _receive(client, {TOPIC_TICK: 1})
+    assert got[TOPIC_TICK][0].payload == record_message(tick)
+    assert view.stats().published["frame"] == 0
