@@ -312,7 +312,8 @@ _RED = (60, 60, 240)
 
 def annotate(image: NDArray[np.uint8], detection: Detection | None) -> NDArray[np.uint8]:
     """A BGR copy of ``image`` with the detection drawn: a cross on the blob's centroid
-    (``u_px``, ``v_px``, px) and a bar of the pylon's apparent height (``height_px``) through it,
+    (``u_px``, ``v_px``, px) and a bar of the pylon's apparent height (``height_px``) through it
+    (from 2/3 of the height above the centroid to 1/3 below, as for a cone),
     green, or orange when the blob touches the image border (its bearing and range less
     reliable); a line of text with the bearing (deg, positive left), the size-based range (m) and
     the confidence; "no pylon" (red) when nothing was found, "not segmented" when the frame had
@@ -329,12 +330,13 @@ def annotate(image: NDArray[np.uint8], detection: Detection | None) -> NDArray[n
         if math.isfinite(d.u_px) and math.isfinite(d.v_px):
             u, v = round(d.u_px), round(d.v_px)
             cv2.drawMarker(out, (u, v), colour, cv2.MARKER_CROSS, 24, 2)
-            if math.isfinite(d.height_px):
-                half = round(d.height_px / 2)
-                cv2.line(out, (u, v - half), (u, v + half), colour, 2)
+            if math.isfinite(d.height_px):  # a cone's centroid is a third of the way up
+                h = d.height_px
+                cv2.line(out, (u, round(d.v_px - 2 * h / 3)), (u, round(d.v_px + h / 3)), colour, 2)
         rng = f"{d.range_m:.2f} m" if math.isfinite(d.range_m) else "-"
         text = (f"bearing {math.degrees(d.bearing_rad):+.1f} deg  range {rng}  "
                 f"conf {d.confidence:.2f}")
-    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour, 1, cv2.LINE_AA)
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.55, 1)
+    cv2.rectangle(out, (0, 0), (w + 12, h + base + 10), (0, 0, 0), cv2.FILLED)
+    cv2.putText(out, text, (6, h + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.55, colour, 1, cv2.LINE_AA)
     return out

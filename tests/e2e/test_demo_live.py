@@ -26,9 +26,11 @@ REPO = Path(__file__).resolve().parents[2]
 def test_demo_live_streams_the_docking_while_it_happens(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "lqd_hil.cli", "demo", "--out", str(out),
-                             "--live", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env=env, cwd=tmp_path, text=True)
+    err_path = tmp_path / "stderr.txt"
+    with err_path.open("w") as err:  # a file: a full stderr pipe would block the demo
+        proc = subprocess.Popen([sys.executable, "-m", "lqd_hil.cli", "demo", "--out", str(out),
+                                 "--live", "0"], stdout=subprocess.PIPE, stderr=err,
+                                env=env, cwd=tmp_path, text=True)
     lines: queue.Queue[str] = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout or ()],
                               daemon=True)
@@ -52,7 +54,7 @@ def test_demo_live_streams_the_docking_while_it_happens(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    stderr = proc.stderr.read() if proc.stderr else ""
+    stderr = err_path.read_text()
     assert proc.returncode == 0, "".join(stdout)[-2000:] + stderr[-2000:]
     assert stdout[-1].startswith("RESULT DOCKED reason=none"), stdout[-1]
     assert re.match(r"live view: published \d+ ticks, \d+ events, \d+ frames; dropped none$",

@@ -105,9 +105,9 @@ def test_ticks_events_and_annotated_frames_arrive_as_the_log_writes_them(view):
     decoded = cv2.imdecode(np.frombuffer(base64.b64decode(msg["data"]), np.uint8), cv2.IMREAD_COLOR)
     assert decoded.shape == image.shape
     # the detection is drawn: bright green on the centroid and along the pylon's height
-    for v in (150, 120, 185):
+    for v in (150, 100, 175):  # the bar: 2/3 of the 80 px above the centroid, 1/3 below
         assert decoded[v, 200, 1] > 150 > image[v, 200, 1], v
-    assert decoded[20, 300, 1] < 100  # away from the marks the frame is the camera's
+    assert decoded[200, 300, 1] < 100  # away from the marks the frame is the camera's
     stats = view.stats()
     assert stats.published == {"tick": len(ticks), "event": 1, "frame": 1}
     assert 0.0 < stats.offer_us[0] <= stats.offer_us[1] <= stats.offer_us[2]  # 21 offers timed
