@@ -13,7 +13,8 @@
    over) to the setpoint computed from it being written to the socket.
 3. With ``--live``: every docking of 2. runs twice on the same seed, first without and then with
    the live view (``lqd_hil.runtime.live``) and a WebSocket client connected and subscribed to all
-   its channels, as the Foxglove app is; both write the flight log, as ``demo`` does. The two arms
+   its channels, as the Foxglove app is (``tests/live_client.py`` in a process of its own, as the
+   app on another machine); both write the flight log, as ``demo`` does. The two arms
    are pooled apart and their p99 compared; the client's message counts and the view's drops are
    printed.
 
@@ -24,9 +25,12 @@ live figures (jitter above all) depend on it.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -36,29 +40,35 @@ from lqd_hil.bench import bench_steps
 from lqd_hil.config import Config
 from lqd_hil.sim.montecarlo import pin_blas_threads
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+TESTS = Path(__file__).resolve().parent.parent / "tests"
 
 START = {"profile": "ideal", "pylon_north_m": 6.0, "pylon_east_m": 0.0, "tuning": "tuned"}
 MAX_HEADING_DEG = 5.0
 
 
 def _docking(cfg: Config, seed: int, log_dir: Path | None, live: bool) -> dict[str, Any]:
-    """One docking of 2.; with ``live`` streamed to a live view that a client watches."""
+    """One docking of 2.; with ``live`` streamed to a live view that a client in its own process
+    (as the Foxglove app on another machine) watches."""
     if not live:
         return one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir)
-    from live_client import LiveClient
-
-    from lqd_hil.runtime.live import LiveOptions, LiveView
+    from lqd_hil.runtime.live import LIVE_TOPICS, LiveOptions, LiveView
 
     with LiveView(LiveOptions(port=0)) as view:
-        client = LiveClient(view.url)
-        client.subscribe()
-        client.collect()
+        client = subprocess.Popen([sys.executable, str(TESTS / "live_client.py"), view.url],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
+            deadline = time.monotonic() + 20.0
+            while view.subscribed() != set(LIVE_TOPICS):
+                if time.monotonic() > deadline or client.poll() is not None:
+                    raise RuntimeError("the live client did not subscribe")
+                time.sleep(0.05)
             r = one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, live=view)
+            out, _ = client.communicate("", timeout=20)  # stdin closed: it prints its counts
+            r["live_received"] = json.loads(out)
         finally:
-            client.close()
-        r["live_received"] = {t: len(v) for t, v in client.received.items()}
+            if client.poll() is None:
+                client.kill()
+                client.wait()
         r["live_stats"] = view.close()
     return r
 

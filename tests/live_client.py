@@ -1,6 +1,8 @@
 """A minimal Foxglove WebSocket protocol client, as the Foxglove app connects to the live view.
 
-Used by the live view's tests and by ``benchmarks/runtime_bench.py --live``. It speaks the
+Used by the live view's tests and, as a process of its own (``python tests/live_client.py URL``:
+subscribe to every channel, count the messages until standard input closes, print the counts as
+JSON), by ``benchmarks/runtime_bench.py --live``. It speaks the
 SDK's subprotocol ``foxglove.sdk.v1``: the server sends ``serverInfo`` and ``advertise`` (JSON
 text); the client sends ``subscribe``; each message then arrives as a binary frame: opcode 0x01,
 subscription id (uint32 LE), log time (uint64 LE, ns), payload.
@@ -11,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import struct
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -111,3 +114,16 @@ class LiveClient:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def main(argv: list[str]) -> int:
+    with LiveClient(argv[0]) as client:
+        client.subscribe()
+        client.collect()
+        sys.stdin.read()  # until the parent closes it
+    print(json.dumps({topic: len(got) for topic, got in client.received.items()}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -174,6 +174,10 @@ class LiveView:
         """The WebSocket address to open in the Foxglove app."""
         return f"ws://{self.options.host}:{self.port}"
 
+    def subscribed(self) -> set[str]:
+        """The topics at least one client subscribes to now."""
+        return {topic for topic, ch in self._channels.items() if ch.has_sinks()}
+
     # ---- producer side: the tick thread, the vision thread, any thread for events -------------
 
     def offer(self, item: TickRecord | Event) -> bool:

@@ -86,7 +86,7 @@ def test_ticks_events_and_annotated_frames_arrive_as_the_log_writes_them(view):
     image = _frame(rng)
     with LiveClient(view.url, TIMEOUT_S) as client:
         client.subscribe()
-        wait_for(lambda: all(ch.has_sinks() for ch in view._channels.values()), TIMEOUT_S,
+        wait_for(lambda: view.subscribed() == set(LIVE_TOPICS), TIMEOUT_S,
                  "the subscriptions to reach the server")
         for rec in ticks:
             view.offer(rec)
@@ -139,7 +139,7 @@ def test_a_full_queue_drops_the_oldest_counts_and_reports_it(monkeypatch):
     try:
         with LiveClient(view.url, TIMEOUT_S) as client:
             client.subscribe()
-            wait_for(lambda: view._channels[TOPIC_TICK].has_sinks(), TIMEOUT_S, "the subscription")
+            wait_for(lambda: TOPIC_TICK in view.subscribed(), TIMEOUT_S, "the subscription")
             assert view.offer(ticks[0])
             wait_for(taken.is_set, TIMEOUT_S, "the publisher to take the first tick")
             accepted = [view.offer(t) for t in ticks[1:]]
@@ -185,8 +185,7 @@ def test_the_runtime_streams_its_ticks_and_phase_changes(view):
     rig.runtime.live = view
     with LiveClient(view.url, TIMEOUT_S) as client:
         client.subscribe()
-        wait_for(lambda: view._channels[TOPIC_TICK].has_sinks()
-                 and view._channels[TOPIC_EVENTS].has_sinks(), TIMEOUT_S, "the subscriptions")
+        wait_for(lambda: view.subscribed() == set(LIVE_TOPICS), TIMEOUT_S, "the subscriptions")
         rig.run()
         n_ticks, n_events = len(rig.log.ticks), len(rig.log.events)
         assert n_ticks > 20
@@ -223,7 +222,7 @@ def test_a_frame_that_cannot_be_drawn_does_not_stop_the_view(view, caplog):
     tick = synthetic_tick(0, 2.0, rng)
     with LiveClient(view.url, TIMEOUT_S) as client:
         client.subscribe()
-        wait_for(lambda: all(ch.has_sinks() for ch in view._channels.values()), TIMEOUT_S,
+        wait_for(lambda: view.subscribed() == set(LIVE_TOPICS), TIMEOUT_S,
                  "the subscriptions to reach the server")
         assert view.offer_frame(2.0, 1, np.zeros((8, 8, 5), np.uint8), DET)  # 5 channels
         wait_for(lambda: "not published" in caplog.text, TIMEOUT_S, "the failure to be logged")
