@@ -57,8 +57,10 @@ def test_demo_live_streams_the_docking_while_it_happens(tmp_path: Path) -> None:
     stderr = err_path.read_text()
     assert proc.returncode == 0, "".join(stdout)[-2000:] + stderr[-2000:]
     assert stdout[-1].startswith("RESULT DOCKED reason=none"), stdout[-1]
-    assert re.match(r"live view: published \d+ ticks, \d+ events, \d+ frames; dropped none$",
-                    stdout[-2].strip()), stdout[-2]
+    summary = [ln for ln in stdout if ln.startswith("live view: published")]
+    assert len(summary) == 1 and re.match(
+        r"live view: published \d+ ticks, \d+ events, \d+ frames; dropped none$",
+        summary[0].strip()), stdout
     log = FlightLog.open(out / "flight.mcap")
     ticks = [r.json() for r in client.received[TOPIC_TICK]]
     assert [t["seq"] for t in ticks] == [t.seq for t in log.ticks]  # every tick, as logged
