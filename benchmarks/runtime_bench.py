@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from e2e_rate import one_run, print_timing
 
 from lqd_hil.bench import bench_steps
@@ -74,8 +75,11 @@ def _docking(cfg: Config, seed: int, log_dir: Path | None, live: bool) -> dict[s
 
 
 def _line(r: dict[str, Any]) -> str:
+    compute, jitter = r["samples"]["compute_ms"], np.abs(r["samples"]["jitter_ms"])
+    p99 = (f", p99 compute {np.percentile(compute, 99):.2f} ms, jitter "
+           f"{np.percentile(jitter, 99):.2f} ms" if len(compute) and len(jitter) else "")
     return (f"runtime {r['phase']}/{r['reason']}, truth range {r['final_range_m']:.2f} m, "
-            f"{r['ticks']} ticks, {r['late_ticks']} late, tick thread {r['scheduling']}")
+            f"{r['ticks']} ticks, {r['late_ticks']} late, tick thread {r['scheduling']}{p99}")
 
 
 def main(argv: list[str] | None = None) -> int:
