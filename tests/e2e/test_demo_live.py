@@ -47,13 +47,16 @@ def test_demo_live_streams_the_docking_while_it_happens(tmp_path: Path) -> None:
             client.subscribe()
             client.collect()
             proc.wait(timeout=120)
-        reader.join(timeout=10)
+        reader.join(timeout=10)  # the rest of the output
         while not lines.empty():
             stdout.append(lines.get())
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        reader.join(timeout=10)
+        if proc.stdout is not None:
+            proc.stdout.close()
     stderr = err_path.read_text()
     assert proc.returncode == 0, "".join(stdout)[-2000:] + stderr[-2000:]
     assert stdout[-1].startswith("RESULT DOCKED reason=none"), stdout[-1]
