@@ -20,8 +20,11 @@ The tick thread never waits for the network: :meth:`LiveView.offer` appends the 
 to a bounded queue under a lock (a few microseconds) and returns. When the queue is full the
 oldest item makes room (newest wins) and is counted as dropped. A publisher thread encodes the
 JSON, draws the detection into the frame, JPEG-encodes it and hands the bytes to the Foxglove
-SDK, whose server (native threads, outside the interpreter) sends them to every subscribed client;
-with no client subscribed nothing is encoded. Frames are rate-limited where they are offered (the
+SDK. It works when a tick record arrives, that is right after a tick, while the tick thread
+sleeps until the next one (a waiting frame goes out with it, or after :data:`FRAME_HOLD_S`
+without ticks), so that its work and the tick seldom compete for the interpreter. The SDK's
+server (native threads, outside the interpreter) sends the bytes to every subscribed client; with
+no client subscribed nothing is encoded. Frames are rate-limited where they are offered (the
 vision thread), before any copy. Drops are reported on ``/lqd/events`` as an ``error`` event
 ``live_queue_overflow`` and in :meth:`LiveView.close`'s :class:`LiveStats`.
 
@@ -67,6 +70,10 @@ EXTRA = "live"
 """The optional dependency set that installs the Foxglove SDK."""
 
 KINDS = ("tick", "event", "frame")
+FRAME_HOLD_S = 0.1
+"""A frame waits at most this long for the next tick record: the publisher works right after a
+tick, while the tick thread sleeps (module doc); without ticks (before the pylon is acquired)
+frames go out after this."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,6 +164,7 @@ class LiveView:
         self._frame: tuple[float, int, NDArray[np.uint8], Detection | None] | None = None
         self._frame_period_s = 1.0 / opts.image_fps if opts.image_fps > 0 else math.inf
         self._next_frame_s = -math.inf
+        self._frame_since = 0.0
         self._published = dict.fromkeys(KINDS, 0)
         self._unwatched = dict.fromkeys(KINDS, 0)
         self._dropped = dict.fromkeys(KINDS, 0)
@@ -212,8 +220,10 @@ class LiveView:
                 return False
             if self._frame is not None:
                 self._dropped["frame"] += 1
+            else:  # the publisher starts the frame's wait (it is woken by ticks otherwise)
+                self._frame_since = now
+                self._cond.notify()
             self._frame = (t_s, frame_id, image, detection)
-            self._cond.notify()
         return True
 
     # ---- publisher thread ---------------------------------------------------------------------
@@ -222,8 +232,14 @@ class LiveView:
         reported = 0
         while True:
             with self._cond:
-                while not self._items and self._frame is None and not self._stopping:
-                    self._cond.wait()
+                while not self._items and not self._stopping:
+                    if self._frame is None:
+                        self._cond.wait()
+                        continue
+                    wait = self._frame_since + FRAME_HOLD_S - time.monotonic()
+                    if wait <= 0.0:
+                        break
+                    self._cond.wait(wait)
                 if not self._items and self._frame is None:
                     return  # stopping, and everything offered before is out
                 items = list(self._items)
