@@ -17,9 +17,7 @@ p50 / p99 / max.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -36,7 +34,9 @@ from lqd_hil.runtime.realtime import realtime_python, tick_thread_priority
 from lqd_hil.sim.montecarlo import pin_blas_threads
 from lqd_hil.vision.segmentation import Detection
 
-TESTS = Path(__file__).resolve().parent.parent / "tests"
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from live_client import client_process
+
 DT_S = 0.05
 SCHEDULING: set[str] = set()
 N_STATES = 14
@@ -141,22 +141,9 @@ def main(argv: list[str] | None = None) -> int:
 def _watched_block(seconds: float, seq0: int, received: dict[str, int]) -> dict[str, Any]:
     """A block with the live view and a subscribed client process; adds the client's counts."""
     with LiveView(LiveOptions(port=0)) as view:
-        client = subprocess.Popen([sys.executable, str(TESTS / "live_client.py"), view.url],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        try:
-            deadline = time.monotonic() + 20.0
-            while view.subscribed() != set(LIVE_TOPICS):
-                if time.monotonic() > deadline or client.poll() is not None:
-                    raise RuntimeError("the live client did not subscribe")
-                time.sleep(0.05)
+        with client_process(view.url, lambda: view.subscribed() == set(LIVE_TOPICS)) as counts:
             got: dict[str, Any] = dict(_block(seconds, view, seq0))
-            time.sleep(0.5)  # the last messages reach the client
-            out, _ = client.communicate("", timeout=20)
-        finally:
-            if client.poll() is None:
-                client.kill()
-                client.wait()
-        for topic, n in json.loads(out).items():
+        for topic, n in counts.items():
             received[topic] = received.get(topic, 0) + n
         got["dropped"] = [sum(view.close().dropped.values())]
     return got

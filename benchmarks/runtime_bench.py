@@ -25,12 +25,9 @@ live figures (jitter above all) depend on it.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +38,8 @@ from lqd_hil.bench import bench_steps
 from lqd_hil.config import Config
 from lqd_hil.sim.montecarlo import pin_blas_threads
 
-TESTS = Path(__file__).resolve().parent.parent / "tests"
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from live_client import client_process
 
 START = {"profile": "ideal", "pylon_north_m": 6.0, "pylon_east_m": 0.0, "tuning": "tuned"}
 MAX_HEADING_DEG = 5.0
@@ -55,21 +53,9 @@ def _docking(cfg: Config, seed: int, log_dir: Path | None, live: bool) -> dict[s
     from lqd_hil.runtime.live import LIVE_TOPICS, LiveOptions, LiveView
 
     with LiveView(LiveOptions(port=0)) as view:
-        client = subprocess.Popen([sys.executable, str(TESTS / "live_client.py"), view.url],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        try:
-            deadline = time.monotonic() + 20.0
-            while view.subscribed() != set(LIVE_TOPICS):
-                if time.monotonic() > deadline or client.poll() is not None:
-                    raise RuntimeError("the live client did not subscribe")
-                time.sleep(0.05)
+        with client_process(view.url, lambda: view.subscribed() == set(LIVE_TOPICS)) as counts:
             r = one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, live=view)
-            out, _ = client.communicate("", timeout=20)  # stdin closed: it prints its counts
-            r["live_received"] = json.loads(out)
-        finally:
-            if client.poll() is None:
-                client.kill()
-                client.wait()
+        r["live_received"] = counts
         r["live_stats"] = view.close()
     return r
 

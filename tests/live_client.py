@@ -13,10 +13,12 @@ from __future__ import annotations
 import contextlib
 import json
 import struct
+import subprocess
 import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -114,6 +116,31 @@ class LiveClient:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def client_process(url: str, subscribed: Callable[[], bool],
+                   timeout_s: float = 20.0) -> Iterator[dict[str, int]]:
+    """This module's :func:`main` in a process of its own (as the Foxglove app on another
+    machine) watching ``url``; enters once ``subscribed()`` says its subscriptions arrived and
+    fills the yielded dict with its message counts per topic at exit."""
+    counts: dict[str, int] = {}
+    proc = subprocess.Popen([sys.executable, __file__, url], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not subscribed():
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"the live client did not subscribe within {timeout_s} s")
+            time.sleep(0.05)
+        yield counts
+        time.sleep(0.5)  # the last messages reach the client
+        out, _ = proc.communicate("", timeout=timeout_s)  # stdin closed: it prints its counts
+        counts.update(json.loads(out))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def main(argv: list[str]) -> int:
