@@ -70,6 +70,8 @@ EXTRA = "live"
 """The optional dependency set that installs the Foxglove SDK."""
 
 KINDS = ("tick", "event", "frame")
+CLOSE_GRACE_S = 0.25
+"""At close, time left to the server to send the last messages to its clients before it stops."""
 FRAME_HOLD_S = 0.1
 """A frame waits at most this long for the next tick record: the publisher works right after a
 tick, while the tick thread sleeps (module doc); without ticks (before the pylon is acquired)
@@ -302,6 +304,7 @@ class LiveView:
             self._stopping = True
             self._cond.notify()
         self._thread.join(timeout=5.0)
+        time.sleep(CLOSE_GRACE_S)  # the server's threads send what they still hold
         self._server.stop()
         for ch in self._channels.values():
             ch.close()
