@@ -43,6 +43,7 @@ from small_computer import confined
 
 from lqd_hil.config import Config
 from lqd_hil.model import wrap_angle
+from lqd_hil.runtime.live import LiveView
 from lqd_hil.runtime.runner import RunOutcome
 from lqd_hil.runtime.session import EmulatorProcess, emulator, run_docking
 from lqd_hil.sim.closed_loop import Scenario
@@ -110,11 +111,13 @@ def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, An
 
 
 def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
-            log_dir: Path | None = None, small_computer: int = 0) -> dict[str, Any]:
+            log_dir: Path | None = None, small_computer: int = 0,
+            live: LiveView | None = None) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
     flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``).
     ``small_computer`` > 0: the runtime (not the emulator) confined to that many cores of a
-    Raspberry Pi 4 approximated (:func:`small_computer.confined`), under normal scheduling."""
+    Raspberry Pi 4 approximated (:func:`small_computer.confined`), under normal scheduling. With
+    ``live`` the run is streamed to that live view."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
             Path(tmp), sitl_args(start, seed)) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
@@ -124,7 +127,7 @@ def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: floa
         log_path = None if log_dir is None else log_dir / f"run-{seed}.mcap"
         with (confined(cores=small_computer) if small_computer
               else contextlib.nullcontext("as it is")) as where:
-            out: RunOutcome = run_docking(c, log_path)
+            out: RunOutcome = run_docking(c, log_path, live=live)
         wall_s = time.monotonic() - t_start
         t = _at_rest(emu)
         emu.proc.send_signal(signal.SIGTERM)
