@@ -88,6 +88,7 @@ RANGES: dict[str, Range] = {
     "estimator.initial_covariance": Range(1e-10, 1e4),
     "estimator.initial_range_m": Range(0.0, 1000.0, lo_open=True),
     "estimator.range_floor_m": Range(0.0, 10.0, lo_open=True),
+    "estimator.max_range_m": Range(1.0, 100.0),
     "estimator.hybrid_switch_range_m": Range(0.0, 1000.0, lo_open=True),
     "estimator.hybrid_max_relative_sd": Range(0.0, 10.0, lo_open=True),
     "camera.mount_yaw_deg": Range(-45.0, 45.0),
@@ -222,6 +223,10 @@ class EstimatorConfig:
     the range, gated out beyond ``size_range_gate_sd`` standard deviations of its innovation
     (0: no gate). See docs/size_range.md.
 
+    ``max_range_m`` bounds the range estimate: a step whose mean ends beyond it is conditioned
+    on ``rho <= max_range_m`` (a truncated Gaussian: mean and square root together), in either
+    coordinate; see docs/estimation.md, "The range bound".
+
     ``camera_gate_sd`` (0 = off, the default) gates the camera bearing row: an innovation
     beyond that many standard deviations of its predicted spread ``sqrt(h P h^T + r)`` is not
     applied (a wrong blob, a reflection); see docs/estimation.md, "Consistency".
@@ -240,6 +245,7 @@ class EstimatorConfig:
     initial_covariance: tuple[float, ...] = (2.25, 0.0076, 0.0003, 0.01)
     initial_range_m: float = 5.0
     range_floor_m: float = 0.3
+    max_range_m: float = 15.0
     parameterisation: Literal["range", "inverse_range", "hybrid"] = "inverse_range"
     hybrid_switch_range_m: float = 2.0
     hybrid_max_relative_sd: float = 0.25
@@ -269,6 +275,10 @@ class EstimatorConfig:
         if not (math.isfinite(self.size_range_relative_sd) and 0.0 < self.size_range_relative_sd <= 1.0):
             raise ConfigError("estimator.size_range_relative_sd",
                               f"must be in (0, 1], got {self.size_range_relative_sd!r}")
+        if not self.max_range_m > self.initial_range_m:
+            raise ConfigError("estimator.max_range_m",
+                              f"must be > estimator.initial_range_m ({self.initial_range_m!r}), "
+                              f"got {self.max_range_m!r}")
         for key in ("size_range_gate_sd", "camera_gate_sd", "track_gate_sd"):
             gate = getattr(self, key)
             if not (math.isfinite(gate) and (gate == 0.0 or gate >= 1.0)):

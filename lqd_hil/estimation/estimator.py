@@ -157,7 +157,8 @@ class FilterModel:
     means (rad, rad/s), ``aux_noise`` their random-walk densities (rad^2/s, rad^2/s^3);
     ``track_offset_sd_rad`` the per-sample standard deviation of a measured travel offset (the
     autopilot's track), ``track_gate_sd`` its innovation gate in standard deviations (inf: no
-    gate)."""
+    gate). ``max_range_m``: the bound on the range estimate (:meth:`bound_range`); the default,
+    100 m, is the safety floor ``MIN_INVERSE_RANGE`` of the inverse-range conversion."""
 
     model: DockingModel
     process_noise: np.ndarray
@@ -174,6 +175,7 @@ class FilterModel:
     aux_noise: np.ndarray = field(default_factory=lambda: np.zeros(0))
     track_offset_sd_rad: float = math.radians(2.0)
     track_gate_sd: float = math.inf
+    max_range_m: float = 1.0 / inv.MIN_INVERSE_RANGE
 
     @staticmethod
     def config_kwargs(cfg: Config) -> dict[str, Any]:
@@ -211,6 +213,7 @@ class FilterModel:
             "aux_noise": np.asarray(noise, dtype=float),
             "track_offset_sd_rad": math.radians(ec.track_offset_sd_deg),
             "track_gate_sd": ec.track_gate_sd or math.inf,
+            "max_range_m": ec.max_range_m,
         }
 
     # ---- indices --------------------------------------------------------------------------------
@@ -388,6 +391,15 @@ class FilterModel:
         if x.shape[0] == 4:
             return q4
         return np.concatenate((q4, self.aux_noise))
+
+    def bound_range(self, x: np.ndarray, s: np.ndarray, use_inv: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (n,) and square root (n, n) in the step's coordinate conditioned on
+        ``rho <= max_range_m`` when the mean lies beyond it: ``w >= 1 / max_range_m`` in inverse
+        range, ``rho <= max_range_m`` in range (:func:`~lqd_hil.estimation.inverse_range.truncate_below`,
+        the truncated Gaussian's exact mean and covariance); unchanged otherwise."""
+        if use_inv:
+            return inv.truncate_below(x, s, 1.0 / self.max_range_m)
+        return inv.truncate_below(x, s, self.max_range_m, sign=-1.0)
 
     # ---- measurement update ---------------------------------------------------------------------
     def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:

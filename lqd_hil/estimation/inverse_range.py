@@ -24,10 +24,65 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import erfcx
 
-#: Smallest inverse range the filter keeps (1/m): a measurement update that would push w to or below
-#: zero (range at or beyond infinity) is clipped here, i.e. at 100 m.
+#: Smallest inverse range any conversion accepts (1/m), i.e. 100 m: a safety floor so that 1/w stays
+#: finite. The filters themselves keep w above the tighter bound 1 / ``estimator.max_range_m`` by a
+#: truncated-Gaussian update of mean and square root (:func:`truncate_below`); this floor acts only
+#: on an estimate that never went through a filter step.
 MIN_INVERSE_RANGE = 0.01
+
+
+def truncated_moments(mu: float, sd: float, bound: float) -> tuple[float, float]:
+    """Mean and standard deviation of N(mu, sd^2) truncated to ``x >= bound`` (units of x).
+
+    With ``a = (bound - mu) / sd`` and the inverse Mills ratio ``l = phi(a) / (1 - Phi(a))``::
+
+        mean = mu + sd l,    sd' = sd sqrt(1 - l (l - a))
+
+    (the moments of a normal truncated below, as in Johnson, Kotz and Balakrishnan,
+    *Continuous Univariate Distributions*, vol. 1, ch. 13).
+    ``l`` is computed as ``sqrt(2 / pi) / erfcx(a / sqrt(2))``, finite however far the mean lies
+    beyond the bound. For ``a >> 1`` the truncated density tends to an exponential of scale
+    ``sd / a`` and ``1 - l (l - a)`` to ``1 / a^2``; it is floored at ``1 / (a^2 + 2)^2`` against
+    rounding (tests: against scipy's truncated normal for a in [-5, 40] to 1e-6 relative)."""
+    a = (bound - mu) / sd
+    lam = math.sqrt(2.0 / math.pi) / float(erfcx(a / math.sqrt(2.0)))
+    var_ratio = 1.0 - lam * (lam - a)
+    var_ratio = max(var_ratio, 1.0 / (a * a + 2.0) ** 2 if a > 0.0 else 0.0, 1e-12)
+    return mu + sd * lam, sd * math.sqrt(var_ratio)
+
+
+def truncate_below(x: np.ndarray, s: np.ndarray, bound: float,
+                   sign: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Condition the Gaussian N(x, S S^T) (x (n,), S (n, n) lower-triangular, positive diagonal)
+    on ``sign * x[0] >= sign * bound`` (``sign`` -1: an upper bound) when its mean violates it,
+    by the truncated moments of x[0]'s marginal (:func:`truncated_moments`) carried to the other
+    states through their correlation; a mean inside the bound is returned as it is (the same
+    objects).
+
+    The truncated joint density keeps the conditional of the other states given x[0], so its
+    mean and covariance are exactly the Gaussian update
+    ``x' = x + P e_0 (mu' - mu) / sigma^2``,
+    ``P' = P - P e_0 e_0^T P (1 - sigma'^2 / sigma^2) / sigma^2`` with ``sigma = S[0, 0]``
+    and (mu', sigma') the truncated moments. Row 0 of a lower-triangular S is
+    ``[sigma, 0, ...]``, so ``P e_0 = sigma S[:, 0]``: the update is
+    ``x' = x + S[:, 0] (mu' - mu) / sigma`` and column 0 of S scaled by ``sigma' / sigma``,
+    which keeps S lower-triangular with a positive diagonal (no refactorisation)."""
+    mu = float(x[0])
+    if sign * (mu - bound) >= 0.0:
+        return x, s
+    sd = float(s[0, 0])
+    if not (sd > 0.0 and math.isfinite(sd) and math.isfinite(mu)):
+        return x, s
+    m_t, sd_t = truncated_moments(sign * mu, sd, sign * bound)
+    mean = sign * m_t
+    col = s[:, 0]
+    x_new = x + col * ((mean - mu) / sd)
+    x_new[0] = max(mean, bound) if sign > 0 else min(mean, bound)  # rounding stays inside
+    s_new = s.copy()
+    s_new[:, 0] = col * (sd_t / sd)
+    return x_new, s_new
 
 
 def to_inverse(x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

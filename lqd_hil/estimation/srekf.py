@@ -36,6 +36,11 @@ Auxiliary states (docs/estimation.md), after the paper's four, each enabled by a
 * ``gyro_bias`` b (rad/s, dock frame): with a measured yaw rate r the heading is predicted by
   ``psi_dot = r - b``; b is a random walk, observable against the compass.
 
+A prediction or update whose range mean ends beyond ``estimator.max_range_m`` is conditioned on
+the bound (:meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`: the truncated
+Gaussian's mean and square root, in the step's coordinate), so mean and S stay consistent where
+a clip of the mean alone did not.
+
 Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite (or a range
 that is not > 0) is rejected (its row is dropped and counted), never propagated. The functions
 are pure: an :class:`Estimate` in, a new one out. What the filters share (parameters, process
@@ -117,6 +122,7 @@ class SquareRootEKF(FilterModel):
         s_new = tria(np.hstack((phi @ s_in, np.diag(np.sqrt(q * dt_s)))))
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
             raise EstimatorError("prediction produced a non-finite state")
+        x_new, s_new = self.bound_range(x_new, s_new, use_inv)
         if use_inv:
             x_new, s_new = inv.from_inverse(x_new, s_new)
         return self._from_full(x_new, s_new, est.t_s + dt_s)
@@ -141,7 +147,7 @@ class SquareRootEKF(FilterModel):
         post, info = self.sqrt_update(x, s_in, use_inv, float(est.x[0]), z, range_m, track_offset_rad)
         if post is None:
             return est, info
-        x_new, s_new = post
+        x_new, s_new = self.bound_range(post[0], post[1], use_inv)
         if use_inv:
             x_new, s_new = inv.from_inverse(x_new, s_new)
         return self._from_full(x_new, s_new, est.t_s), info

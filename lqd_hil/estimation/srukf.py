@@ -38,19 +38,21 @@ the update is the EKF's square-root QR update
 update, without drawing sigma points.
 
 **Inverse range** (``estimator.parameterisation = "inverse_range"``, or ``"hybrid"`` below its
-switch range): the filter runs on y = [w = 1/rho, beta, psi, V, aux] and keeps that mean and
-square root in :attr:`Estimate.native`. The controller's [rho, beta, psi, V] and S are the
-unscented transform of y through ``rho = 1 / w`` (no additive noise), which replaces the
-first-order map ``sigma_rho = sigma_w / w^2`` of the EKF: its mean is ``E[1/w]`` over the sigma
-points, not ``1 / w_hat``. w is clipped at ``MIN_INVERSE_RANGE`` (100 m) in that transform and
-in the mean after an update, as in the EKF. An estimate that arrives without the native pair
-(the prior, a switch from range to inverse range) is mapped to w as the EKF maps it
+switch range): the filter runs on y = [w = 1/rho, beta, psi, V, aux] and keeps that mean and square
+root in :attr:`Estimate.native`. The controller's [rho, beta, psi, V] and S are the unscented
+transform of y through ``rho = 1 / w`` (no additive noise), which replaces the first-order map
+``sigma_rho = sigma_w / w^2`` of the EKF: its mean is ``E[1/w]`` over the sigma points, not ``1 /
+w_hat``. A mean beyond the range bound (``estimator.max_range_m``) is first conditioned on it as in
+the EKF (the truncated Gaussian, :meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`),
+and the sigma points that still lie beyond it map to the bound, so the reported rho-hat and S never
+exceed it. An estimate that arrives without the native pair (the prior, a switch from range to
+inverse range) is mapped to w as the EKF maps it
 (:func:`~lqd_hil.estimation.inverse_range.to_inverse`, ``sigma_w = sigma_rho / rho^2``): the
-configured prior in rho is read as the EKF reads it, so both filters start from the same belief
-in w. (Its sigma-point image in rho then has a mean above ``1 / w_hat``: a Gaussian in w is
-skewed towards long ranges in rho.) With ``"hybrid"`` the switch is decided on ``1 / w_hat``
-while the filter runs on w (:meth:`SquareRootUKF._use_inverse`); a switch back to rho starts
-from the sigma-point estimate.
+configured prior in rho is read as the EKF reads it, so both filters start from the same belief in
+w. (Its sigma-point image in rho then has a mean above ``1 / w_hat``: a Gaussian in w is skewed
+towards long ranges in rho.) With ``"hybrid"`` the switch is decided on ``1 / w_hat`` while the
+filter runs on w (:meth:`SquareRootUKF._use_inverse`); a switch back to rho starts from the
+sigma-point estimate.
 
 Angles are not wrapped inside the sigma-point set: the spread in beta and psi is a few degrees.
 """
@@ -74,7 +76,6 @@ from lqd_hil.estimation.estimator import (
     UpdateInfo,
     tria,
 )
-from lqd_hil.estimation.inverse_range import MIN_INVERSE_RANGE
 
 __all__ = ["SigmaWeights", "SquareRootUKF", "chol_update", "sigma_points", "unscented_sqrt"]
 
@@ -225,12 +226,11 @@ class SquareRootUKF(FilterModel):
         """The estimate in [rho, beta, psi, V, aux] from the step's mean and square root."""
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(s))):
             raise EstimatorError("the unscented filter produced a non-finite state")
+        x, s = self.bound_range(x, s, use_inv)
         if not use_inv:
             return self._from_full(x, s, t_s)
-        x = x.copy()
-        x[0] = max(float(x[0]), MIN_INVERSE_RANGE)
         pts = sigma_points(x, s, self.weights().gamma)
-        pts[0] = 1.0 / np.maximum(pts[0], MIN_INVERSE_RANGE)
+        pts[0] = 1.0 / np.maximum(pts[0], 1.0 / self.max_range_m)
         y, s_y = unscented_sqrt(pts, self.weights())
         return self._from_full(y, s_y, t_s, native=(x, s))
 

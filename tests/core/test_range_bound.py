@@ -1,0 +1,134 @@
+"""The range bound (``estimator.max_range_m``): the truncated-Gaussian moments against independent
+computations (scipy's truncated normal, numerical integration, rejection sampling of a correlated
+Gaussian), and both filters keeping mean and square root consistent at the bound."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate
+from scipy.stats import truncnorm
+
+from lqd_hil.config import Config, ConfigError
+from lqd_hil.estimation import inverse_range as inv
+from lqd_hil.estimation.estimate import Estimate
+from lqd_hil.estimation.estimator import make_estimator
+from lqd_hil.estimation.inverse_range import truncate_below, truncated_moments
+
+
+@pytest.mark.parametrize("a", [-5.0, -1.0, 0.0, 0.5, 2.0, 5.0, 10.0, 20.0, 40.0])
+def test_truncated_moments_match_scipy(a):
+    mu, sd = 0.3, 0.02
+    mean, sd_t = truncated_moments(mu, sd, mu + a * sd)
+    m_ref, v_ref = truncnorm.stats(a, math.inf, loc=mu, scale=sd, moments="mv")
+    assert mean == pytest.approx(float(m_ref), rel=1e-12, abs=1e-15)
+    assert sd_t == pytest.approx(math.sqrt(float(v_ref)), rel=1e-6)
+
+
+@pytest.mark.parametrize("mu, sd, bound", [(0.0, 1.0, 0.7), (0.05, 0.04, 0.0667), (-0.02, 0.01, 0.05)])
+def test_truncated_moments_match_integration(mu, sd, bound):
+    pdf = lambda x: math.exp(-0.5 * ((x - mu) / sd) ** 2)  # noqa: E731
+    hi = max(bound, mu) + 60.0 * sd
+    z = integrate.quad(pdf, bound, hi, epsabs=0, epsrel=1e-12, limit=200)[0]
+    m1 = integrate.quad(lambda x: x * pdf(x), bound, hi, epsabs=0, epsrel=1e-12, limit=200)[0] / z
+    m2 = integrate.quad(lambda x: (x - m1) ** 2 * pdf(x), bound, hi, epsabs=0, epsrel=1e-12,
+                        limit=200)[0] / z
+    mean, sd_t = truncated_moments(mu, sd, bound)
+    assert mean == pytest.approx(m1, rel=1e-8)
+    assert sd_t == pytest.approx(math.sqrt(m2), rel=1e-6)
+    assert mean > bound
+
+
+def _random_sqrt(rng, n):
+    a = rng.normal(size=(n, n))
+    p = a @ a.T + n * np.eye(n)
+    return np.linalg.cholesky(p * 0.01)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_truncate_below_matches_rejection_sampling(sign):
+    """Mean and covariance of a correlated 4-D Gaussian conditioned on its first state beyond a
+    bound, from 400 000 samples, against the square-root update (within 5 Monte Carlo sd)."""
+    rng = np.random.default_rng(13)
+    s = _random_sqrt(rng, 4)
+    x = np.array([0.05, 0.1, -0.2, 0.3])
+    bound = float(x[0] + sign * 0.5 * s[0, 0])  # the mean violates it by half a sd
+    x_t, s_t = truncate_below(x, s, bound, sign=sign)
+    samples = x + rng.standard_normal((400_000, 4)) @ s.T
+    kept = samples[sign * samples[:, 0] >= sign * bound]
+    mean_mc = kept.mean(axis=0)
+    cov_mc = np.cov(kept.T)
+    se = np.sqrt(np.diag(cov_mc) / kept.shape[0])
+    assert np.all(np.abs(x_t - mean_mc) < 5.0 * se)
+    p_t = s_t @ s_t.T
+    d = np.diag(cov_mc)
+    se_cov = np.sqrt((np.outer(d, d) + cov_mc**2) / kept.shape[0])  # sd of a sample covariance
+    assert np.all(np.abs(p_t - cov_mc) < 5.0 * se_cov)
+    # the truncation matters: the untruncated covariance is far outside those tolerances
+    assert np.abs(s @ s.T - cov_mc)[0, 0] > 50.0 * se_cov[0, 0]
+    # and the update itself: S stays lower-triangular with a positive diagonal
+    assert np.allclose(np.triu(s_t, 1), 0.0) and np.all(np.diag(s_t) > 0.0)
+    assert sign * x_t[0] > sign * bound
+
+
+def test_truncate_below_leaves_a_mean_inside_the_bound_alone():
+    s = np.diag([0.1, 0.2])
+    x = np.array([0.5, 1.0])
+    assert truncate_below(x, s, 0.4) == (x, s)
+    assert truncate_below(x, s, 0.6, sign=-1.0) == (x, s)
+
+
+def _estimate_beyond(kind: str, parameterisation: str, max_range_m: float):
+    """A filter whose next update pulls the range beyond the bound: a prior at 0.9 of the bound
+    with a large sd and a bearing that says 'much farther'."""
+    cfg = Config().replace(estimator={"kind": kind, "parameterisation": parameterisation,
+                                      "max_range_m": max_range_m, "travel_offset": False,
+                                      "gyro_bias": False})
+    f = make_estimator(cfg)
+    rho = 0.9 * max_range_m
+    s = np.diag([0.5 * rho, 0.05, 0.01, 0.05])
+    s[1, 0] = 0.04  # range and bearing correlated: the bearing moves the range
+    est = Estimate(x=np.array([rho, 0.2, 0.0, 0.3]), S=s, t_s=0.0)
+    return f, est
+
+
+@pytest.mark.parametrize("kind", ["srekf", "srukf"])
+@pytest.mark.parametrize("parameterisation", ["inverse_range", "range"])
+def test_filters_keep_the_range_inside_the_bound(kind, parameterisation):
+    f, est = _estimate_beyond(kind, parameterisation, 10.0)
+    for _ in range(20):
+        est, _info = f.update(est, (0.5, 0.0, 0.3))
+        est = f.predict(est, np.array([0.0, 0.3]), 0.05)
+        assert float(est.x[0]) <= 10.0
+        assert np.all(np.isfinite(est.S)) and np.all(np.diag(est.S) > 0.0)
+    # the bound acted: without it the same bearings push the range beyond 10 m
+    f_free, est_free = _estimate_beyond(kind, parameterisation, 100.0)
+    for _ in range(20):
+        est_free, _info = f_free.update(est_free, (0.5, 0.0, 0.3))
+        est_free = f_free.predict(est_free, np.array([0.0, 0.3]), 0.05)
+    assert float(est_free.x[0]) > 10.0
+
+
+def test_ekf_update_at_the_bound_is_the_truncated_gaussian():
+    """The EKF in inverse range: the update that ends beyond the bound gives what the plain
+    update followed by :func:`truncate_below` at w = 1 / max_range gives."""
+    f, est = _estimate_beyond("srekf", "inverse_range", 10.0)
+    y, s_y = inv.to_inverse(est.x, est.S)
+    post, _info = f.sqrt_update(y, s_y, True, float(est.x[0]), (0.5, 0.0, 0.3))
+    assert post is not None and post[0][0] < 0.1  # the plain update went beyond 10 m
+    want = inv.from_inverse(*truncate_below(post[0], post[1], 0.1))
+    got, _info = f.update(est, (0.5, 0.0, 0.3))
+    assert np.allclose(got.x, want[0], rtol=1e-12) and np.allclose(got.S, want[1], rtol=1e-12)
+
+
+@pytest.mark.parametrize("value", [0.5, 101.0, math.nan])
+def test_max_range_out_of_range_is_a_config_error(value):
+    with pytest.raises(ConfigError, match=r"estimator\.max_range_m"):
+        Config().replace(estimator={"max_range_m": value})
+
+
+def test_max_range_must_exceed_the_initial_range():
+    with pytest.raises(ConfigError, match=r"estimator\.max_range_m"):
+        Config().replace(estimator={"max_range_m": 5.0, "initial_range_m": 5.0})
