@@ -1,9 +1,11 @@
 """The square-root EKF's closed loop pinned to figures recorded before the estimator interface
 existed (the filter moved behind :class:`~lqd_hil.estimation.estimator.FilterModel` and
 ``estimator.kind``): a short seeded run of the offline simulator, three estimator
-configurations, must reproduce them. Tolerance 1e-12 relative, for another machine's LAPACK; on
+configurations, must reproduce them. Tolerance 1e-10 relative, for another machine's LAPACK: on
 the machine they were recorded on the figures are bit-identical (``lqd-hil simulate --runs 20
---seed 1 --json`` too, apart from the step time)."""
+--seed 1 --json`` too, apart from the step time); on the 2-core AMD EPYC machine of 2026-12-22 the
+same code gives up to 1.2e-11 relative off (before and after the range bound, which never acts
+in these runs: bit-identical to each other)."""
 
 from __future__ import annotations
 
@@ -102,4 +104,4 @@ def test_srekf_closed_loop_is_unchanged(name):
            "u_sum": float(np.asarray(tr.u).sum()), "cost_eq14": r.cost_eq14, "cost_true": r.cost_true}
     want = PINNED[name]
     for key, value in want.items():
-        assert got[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+        assert got[key] == pytest.approx(value, rel=1e-10, abs=1e-15), key
