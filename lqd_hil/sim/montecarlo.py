@@ -88,7 +88,8 @@ def run_many(
 
 def _mean_sd(values: list[float]) -> dict[str, float]:
     a = np.asarray(values, dtype=float)
-    return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0}
+    return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+            "median": float(np.median(a))}
 
 
 def _band_entry(mean: float | None, dof: int, count: int) -> dict[str, Any]:
