@@ -44,9 +44,10 @@ transform of y through ``rho = 1 / w`` (no additive noise), which replaces the f
 ``sigma_rho = sigma_w / w^2`` of the EKF: its mean is ``E[1/w]`` over the sigma points, not ``1 /
 w_hat``. A mean beyond the range bound (``estimator.max_range_m``) is first conditioned on it as in
 the EKF (the truncated Gaussian, :meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`),
-and the sigma points that still lie beyond it map to the bound, so the reported rho-hat and S never
-exceed it. An estimate that arrives without the native pair (the prior, a switch from range to
-inverse range) is mapped to w as the EKF maps it
+and the sigma points that still lie beyond it map to the bound, so the reported rho-hat stays
+within it (when alpha^2 (n + kappa) >= 1, as with the defaults;
+:meth:`SquareRootUKF.range_transform`). An estimate that arrives without the native pair (the
+prior, a switch from range to inverse range) is mapped to w as the EKF maps it
 (:func:`~lqd_hil.estimation.inverse_range.to_inverse`, ``sigma_w = sigma_rho / rho^2``): the
 configured prior in rho is read as the EKF reads it, so both filters start from the same belief in
 w. (Its sigma-point image in rho then has a mean above ``1 / w_hat``: a Gaussian in w is skewed
@@ -229,10 +230,59 @@ class SquareRootUKF(FilterModel):
         x, s = self.bound_range(x, s, use_inv)
         if not use_inv:
             return self._from_full(x, s, t_s)
-        pts = sigma_points(x, s, self.weights().gamma)
-        pts[0] = 1.0 / np.maximum(pts[0], 1.0 / self.max_range_m)
-        y, s_y = unscented_sqrt(pts, self.weights())
+        y, s_y = self.range_transform(x, s)
         return self._from_full(y, s_y, t_s, native=(x, s))
+
+    def range_transform(self, x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The unscented transform of N(x, S S^T) in w = 1/rho (x (n,), S (n, n) lower-triangular)
+        through ``rho = 1 / max(w, 1 / max_range_m)``, the other states unchanged: the mean (n,)
+        and lower-triangular square root (n, n) the controller sees, in O(n^2).
+
+        Row 0 of S is ``[sigma_w, 0, ...]``, so of the 2n + 1 sigma points only ``X_1`` and
+        ``X_{n+1}`` differ from the mean in w: ``rho_0 = g(w)`` at the other 2n - 1 and
+        ``rho_pm = g(w +- gamma sigma_w)``. With ``W = 1 / (2 (n + lam))`` and deviations
+        ``d = rho - rho_bar``::
+
+            rho_bar = (Wm_0 + (2n - 2) W) rho_0 + W (rho_+ + rho_-)
+            var     = (Wc_0 + (2n - 2) W) d_0^2 + W (d_+^2 + d_-^2)
+            cov(rho, x_j) = W gamma (rho_+ - rho_-) S[j, 0]   (j >= 1)
+
+        and the other states' covariance is unchanged (their sigma points are linear). The new
+        square root has ``sqrt(var)`` and ``k S[1:, 0]`` (``k = W gamma (rho_+ - rho_-) / sqrt(var)``)
+        in column 0 and, below, the factor of ``S[1:, 1:] S[1:, 1:]^T + (1 - k^2) S[1:, 0] S[1:, 0]^T``:
+        one rank-one Cholesky update (or downdate when ``k^2 > 1``, possible only when
+        ``Wc_0 + (2n - 2) W < 0``) of ``S[1:, 1:]``. When ``alpha^2 (n + kappa) >= 1`` (the
+        defaults: 1.5) the mean weights of the three values are non-negative, so rho_bar lies
+        within ``max_range_m``; a smaller spread extrapolates beyond it. In the
+        linear limit ``k = -1`` and this is the first-order map of the EKF. Identical, to rounding,
+        to the square-root transform of all sigma points (:func:`unscented_sqrt`; the tests compare
+        it with the dense transform)."""
+        wts = self.weights()
+        n = x.shape[0]
+        w_min = 1.0 / self.max_range_m
+        w, sd = float(x[0]), float(s[0, 0])
+        g = wts.gamma * sd
+        r0 = 1.0 / max(w, w_min)
+        rp = 1.0 / max(w + g, w_min)
+        rm = 1.0 / max(w - g, w_min)
+        wi = float(wts.wm[1])
+        rest = (2 * n - 2) * wi
+        mean = (float(wts.wm[0]) + rest) * r0 + wi * (rp + rm)
+        d0, dp, dm = r0 - mean, rp - mean, rm - mean
+        var = (float(wts.wc[0]) + rest) * d0 * d0 + wi * (dp * dp + dm * dm)
+        if not var > 0.0:
+            raise EstimatorError("the unscented transform to range lost positive definiteness")
+        sd_rho = math.sqrt(var)
+        k = wi * wts.gamma * (rp - rm) / sd_rho
+        y = x.copy()
+        y[0] = mean
+        s_y = np.zeros_like(s)
+        s_y[0, 0] = sd_rho
+        s_y[1:, 0] = k * s[1:, 0]
+        one_minus = 1.0 - k * k
+        s_y[1:, 1:] = chol_update(s[1:, 1:], math.sqrt(abs(one_minus)) * s[1:, 0],
+                                  1.0 if one_minus >= 0.0 else -1.0)
+        return y, s_y
 
     # ---- the interface --------------------------------------------------------------------------
     def predict(

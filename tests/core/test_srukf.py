@@ -15,9 +15,8 @@ from lqd_hil.cli import main
 from lqd_hil.config import Config, ConfigError, load_config
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.estimator import EstimatorError, Field, make_estimator
-from lqd_hil.estimation.inverse_range import MIN_INVERSE_RANGE
 from lqd_hil.estimation.srekf import SquareRootEKF
-from lqd_hil.estimation.srukf import SigmaWeights, SquareRootUKF, chol_update, unscented_sqrt
+from lqd_hil.estimation.srukf import SigmaWeights, SquareRootUKF, chol_update, sigma_points, unscented_sqrt
 from lqd_hil.model import H, wrap_angle
 from lqd_hil.observation import Observation
 from lqd_hil.tick import DockingCore
@@ -193,7 +192,7 @@ def test_predict_and_update_match_the_dense_ukf(param, aux, alpha, beta, kappa):
         assert np.allclose(np.triu(s_rep, 1), 0.0) and np.all(np.diag(s_rep) > 0.0)
         if use_inv:  # the reported rho is the sigma-point image of 1/w
             pts, wm, wc = dense_sigma(xn, sn @ sn.T, alpha, beta, kappa)
-            pts[0] = 1.0 / np.maximum(pts[0], MIN_INVERSE_RANGE)
+            pts[0] = 1.0 / np.maximum(pts[0], 1.0 / ukf.max_range_m)
             rep_m, rep_p = dense_ut(pts, wm, wc)
             y_rep, _ = pred.full()
             assert np.allclose(y_rep, rep_m, rtol=0, atol=TOL)
@@ -399,3 +398,40 @@ def test_a_ukf_run_replays_bit_exactly(tmp_path, capsys):
     assert main(["replay", str(log), "--config", str(ekf), "--json"]) == 0
     rep2 = json.loads(capsys.readouterr().out)
     assert rep2["same_config"] is False and rep2["max_abs_diff_u"] > 0.0
+
+
+@pytest.mark.parametrize("aux", [False, True])
+@pytest.mark.parametrize("alpha", [0.5, 0.1])
+def test_range_transform_is_the_sigma_point_transform(aux, alpha):
+    """The O(n^2) transform to rho (three distinct sigma points in w) against the square-root
+    transform of all 2n + 1 sigma points, near the range bound too (sigma points beyond it map to
+    it). With the default alpha the factor below rho always takes a rank-one update (k^2 <= 1
+    when Wc_0 + (2n - 2) W >= 0); alpha = 0.1 makes that weight and the mean weight of the
+    centre negative."""
+    rng = np.random.default_rng([17, int(aux)])
+    ukf = make_estimator(Config().replace(estimator={"kind": "srukf", "travel_offset": aux,
+                                                     "gyro_bias": aux, "ukf_alpha": alpha}))
+    assert isinstance(ukf, SquareRootUKF)
+    wts = ukf.weights()
+    w_min = 1.0 / ukf.max_range_m
+    kinds = set()
+    for rho in (0.5, 2.0, 5.0, 10.0, 14.0, 15.0):  # a bounded mean: at most max_range_m
+        for rel in (0.05, 0.3, 0.8, 1.5):
+            n = ukf.n
+            s = _spd_sqrt(rng, n, 0.05)
+            s[0, 1:] = 0.0
+            x = np.concatenate(([1.0 / rho], rng.uniform(-0.1, 0.1, n - 1)))
+            s[0, 0] = rel * x[0]
+            y, s_y = ukf.range_transform(x, s)
+            pts = sigma_points(x, s, wts.gamma)
+            pts[0] = 1.0 / np.maximum(pts[0], w_min)
+            y_ref, s_ref = unscented_sqrt(pts, wts)
+            assert np.allclose(y, y_ref, rtol=1e-12, atol=1e-12)
+            assert np.allclose(s_y @ s_y.T, s_ref @ s_ref.T, rtol=1e-9, atol=1e-12)
+            assert np.allclose(np.triu(s_y, 1), 0.0) and np.all(np.diag(s_y) > 0.0)
+            k = s_y[1, 0] / s[1, 0]
+            kinds.add(k * k > 1.0)
+            if alpha == 0.5:  # alpha^2 (n + kappa) >= 1: the mean is a convex combination
+                assert y[0] <= ukf.max_range_m + 1e-9
+    if alpha == 0.5:
+        assert kinds == {False}
