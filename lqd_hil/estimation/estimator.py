@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Protocol
 
 import numpy as np
@@ -63,13 +64,39 @@ class EstimatorError(RuntimeError):
     """The filter cannot continue (a non-finite state or a singular square root)."""
 
 
+@lru_cache(maxsize=16)
+def _upper_strict(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
+
+
+def _qr_r_numpy(b: np.ndarray) -> None:
+    b[:] = np.linalg.qr(b, mode="r")
+
+
+try:  # numpy's own QR kernel without the wrapper of ``numpy.linalg.qr``: the same LAPACK call
+    from numpy.linalg import _umath_linalg
+
+    def _qr_r_inplace(b: np.ndarray) -> None:
+        _umath_linalg.qr_r_raw(b, signature="d->d")
+except (ImportError, AttributeError):  # pragma: no cover - another numpy
+    _qr_r_inplace = _qr_r_numpy
+
+
 def tria(a: np.ndarray) -> np.ndarray:
-    """Lower-triangular L with positive diagonal and L L^T = a a^T (a is n x k, k >= n)."""
-    r: np.ndarray = np.linalg.qr(a.T, mode="r")  # type: ignore[assignment]
+    """Lower-triangular L with positive diagonal and L L^T = a a^T (a is n x k, k >= n): the
+    transposed R of the QR factorisation of a^T, columns flipped so the diagonal is positive.
+    The QR is numpy's kernel called directly (the same arithmetic as ``numpy.linalg.qr(a.T,
+    mode="r")``, bit for bit: the filters' matrices are at most 9 x 18, where that wrapper spends
+    most of its time around the call)."""
     n = a.shape[0]
-    l_mat = r[:n, :n].T
-    signs = np.sign(np.diag(l_mat))
-    signs[signs == 0.0] = 1.0
+    b = np.array(a.T, dtype=float, order="C")  # a copy: the kernel overwrites it
+    _qr_r_inplace(b)
+    l_mat = b[:n, :n].T
+    l_mat[_upper_strict(n)] = 0.0  # below R's diagonal the kernel leaves its Householder vectors
+    d = l_mat.diagonal()
+    if np.all(d > 0.0):
+        return l_mat
+    signs = np.where(d < 0.0, -1.0, 1.0)
     return l_mat * signs  # flip columns so the diagonal is positive
 
 

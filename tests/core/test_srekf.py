@@ -369,3 +369,25 @@ def test_measured_speed_moves_range_and_bearing_not_the_speed_model(ekf):
     # the speed state's uncertainty no longer spreads into range through the kinematics
     p_slow, p_model = slow.S @ slow.S.T, model.S @ model.S.T
     assert abs(p_slow[0, 3]) < abs(p_model[0, 3])
+
+
+def test_tria_is_numpys_qr_bit_for_bit():
+    """``tria`` calls numpy's QR kernel without its wrapper: the factor must be exactly the one
+    from ``numpy.linalg.qr(a.T, mode="r")`` (columns flipped to a positive diagonal), for the
+    shapes the filters use, C or Fortran ordered, with a column that makes R's diagonal zero."""
+    from lqd_hil.estimation.estimator import tria
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n = int(rng.integers(1, 10))
+        a = rng.normal(size=(n, int(rng.integers(n, 2 * n + 8)))) * rng.uniform(1e-4, 1e3, (n, 1))
+        if trial % 7 == 0:
+            a[0] = 0.0
+        if trial % 2:
+            a = np.asfortranarray(a)
+        r = np.linalg.qr(a.T, mode="r")[:n, :n].T
+        signs = np.sign(np.diag(r))
+        signs[signs == 0.0] = 1.0
+        got = tria(a)
+        assert np.array_equal(got, r * signs)
+        assert np.all(np.diag(got) >= 0.0) and np.array_equal(np.triu(got, 1), np.zeros((n, n)))
