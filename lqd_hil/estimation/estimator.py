@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Protocol
 
 import numpy as np
@@ -63,13 +64,39 @@ class EstimatorError(RuntimeError):
     """The filter cannot continue (a non-finite state or a singular square root)."""
 
 
+@lru_cache(maxsize=16)
+def _upper_strict(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
+
+
+def _qr_r_numpy(b: np.ndarray) -> None:
+    b[:] = np.linalg.qr(b, mode="r")
+
+
+try:  # numpy's own QR kernel without the wrapper of ``numpy.linalg.qr``: the same LAPACK call
+    from numpy.linalg import _umath_linalg
+
+    def _qr_r_inplace(b: np.ndarray) -> None:
+        _umath_linalg.qr_r_raw(b, signature="d->d")
+except (ImportError, AttributeError):  # pragma: no cover - another numpy
+    _qr_r_inplace = _qr_r_numpy
+
+
 def tria(a: np.ndarray) -> np.ndarray:
-    """Lower-triangular L with positive diagonal and L L^T = a a^T (a is n x k, k >= n)."""
-    r: np.ndarray = np.linalg.qr(a.T, mode="r")  # type: ignore[assignment]
+    """Lower-triangular L with positive diagonal and L L^T = a a^T (a is n x k, k >= n): the
+    transposed R of the QR factorisation of a^T, columns flipped so the diagonal is positive.
+    The QR is numpy's kernel called directly (the same arithmetic as ``numpy.linalg.qr(a.T,
+    mode="r")``, bit for bit: the filters' matrices are at most 9 x 18, where that wrapper spends
+    most of its time around the call)."""
     n = a.shape[0]
-    l_mat = r[:n, :n].T
-    signs = np.sign(np.diag(l_mat))
-    signs[signs == 0.0] = 1.0
+    b = np.array(a.T, dtype=float, order="C")  # a copy: the kernel overwrites it
+    _qr_r_inplace(b)
+    l_mat = b[:n, :n].T
+    l_mat[_upper_strict(n)] = 0.0  # below R's diagonal the kernel leaves its Householder vectors
+    d = l_mat.diagonal()
+    if np.all(d > 0.0):
+        return l_mat
+    signs = np.where(d < 0.0, -1.0, 1.0)
     return l_mat * signs  # flip columns so the diagonal is positive
 
 
@@ -157,7 +184,8 @@ class FilterModel:
     means (rad, rad/s), ``aux_noise`` their random-walk densities (rad^2/s, rad^2/s^3);
     ``track_offset_sd_rad`` the per-sample standard deviation of a measured travel offset (the
     autopilot's track), ``track_gate_sd`` its innovation gate in standard deviations (inf: no
-    gate)."""
+    gate). ``max_range_m``: the bound on the range estimate (:meth:`bound_range`); the default,
+    100 m, is the safety floor ``MIN_INVERSE_RANGE`` of the inverse-range conversion."""
 
     model: DockingModel
     process_noise: np.ndarray
@@ -174,6 +202,7 @@ class FilterModel:
     aux_noise: np.ndarray = field(default_factory=lambda: np.zeros(0))
     track_offset_sd_rad: float = math.radians(2.0)
     track_gate_sd: float = math.inf
+    max_range_m: float = 1.0 / inv.MIN_INVERSE_RANGE
 
     @staticmethod
     def config_kwargs(cfg: Config) -> dict[str, Any]:
@@ -211,6 +240,7 @@ class FilterModel:
             "aux_noise": np.asarray(noise, dtype=float),
             "track_offset_sd_rad": math.radians(ec.track_offset_sd_deg),
             "track_gate_sd": ec.track_gate_sd or math.inf,
+            "max_range_m": ec.max_range_m,
         }
 
     # ---- indices --------------------------------------------------------------------------------
@@ -388,6 +418,17 @@ class FilterModel:
         if x.shape[0] == 4:
             return q4
         return np.concatenate((q4, self.aux_noise))
+
+    def bound_range(self, x: np.ndarray, s: np.ndarray, use_inv: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (n,) and square root (n, n) in the step's coordinate conditioned on
+        ``rho <= max_range_m`` when more than ``inverse_range.TRUNCATION_MASS`` (2.5 %) of the
+        range's marginal lies beyond it, the mean inside or not: ``w >= 1 / max_range_m`` in
+        inverse range, ``rho <= max_range_m`` in range
+        (:func:`~lqd_hil.estimation.inverse_range.truncate_below`, the truncated Gaussian's exact
+        mean and covariance); unchanged otherwise."""
+        if use_inv:
+            return inv.truncate_below(x, s, 1.0 / self.max_range_m)
+        return inv.truncate_below(x, s, self.max_range_m, sign=-1.0)
 
     # ---- measurement update ---------------------------------------------------------------------
     def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:
