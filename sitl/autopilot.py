@@ -16,7 +16,8 @@ Written from ArduPilot Rover's documented behaviour and the structure of its cod
   "PreArm: AHRS: waiting for home", or the sequence a real Rover SITL shows while its EKF3
   starts), GUIDED submodes and their
   3 s timeout ("target not received last 3secs, stopping"), and the GCS failsafe (FS_GCS_ENABLE,
-  FS_GCS_TIMEOUT, then FS_TIMEOUT, FS_ACTION; only heartbeats from MAV_GCS_SYSID count).
+  FS_GCS_TIMEOUT, then FS_TIMEOUT, FS_ACTION; only heartbeats from MAV_GCS_SYSID count), and
+  DOCK fed by LANDING_TARGET (:mod:`sitl.dock`).
 
 Everything here is pure: time enters as arguments; no clocks, no I/O. Messages to the GCS are
 queued in ``Autopilot.events``.
@@ -28,6 +29,7 @@ import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from .dock import DockMode, LandingTarget, PrecLand
 from .params import ParamStore
 from .physics import SensorReading, wrap_pi
 
@@ -386,6 +388,11 @@ class Autopilot:
         self.last_steering = 0.0
         self.last_throttle = 0.0
         self._announcements = sorted(boot.announcements())
+        self._pos: tuple[float, float] = (0.0, 0.0)
+        self._vel: tuple[float, float] = (0.0, 0.0)
+        self.precland = PrecLand(params, self._text)  # PLND_* read now: at boot
+        self.dock = DockMode(params, self.precland, self._text,
+                             self.att.desired_speed_accel_limited)
 
     # --- status -----------------------------------------------------------------------------
     def ekf_ready(self, t_s: float) -> bool:
@@ -410,6 +417,9 @@ class Autopilot:
         if mode == self.mode:
             return True
         if mode in REQUIRES_POSITION and not self.ekf_ready(t_s):
+            self._text(t_s, "Flight mode change failed", SEVERITY_WARNING)
+            return False
+        if mode == Mode.DOCK and not self.dock.enter(t_s, self._pos, self._vel):
             self._text(t_s, "Flight mode change failed", SEVERITY_WARNING)
             return False
         old = self.mode
@@ -472,6 +482,10 @@ class Autopilot:
             return True
         return False
 
+    def landing_target(self, msg: LandingTarget, t_s: float) -> bool:
+        """A LANDING_TARGET for the target estimator; False when it was dropped."""
+        return self.precland.handle(msg, t_s)
+
     # --- failsafe -----------------------------------------------------------------------------
     def gcs_heartbeat(self, sysid: int, t_s: float) -> None:
         if sysid == int(self.params["MAV_GCS_SYSID"]):
@@ -516,9 +530,12 @@ class Autopilot:
 
     # --- the loop -----------------------------------------------------------------------------
     def update(self, t_s: float, dt: float, sensor: SensorReading, north_m: float,
-               east_m: float) -> tuple[float, float]:
-        """One loop tick: mode logic and controllers. Returns (steering, throttle), each -1..1."""
+               east_m: float, velocity_ne: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
+        """One loop tick: mode logic and controllers. Returns (steering, throttle), each -1..1.
+        ``velocity_ne``: the velocity estimate (m/s north, east) DOCK's position control uses."""
         self.t_s = t_s
+        self._pos, self._vel = (north_m, east_m), velocity_ne
+        self.precland.update(t_s, dt, self._pos, sensor.yaw_ned_rad)
         while self._announcements and t_s >= self._announcements[0][0]:
             self._text(t_s, self._announcements.pop(0)[1], SEVERITY_INFO)
         self._failsafe_check(t_s)
@@ -554,6 +571,14 @@ class Autopilot:
                     throttle = self._stop(dt, t_s, speed)
             else:
                 throttle = self._stop(dt, t_s, speed)
+        elif self.mode == Mode.DOCK:
+            out = self.dock.update(t_s, dt, self._pos, self._vel, yaw, speed) if self.armed else None
+            if out is None:
+                throttle = self._stop(dt, t_s, speed)
+            else:
+                steering = self.att.steering_out_rate(out[1], m.limit_steer_left,
+                                                      m.limit_steer_right, dt, t_s, rate)
+                throttle = self._calc_throttle(out[0], dt, t_s, speed)
         elif self.mode in PILOT_MODES:
             steering, throttle = 0.0, 0.0  # no RC pilot attached
         else:

@@ -178,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="time constant of the vehicle's speed response to the drive, s")
     add_profiled(g, "--speed-est-lag-s", type=float,
                  help="lag of the autopilot's ground-speed estimate (VFR_HUD), first order, s")
+    add_profiled(g, "--esc-brake", choices=("on", "off"),
+                 help="on: a throttle against the motion brakes to a standstill and holds "
+                      "there (no reversing through zero on a stop)")
     add_profiled(g, "--steer-full-scale-deg", type=float,
                  help="wheel angle the servo would reach at full output before the 16 deg "
                       "stop (None: 60 for the emulator's autopilot, 16 with --firmware: "
@@ -289,7 +292,8 @@ def _vehicle(args: argparse.Namespace, firmware: bool) -> RoverModel:
                                   steer_tau_s=args.steer_tau_s,
                                   drive_deadband=args.drive_deadband,
                                   speed_tau_s=args.speed_tau_s,
-                                  speed_est_lag_s=args.speed_est_lag_s)
+                                  speed_est_lag_s=args.speed_est_lag_s,
+                                  esc_brake=args.esc_brake == "on")
     return noiseless(vehicle) if args.no_noise else vehicle
 
 

@@ -43,6 +43,7 @@ from .autopilot import (
     Mode,
 )
 from .base import TICK_S, EmulatorBase, write_json_atomic
+from .dock import LandingTarget
 from .mavlink_server import MAX_UDP_PEERS, UDP_PEER_TIMEOUT_S, Link, MavlinkServer, mavlink2
 from .params import ParamError, ParamStore
 from .physics import RoverModel, all_finite, course_rad, wrap_pi
@@ -197,7 +198,8 @@ class Emulator(EmulatorBase):
         self.unix_at_boot_s = time.time()
         self.record_setpoints: list[dict[str, Any]] = []
         self.stats = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "bad_frames": 0,
-                      "foreign_target": 0, "overruns": 0, "lockstep_steps": 0}
+                      "foreign_target": 0, "overruns": 0, "lockstep_steps": 0,
+                      "landing_targets": 0, "landing_targets_ignored": 0}
         self.server = MavlinkServer(cfg.sysid, cfg.host, cfg.tcp_port, cfg.udp_port,
                                     cfg.serial_pty, cfg.signing_key, DEFAULT_INTERVALS_S,
                                     udp_peer_timeout_s=cfg.udp_peer_timeout_s,
@@ -213,7 +215,7 @@ class Emulator(EmulatorBase):
     def _tick(self) -> None:
         t = self.t_s
         steering, throttle = self.ap.update(t, TICK_S, self.sensor, self.state.north_m,
-                                            self.state.east_m)
+                                            self.state.east_m, self._velocity_ne())
         self.step_physics(steering, throttle)
         self._flush_events()
         self.record_pose_if_due()
@@ -520,11 +522,26 @@ class Emulator(EmulatorBase):
                 self.record_events.append({"t_s": self.t_s, "kind": "param", "text": name,
                                            "value": self.params[name]})
                 self._send_param(None, name)
+        elif mtype == "LANDING_TARGET":
+            self._landing_target(msg)
         elif mtype == "TIMESYNC":
             if msg.tc1 == 0:
                 link.mav.timesync_send(time.monotonic_ns(), msg.ts1)
         elif mtype == "REQUEST_DATA_STREAM":
             self._request_data_stream(link, msg)
+
+    def _landing_target(self, msg: Any) -> None:
+        """LANDING_TARGET to the target estimator (DOCK mode's; sitl/dock.py), counted."""
+        lt = LandingTarget(frame=int(msg.frame), angle_x_rad=float(msg.angle_x),
+                           angle_y_rad=float(msg.angle_y), distance_m=float(msg.distance),
+                           position_valid=int(getattr(msg, "position_valid", 0) or 0),
+                           x_m=float(getattr(msg, "x", 0.0)), y_m=float(getattr(msg, "y", 0.0)),
+                           z_m=float(getattr(msg, "z", 0.0)))
+        accepted = self.ap.landing_target(lt, self.t_s)
+        self.stats["landing_targets"] += 1
+        if not accepted:
+            self.stats["landing_targets_ignored"] += 1
+        self._flush_events()
 
     def _setpoint_record(self, msg: Any, src: tuple[int, int], accepted: bool) -> dict[str, Any]:
         rec: dict[str, Any] = {"t_s": round(self.t_s, 6), "sysid": src[0], "compid": src[1],

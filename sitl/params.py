@@ -96,6 +96,24 @@ SPECS: tuple[ParamSpec, ...] = (
     _i8("MOT_THR_MAX", 100, 5, 100, "%, throttle limit"),
     _i16("SCHED_LOOP_RATE", 50, 50, 400, "Hz, main-loop rate: a message interval faster than "
          "0.8 x this is DENIED (the emulator's own loop stays at 100 Hz)"),
+    _f("WP_ACCEL", 1.0, 0.0, 100.0, "m/s/s, the navigator's acceleration (0: ATC limits)"),
+    _f("ATC_TURN_MAX_G", 0.6, 0.1, 10.0, "g, lateral acceleration limit"),
+    _f("TURN_RADIUS", 0.9, 0.0, 100.0, "m, the vehicle's turn radius"),
+    _f("PSC_POS_P", 0.2, 0.0, 10.0, "position controller: position error (m) to speed (m/s)"),
+    _f("PSC_VEL_P", 1.0, 0.0, 10.0, "position controller: speed error (m/s) to accel (m/s/s)"),
+    _i8("PLND_ENABLED", 0, 0, 1, "precision landing (DOCK's target estimator) on; read at boot"),
+    _i8("PLND_TYPE", 0, 0, 4, "0 none, 1 companion computer (MAVLink LANDING_TARGET); read at "
+        "boot (the emulator has no other backend)"),
+    _i8("PLND_EST_TYPE", 1, 0, 1, "target estimator: 0 raw sensor, 1 Kalman filter"),
+    _f("PLND_ACC_P_NSE", 2.5, 0.5, 5.0, "m/s/s, the Kalman filter's acceleration noise"),
+    _i8("PLND_ORIENT", 0, 0, 25, "camera orientation: 0 forward, 4 back, 25 down; read at boot"),
+    _f("DOCK_SPEED", 0.0, 0.0, 100.0, "m/s, DOCK mode's speed limit (0: WP_SPEED)"),
+    _f("DOCK_DIR", -1.0, -1.0, 360.0, "deg, direction of approach (-1: unset)"),
+    _i8("DOCK_HDG_CORR_EN", 0, 0, 1, "DOCK heading correction along DOCK_DIR"),
+    _f("DOCK_HDG_CORR_WT", 0.75, 0.0, 0.9, "DOCK heading-correction weight"),
+    _f("DOCK_STOP_DIST", 0.3, 0.0, 2.0, "m, DOCK stops once the target is this close"),
+    _f("DOCK_SLOW_DMAX", 15.0, 5.0, 15.0, "m, DOCK's slow-down starts at this distance"),
+    _f("DOCK_SLOW_DMIN", 5.0, 5.0, 15.0, "m, DOCK's slow-down weight is 1 from here in"),
 )
 
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}

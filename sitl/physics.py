@@ -85,6 +85,10 @@ class RoverModel:
     gyro_bias_rad_s: float = 0.0
     #: the gyro reports the yaw rate of this long ago, s (kept by the caller, see ``sense``)
     gyro_delay_s: float = 0.0
+    #: a throttle against the motion brakes to a standstill and holds there: driving the other
+    #: way needs the throttle back through neutral first (a car ESC's brake; without it the
+    #: drive reverses through zero, which a real ArduPilot Rover SITL does not do on a stop)
+    esc_brake: bool = False
 
     def __post_init__(self) -> None:
         positive = ("wheelbase_m", "max_steer_rad", "steer_full_scale_rad", "speed_tau_s",
@@ -131,6 +135,8 @@ class VehicleState:
     distance_m: float = 0.0
     #: the autopilot's (lagged) ground-speed estimate, before sensor noise
     speed_est_m_s: float = 0.0
+    #: with ``RoverModel.esc_brake``: the sign of the throttle that is braking, 0 when none
+    brake_sign: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +173,9 @@ def step(state: VehicleState, cfg: RoverModel, steering: float, throttle: float,
     v = state.speed_m_s + beta * (v_drive - state.speed_m_s)
     if v_drive != 0.0 and cfg.speed_noise_m_s_sqrt_s > 0:
         v += cfg.speed_noise_m_s_sqrt_s * math.sqrt(dt_s) * float(rng.standard_normal())
+    brake = _brake_sign(state, cfg, v_drive)
+    if brake != 0 and (state.speed_m_s == 0.0 or (v > 0.0) != (state.speed_m_s > 0.0)):
+        v = 0.0  # braked to a standstill: held there while the brake is on
     if v_drive == 0.0 and abs(v) < 1e-4:
         v = 0.0
 
@@ -193,7 +202,26 @@ def step(state: VehicleState, cfg: RoverModel, steering: float, throttle: float,
         odometer_m=state.odometer_m + abs(ds),
         distance_m=state.distance_m + ds,
         speed_est_m_s=v_est,
+        brake_sign=brake,
     )
+
+
+#: the ESC brakes only a vehicle moving faster than this (m/s): not against speed noise at rest
+BRAKE_MIN_SPEED_M_S = 0.01
+
+
+def _brake_sign(state: VehicleState, cfg: RoverModel, v_drive: float) -> int:
+    """The ESC's brake (``RoverModel.esc_brake``): on when the throttle opposes the motion, off
+    once the throttle leaves that direction (neutral or the other way). 0: no brake."""
+    if not cfg.esc_brake:
+        return 0
+    s = (v_drive > 0.0) - (v_drive < 0.0)
+    brake = state.brake_sign if s == state.brake_sign else 0
+    v = state.speed_m_s
+    moving = (v > BRAKE_MIN_SPEED_M_S) - (v < -BRAKE_MIN_SPEED_M_S)
+    if brake == 0 and s != 0 and moving != 0 and s != moving:
+        brake = s
+    return brake
 
 
 def course_rad(state: VehicleState, cfg: RoverModel) -> float:
