@@ -216,13 +216,23 @@ def _setup_logging(verbose: bool) -> None:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
+OUTPUTS = ("guided", "landing-target")
+OUTPUT_HELP = ("override runtime.output: steer in GUIDED (guided), or feed ArduPilot's DOCK mode "
+               "LANDING_TARGET (landing-target; needs PLND_ENABLED=1, PLND_TYPE=1, PLND_ORIENT=0)")
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from lqd_hil.runtime.session import EmulatorError, demo
 
     _setup_logging(args.verbose)
-    cfg = _load(args, controller={"kind": args.controller})
+    over: dict[str, dict[str, Any]] = {"controller": {"kind": args.controller}}
+    if args.output:
+        over["runtime"] = {"output": args.output}
+    cfg = _load(args, **over)
     sitl_args = ["--profile", args.profile, "--seed", str(args.seed),
                  f"--start-north={5.0 - args.true_range}"]
+    if cfg.runtime.output == "landing-target":  # DOCK's target estimator, set up as at boot
+        sitl_args += ["--param", "PLND_ENABLED=1", "--param", "PLND_TYPE=1"]
     if args.profile == "realism":
         sitl_args += ["--prearm-gyro-delay", "0.5"]  # the 30 s of arming refusals, scaled down
     if args.tuning:
@@ -247,8 +257,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     over: dict[str, dict[str, Any]] = {}
     if args.connect:
         over["link"] = {"url": args.connect}
-    if args.camera:
-        over["runtime"] = {"camera": args.camera}
+    if args.camera or args.output:
+        over["runtime"] = {k: v for k, v in (("camera", args.camera), ("output", args.output)) if v}
     if args.controller:
         over["controller"] = {"kind": args.controller}
     cfg = _load(args, **over)
@@ -391,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--tuning", choices=("default", "tuned"), default=None,
                    help="emulated autopilot's steering/speed gains (default: the profile's, "
                    "ArduPilot's defaults)")
+    d.add_argument("--output", choices=OUTPUTS, default=None, help=OUTPUT_HELP)
     d.add_argument("-v", "--verbose", action="store_true")
 
     g = add("run", cmd_run, "Dock a rover: camera -> LQD -> MAVLink, until docked or a failsafe.")
@@ -399,6 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--camera", metavar="SRC", help="camera index, MJPEG/RTSP URL, video file or "
                    "image folder (overrides runtime.camera)")
     g.add_argument("--controller", choices=("lqd", "ce"), default=None)
+    g.add_argument("--output", choices=OUTPUTS, default=None, help=OUTPUT_HELP)
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
 

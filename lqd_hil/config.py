@@ -125,6 +125,7 @@ RANGES: dict[str, Range] = {
     "runtime.acquire_frames": Range(1, 1000),
     "runtime.max_consecutive_late": Range(1, 10000),
     "runtime.late_factor": Range(1.0, 100.0),
+    "runtime.dock_slide_m": Range(0.0, 1.0),
 }
 
 
@@ -394,6 +395,8 @@ class RuntimeConfig:
     late_factor: float = 1.5
     hold_on_exit: bool = True
     realtime_priority: int = 10
+    output: Literal["guided", "landing-target"] = "guided"
+    dock_slide_m: float = 0.2
 
     def __post_init__(self) -> None:
         if not self.camera:

@@ -13,6 +13,12 @@ What ArduPilot Rover does (checked in its source, ``Rover/GCS_Mavlink.cpp`` and
 * SET_ATTITUDE_TARGET is used only in GUIDED, only when the thrust bit is not masked:
   ``target_speed = WP_SPEED * clamp(thrust, -1, 1)``; with the yaw-rate bit clear the turn rate is
   ``body_yaw_rate`` (rad/s, clockwise positive). GUIDED stops 3 s after the last setpoint.
+* DOCK (8) is fed LANDING_TARGET (``Rover/mode_dock.cpp``, ``AC_PrecLand``, docs/dock_mode.md):
+  the target estimator exists only with PLND_ENABLED = 1 and PLND_TYPE = 1 (MAVLink) at boot,
+  PLND_ORIENT = 0 for a forward camera; the frame must be MAV_FRAME_BODY_FRD or LOCAL_FRD; with
+  ``position_valid = 0``, ``angle_x > 0`` is to the right and ``angle_y > 0`` below; without a
+  rangefinder a message without ``distance > 0`` is not used. DOCK refuses to start until the
+  estimator has the target (2 s of measurements) and stops at DOCK_STOP_DIST.
 """
 
 from __future__ import annotations
@@ -102,6 +108,13 @@ REQUIRED_MESSAGES = frozenset({"ATTITUDE", "VFR_HUD"})
 RATE_TOLERANCE = 0.8
 #: How long the received messages are counted after the requests (s).
 DEFAULT_RATE_WINDOW_S = 1.0
+#: What DOCK mode needs of ArduPilot's target estimator (AC_PrecLand), and why; all three take
+#: effect only at boot, so the runtime checks them and says what to set rather than set them.
+PLND_REQUIRED: Mapping[str, tuple[float, str]] = {
+    "PLND_ENABLED": (1.0, "the target estimator DOCK mode steers by"),
+    "PLND_TYPE": (1.0, "MAVLink: LANDING_TARGET from the companion computer"),
+    "PLND_ORIENT": (0.0, "the camera looks forward"),
+}
 
 _RESULT_BY_VALUE = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
 _ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -270,6 +283,16 @@ class SteeringSetpoint:
     steer_clamped: bool
     thrust_clamped: bool
     time_boot_ms: int
+
+
+@dataclass(frozen=True, slots=True)
+class LandingTargetSent:
+    """What :meth:`ArduPilotRover.send_landing_target` put on the wire, for the flight log."""
+
+    angle_x_rad: float  # + right of the camera axis
+    angle_y_rad: float  # + below it
+    distance_m: float
+    time_usec: int
 
 
 class ArduPilotRover:
@@ -700,6 +723,74 @@ class ArduPilotRover:
         if not all_finite(wp_speed_m_s) or wp_speed_m_s <= 0:
             raise LinkConfigError(f"wp_speed_m_s must be > 0, got {wp_speed_m_s!r}")
         self._wp_speed_m_s = float(wp_speed_m_s)
+
+    def set_param(self, name: str, value: float, *, timeout_s: float = 1.0,
+                  attempts: int = 3) -> float:
+        """PARAM_SET (as REAL32, which ArduPilot converts to the parameter's type) and wait for
+        the PARAM_VALUE it answers with; :class:`ParamUnusable` when the value it reports is not
+        ``value`` (ArduPilot keeps an out-of-range value out), :class:`ParamUnavailable` when it
+        never answers (no such parameter)."""
+        if not isinstance(name, str) or not _PARAM_NAME.match(name):
+            raise LinkConfigError(f"bad parameter name {name!r}: 1-16 of A-Z, 0-9, _")
+        if not all_finite(value):
+            raise LinkConfigError(f"parameter {name}: value must be finite, got {value!r}")
+        ts, tc = self._target()
+        msg = mavlink.MAVLink_param_set_message(ts, tc, name.encode("ascii"), float(value),
+                                                mavlink.MAV_PARAM_TYPE_REAL32)
+        with self.conn.expect("PARAM_VALUE", lambda m: _param_id(m) == name) as w:
+            for _ in range(attempts):
+                self.conn.send(msg)
+                try:
+                    got = float(w.get(timeout_s, f"PARAM_VALUE {name}").param_value)
+                except LinkTimeout:
+                    continue
+                if not math.isclose(got, float(value), rel_tol=1e-5, abs_tol=1e-6):
+                    raise ParamUnusable(name, f"set to {value:g}, the autopilot reports {got:g}")
+                return got
+        raise ParamUnavailable(name, f"no PARAM_VALUE after {attempts} PARAM_SET(s) of "
+                                     f"{timeout_s:.1f} s (does this firmware have it?)")
+
+    def check_precland(self, *, timeout_s: float = 1.0, attempts: int = 3) -> dict[str, float]:
+        """Read PLND_ENABLED, PLND_TYPE and PLND_ORIENT; :class:`ParamUnusable` naming every one
+        that is not what DOCK mode needs (:data:`PLND_REQUIRED`). They take effect at boot, so
+        they are not written here: the message says to set them and restart the autopilot."""
+        values: dict[str, float] = {}
+        wrong: list[str] = []
+        for name, (want, why) in PLND_REQUIRED.items():
+            try:
+                values[name] = self.read_param(name, timeout_s=timeout_s, attempts=attempts)
+            except ParamUnavailable:
+                raise ParamUnusable(name, "not answered: DOCK mode needs a firmware built with "
+                                          "precision landing (AC_PrecLand)") from None
+            if round(values[name]) != round(want):
+                wrong.append(f"{name}={want:g} ({why}; it is {values[name]:g})")
+        if wrong:
+            first = next(n for n in PLND_REQUIRED if round(values[n]) != round(PLND_REQUIRED[n][0]))
+            raise ParamUnusable(first, "DOCK mode output needs " + ", ".join(wrong)
+                                + "; they take effect at boot: set them, then restart the autopilot")
+        return values
+
+    def set_dock(self, speed_m_s: float, stop_dist_m: float) -> None:
+        """DOCK_SPEED and DOCK_STOP_DIST (both read by DOCK when it is entered or each loop)."""
+        self.set_param("DOCK_SPEED", speed_m_s)
+        self.set_param("DOCK_STOP_DIST", stop_dist_m)
+
+    def send_landing_target(self, bearing_left_rad: float, below_rad: float,
+                            distance_m: float) -> LandingTargetSent:
+        """One LANDING_TARGET in MAV_FRAME_BODY_FRD with ``position_valid = 0`` (one write):
+        ``angle_x = -bearing_left_rad`` (ArduPilot: + to the right, our bearing: + to the left),
+        ``angle_y = below_rad`` (+ below the camera axis), ``distance`` in m (mandatory without a
+        rangefinder). :class:`InvalidSetpoint` for a non-finite value or a distance <= 0."""
+        if not all_finite(bearing_left_rad, below_rad, distance_m) or distance_m <= 0:
+            raise InvalidSetpoint(f"LANDING_TARGET needs finite angles and a distance > 0, got "
+                                  f"{bearing_left_rad!r}, {below_rad!r}, {distance_m!r}")
+        t_us = int(time.time() * 1e6)
+        msg = mavlink.MAVLink_landing_target_message(
+            t_us, 0, mavlink.MAV_FRAME_BODY_FRD, -float(bearing_left_rad), float(below_rad),
+            float(distance_m), 0.0, 0.0, type=mavlink.LANDING_TARGET_TYPE_VISION_OTHER,
+            position_valid=0)
+        self.conn.send(msg)
+        return LandingTargetSent(-float(bearing_left_rad), float(below_rad), float(distance_m), t_us)
 
     # --- modes and arming ---
 

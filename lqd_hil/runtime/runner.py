@@ -4,7 +4,10 @@ Phases (the supervisor of :mod:`lqd_hil.docking`, extended):
 
 ``WAIT_LINK``    open the link, wait for the rover's heartbeat, request telemetry rates, read
                  WP_SPEED and the failsafe parameters, switch to GUIDED and arm (each retried with
-                 the autopilot's reasons shown).
+                 the autopilot's reasons shown). With ``runtime.output = "landing-target"`` the
+                 PLND parameters are checked and DOCK's set, HOLD instead of GUIDED, and the
+                 commands go to ArduPilot's DOCK mode as LANDING_TARGET
+                 (:mod:`lqd_hil.runtime.output`).
 ``WAIT_TARGET``  tick at the control rate sending stop setpoints until the pylon has been seen in
                  ``runtime.acquire_frames`` consecutive fresh frames; then the dock axis is fixed
                  (the line of sight at acquisition, heading - bearing, unless
@@ -70,9 +73,11 @@ from lqd_hil.link.errors import (
 from lqd_hil.link.telemetry import TelemetrySnapshot
 from lqd_hil.observation import Observation, TravelOffsetTracker
 from lqd_hil.plausibility import TelemetryLimits
+from lqd_hil.runtime.output import make_output
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
+from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.segmentation import Detection
 
 log = logging.getLogger(__name__)
@@ -152,7 +157,8 @@ class Runtime:
     ``log_writer`` (optional) receives every tick and event; ``t0_s`` is the origin of the run
     clock that the ticks, events, frames and MAVLink packets of the log share. ``stop_event``
     ends the run cleanly (the signal handlers set it). ``clock`` is the monotonic clock
-    (injectable for tests).
+    (injectable for tests). ``camera`` (default: the default camera) gives LANDING_TARGET its
+    vertical angle with ``runtime.output = "landing-target"`` (:mod:`lqd_hil.runtime.output`).
     """
 
     def __init__(
@@ -164,6 +170,7 @@ class Runtime:
         stop_event: threading.Event | None = None,
         clock: Callable[[], float] = time.monotonic,
         t0_s: float | None = None,
+        camera: CameraModel | None = None,
     ) -> None:
         self.cfg = cfg
         self.conn = conn
@@ -172,6 +179,7 @@ class Runtime:
         self.rover = ArduPilotRover(conn, wheelbase_m=cfg.vehicle.wheelbase_m,
                                     max_steer_rad=cfg.vehicle.max_steer_rad,
                                     max_speed_m_s=self.limits.max_speed_m_s, cancel=self.stop_event)
+        self.output = make_output(cfg, self.rover, conn, camera or CameraModel.default())
         self.vision = vision
         self.log = log_writer
         self.clock = clock
@@ -240,9 +248,7 @@ class Runtime:
         for w in params.warnings(lc.system_id):
             warnings.append(w)
             log.warning("%s", w)
-        outcome = self.rover.set_guided(timeout_s=lc.mode_timeout_s)
-        if outcome.reasons:
-            log.info("GUIDED after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
+        self.output.prepare(self.cfg)
         outcome = self.rover.arm(timeout_s=lc.arm_timeout_s)
         if outcome.reasons:
             log.info("armed after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
@@ -369,7 +375,7 @@ class Runtime:
             sp: SteeringSetpoint | None = None
             if self.phase == Phase.WAIT_TARGET:
                 streak = streak + 1 if seen else (streak if fresh is None else 0)
-                sp = self.rover.stop()
+                sp = self.output.idle()
                 if streak >= rc.acquire_frames and fresh is not None:
                     self._acquire(t_run, yaw, speed, fresh)
                 elif now - t_wait_start > rc.wait_target_timeout_s:
@@ -413,7 +419,8 @@ class Runtime:
                 self.phase = res.phase
             if res.phase.moving:
                 try:
-                    sp = self.rover.send_steering(float(res.u[0]), float(res.u[1]), v_used)
+                    sp = self.output.command(t_run, (float(res.u[0]), float(res.u[1])), v_used,
+                                             float(res.estimate.x[0]), fresh if seen else None)
                     if fresh is not None:
                         self._latency_ms.append((self.clock() - fresh.t_capture_s) * 1e3)
                 except InvalidSetpoint as exc:
@@ -421,7 +428,7 @@ class Runtime:
                     self._event(t_run, "error", "invalid_setpoint", {"detail": str(exc)})
                     sp = None
             else:
-                sp = self.rover.stop()
+                sp = self.output.halt()
             compute.append((time.perf_counter() - tick_start) * 1e3)
             self._control_compute_ms.append(compute[-1])
             self._control_cpu_ms.append((time.thread_time() - cpu_start) * 1e3)
@@ -439,6 +446,11 @@ class Runtime:
                 self.log.write_tick(rec)
             self.seq += 1
             k += 1
+            ended = self.output.verdict(speed)
+            if ended is not None:
+                outcome.final_estimate = tuple(float(v) for v in res.estimate.x)
+                outcome.ticks = k
+                return self._finish(outcome, ended.phase, ended.reason, ended.message, t0)
             if res.phase.terminal:
                 terminal_ticks += 1
                 stopped = used is not None and used.speed_m_s is not None and abs(v_used) < 0.02
@@ -535,7 +547,7 @@ class Runtime:
 
     def _safe_stop(self) -> None:
         try:
-            self.rover.stop()
+            self.output.halt()
         except LinkError as exc:  # the link may be the thing that failed
             log.warning("stop command not sent: %s", exc)
 

@@ -153,7 +153,7 @@ def run_docking(
         detector = DetectionWorker(grabber, PylonDetector(cfg.vision, camera), on_frame)
         conn = MavlinkConnection(endpoint, source_system=cfg.link.system_id, signing_key=key,
                                  link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
-        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0)
+        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0, camera=camera)
         runtime_ref.append(runtime)
         detector.start()
         worker = detector

@@ -1,0 +1,194 @@
+"""Where the runtime's decisions go (``runtime.output``): steering in GUIDED, or ArduPilot's
+DOCK mode fed LANDING_TARGET (docs/dock_mode.md).
+
+``guided`` (default): the controller's steering and speed as SET_ATTITUDE_TARGET every tick.
+
+``landing-target``: the same vision, filter and supervision, but ArduPilot steers. At start-up
+the runtime checks PLND_ENABLED = 1, PLND_TYPE = 1, PLND_ORIENT = 0 (read at boot: it says what
+to set rather than set them), sets DOCK_SPEED = ``vehicle.design_speed_m_s`` and DOCK_STOP_DIST
+(``docking.stop_range_m``, plus ``runtime.dock_slide_m`` when DOCK_SPEED is below 0.5 m/s, where
+DOCK skips its slow-down and slides on), holds the rover in HOLD and arms. After acquisition it
+sends one LANDING_TARGET per fresh frame in which the pylon is seen and touches no image border
+(a cut-off pylon's size range saturates), with ``angle_x = -bearing``, ``angle_y`` from the
+blob's centre row and ``distance`` = the filter's range (a fused estimate, not one frame's), and
+asks for DOCK every 0.5 s until the heartbeat shows it (DOCK refuses until its estimator has had
+the target for 2 s). The run ends DOCKED when the autopilot says "Dock: Docking complete" and the
+rover has stopped; a stop of the runtime's own (a failsafe, its stop rule) asks for HOLD.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+from lqd_hil.config import Config
+from lqd_hil.docking import Phase, Reason
+from lqd_hil.link.ardupilot import ArduPilotRover, LandingTargetSent, RoverMode, SteeringSetpoint
+from lqd_hil.link.connection import MavlinkConnection
+from lqd_hil.runtime.vision_worker import Sighting
+from lqd_hil.vision.camera_model import CameraModel
+
+#: DOCK skips its slow-down (and braking curve) below this DOCK_SPEED (m/s, mode_dock.cpp)
+DOCK_SLOWDOWN_MIN_SPEED_M_S = 0.5
+#: how often the runtime asks for a mode it is waiting for (s)
+MODE_REQUEST_PERIOD_S = 0.5
+#: the autopilot's lines that explain DOCK's refusals and its end
+DOCK_TEXT_PREFIXES = ("Dock:", "PrecLand:", "Plnd:", "Flight mode")
+DOCKING_COMPLETE_TEXT = "Dock: Docking complete"
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """The autopilot ended the docking (DOCK output): the phase, reason and message to report."""
+
+    phase: Phase
+    reason: Reason
+    message: str
+
+
+class GuidedOutput:
+    """Steering and speed in GUIDED (SET_ATTITUDE_TARGET), the runtime's default."""
+
+    name = "guided"
+
+    def __init__(self, rover: ArduPilotRover) -> None:
+        self.rover = rover
+
+    def prepare(self, cfg: Config) -> None:
+        """Start-up, after the parameters are read: GUIDED (arming follows)."""
+        outcome = self.rover.set_guided(timeout_s=cfg.link.mode_timeout_s)
+        if outcome.reasons:
+            log.info("GUIDED after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
+
+    def idle(self) -> SteeringSetpoint | None:
+        """A tick before acquisition: the stop setpoint keeps GUIDED's target fresh."""
+        return self.rover.stop()
+
+    def command(self, t_s: float, u: tuple[float, float], speed_m_s: float, range_m: float,
+                sighting: Sighting | None) -> SteeringSetpoint | None:
+        """A moving tick: the controller's ``u`` = (steering rad, speed m/s)."""
+        return self.rover.send_steering(u[0], u[1], speed_m_s)
+
+    def halt(self) -> SteeringSetpoint | None:
+        """Stop now (a failsafe, the stop rule, the end)."""
+        return self.rover.stop()
+
+    def verdict(self, speed_m_s: float) -> Verdict | None:
+        """The autopilot never ends a GUIDED docking."""
+        return None
+
+
+class LandingTargetOutput:
+    """ArduPilot's DOCK mode fed LANDING_TARGET (module doc)."""
+
+    name = "landing-target"
+
+    def __init__(self, rover: ArduPilotRover, conn: MavlinkConnection, camera: CameraModel) -> None:
+        self.rover = rover
+        self.conn = conn
+        self.camera = camera
+        self.sent = 0
+        self.last: LandingTargetSent | None = None
+        self._texts_seq = 0
+        self._mode_asked_s = -math.inf
+        self._dock_wait_start_s: float | None = None
+        self._dock_timeout_s = 10.0
+        self._in_dock = False
+        self._complete_s: float | None = None
+        self._halted = False
+        self._lines: list[str] = []
+
+    def prepare(self, cfg: Config) -> None:
+        """PLND checked, DOCK_SPEED and DOCK_STOP_DIST set, HOLD (arming follows)."""
+        self.rover.check_precland()
+        speed = cfg.vehicle.design_speed_m_s
+        stop = cfg.docking.stop_range_m
+        if speed < DOCK_SLOWDOWN_MIN_SPEED_M_S:
+            stop += cfg.runtime.dock_slide_m
+        self.rover.set_dock(speed, min(stop, 2.0))
+        self._dock_timeout_s = cfg.link.mode_timeout_s
+        self.rover.hold(timeout_s=cfg.link.mode_timeout_s)
+        self._texts_seq = max((t.seq for t in self.conn.statustext_since(0)), default=0)
+
+    def idle(self) -> SteeringSetpoint | None:
+        """Before acquisition nothing is sent: HOLD keeps the rover still."""
+        return None
+
+    def _read_texts(self) -> None:
+        for t in self.conn.statustext_since(self._texts_seq):
+            self._texts_seq = t.seq
+            if t.text.startswith(DOCK_TEXT_PREFIXES):
+                self._lines.append(t.text)
+                if t.text.startswith(DOCKING_COMPLETE_TEXT) and self._complete_s is None:
+                    self._complete_s = self.conn.now_s()
+
+    def command(self, t_s: float, u: tuple[float, float], speed_m_s: float, range_m: float,
+                sighting: Sighting | None) -> SteeringSetpoint | None:
+        """A moving tick: LANDING_TARGET for a fresh, whole sighting; DOCK asked for until the
+        heartbeat shows it."""
+        det = None if sighting is None else sighting.detection
+        if (det is not None and det.detected and not det.touches_border and not det.edges_clipped
+                and math.isfinite(det.bearing_rad) and math.isfinite(range_m) and range_m > 0):
+            below = math.atan2(det.v_px - self.camera.cy, self.camera.fy) if math.isfinite(
+                det.v_px) else 0.0
+            self.last = self.rover.send_landing_target(det.bearing_rad, below, range_m)
+            self.sent += 1
+        hb = self.conn.snapshot().heartbeat
+        mode = None if hb is None else hb.value.custom_mode
+        now = self.conn.now_s()
+        if mode == RoverMode.DOCK:
+            self._in_dock = True
+        elif not self._in_dock and not self._halted:
+            if self._dock_wait_start_s is None:
+                self._dock_wait_start_s = now
+            if now - self._mode_asked_s >= MODE_REQUEST_PERIOD_S:
+                self._mode_asked_s = now
+                self.rover.request_mode(RoverMode.DOCK)
+        return None
+
+    def halt(self) -> SteeringSetpoint | None:
+        """HOLD, asked for every 0.5 s until the heartbeat shows it (DOCK ignores setpoints)."""
+        self._halted = True
+        hb = self.conn.snapshot().heartbeat
+        now = self.conn.now_s()
+        if (hb is None or hb.value.custom_mode != RoverMode.HOLD) and (
+                now - self._mode_asked_s >= MODE_REQUEST_PERIOD_S):
+            self._mode_asked_s = now
+            self.rover.request_hold()
+        return None
+
+    def verdict(self, speed_m_s: float) -> Verdict | None:
+        """DOCKED once DOCK said it is complete and the rover stands (or 3 s after); refused when
+        DOCK never came, or when the autopilot left it before docking."""
+        self._read_texts()
+        now_s = self.conn.now_s()
+        why = "; ".join(self._lines[-4:]) or "the autopilot sent no reason (no STATUSTEXT)"
+        if self._complete_s is not None:
+            if abs(speed_m_s) < 0.02 or now_s - self._complete_s > 3.0:
+                return Verdict(Phase.DOCKED, Reason.NONE,
+                               "ArduPilot's DOCK mode: docking complete")
+            return None
+        hb = self.conn.snapshot().heartbeat
+        mode = None if hb is None else hb.value.custom_mode
+        if self._in_dock and mode is not None and mode != RoverMode.DOCK:
+            return Verdict(Phase.ABORTED, Reason.AUTOPILOT_REFUSED,
+                           f"the autopilot left DOCK (mode {mode}) before docking: {why}")
+        if (not self._in_dock and self._dock_wait_start_s is not None
+                and now_s - self._dock_wait_start_s > self._dock_timeout_s):
+            return Verdict(Phase.ABORTED, Reason.AUTOPILOT_REFUSED,
+                           f"DOCK refused for {self._dock_timeout_s:.0f} s: {why}")
+        return None
+
+
+Output = GuidedOutput | LandingTargetOutput
+
+
+def make_output(cfg: Config, rover: ArduPilotRover, conn: MavlinkConnection,
+                camera: CameraModel) -> Output:
+    """The output ``runtime.output`` names."""
+    if cfg.runtime.output == "landing-target":
+        return LandingTargetOutput(rover, conn, camera)
+    return GuidedOutput(rover)
