@@ -50,7 +50,8 @@ PYLON_NORTH_M = 5.0
 
 
 def sitl_args(start: dict[str, Any], seed: int) -> list[str]:
-    """The emulator's options for one start (rover at the origin facing north)."""
+    """The emulator's options for one start (rover at the origin facing north); a start's
+    ``extra`` (a list) is appended."""
     args = ["--profile", start["profile"], "--prearm-delay", "1", "--ekf-delay", "0.5",
             "--seed", str(seed), "--start-north=0", "--start-east=0",
             f"--pylon-north={start['pylon_north_m']}", f"--pylon-east={start['pylon_east_m']}"]
@@ -59,7 +60,7 @@ def sitl_args(start: dict[str, Any], seed: int) -> list[str]:
                  f"--gyro-bias-deg-s={start['gyro_bias_deg_s']}"]
     else:
         args += ["--tuning", start["tuning"]]
-    return args
+    return [*args, *start.get("extra", [])]
 
 
 def realism_start(first_seed: int, i: int) -> dict[str, Any]:
@@ -125,7 +126,9 @@ def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: floa
         if log_dir is not None:
             (log_dir / f"run-{seed}.sitl.json").write_text(emu.record.read_text())
     verdict = judge(start, t, rec["track"], max_heading_deg)
-    return {**start, "true_range_m": math.hypot(start["pylon_north_m"], start["pylon_east_m"]),
+    moving = [p["t_s"] for p in rec["track"] if abs(p["speed_m_s"]) > 0.02]
+    return {**start, "drive_s": (moving[-1] - moving[0]) if moving else 0.0,
+            "true_range_m": math.hypot(start["pylon_north_m"], start["pylon_east_m"]),
             "seed": seed, **verdict, "phase": str(out.phase), "reason": str(out.reason),
             "wall_s": wall_s, "late_ticks": out.late_ticks, "ticks": out.ticks,
             "scheduling": out.scheduling,
