@@ -150,12 +150,12 @@ class LandingTargetOutput:
         return None
 
     def halt(self) -> SteeringSetpoint | None:
-        """HOLD, asked for every 0.5 s until the heartbeat shows it (DOCK ignores setpoints)."""
-        self._halted = True
+        """HOLD at once, then every 0.5 s until the heartbeat shows it (DOCK ignores setpoints)."""
+        first, self._halted = not self._halted, True
         hb = self.conn.snapshot().heartbeat
         now = self.conn.now_s()
         if (hb is None or hb.value.custom_mode != RoverMode.HOLD) and (
-                now - self._mode_asked_s >= MODE_REQUEST_PERIOD_S):
+                first or now - self._mode_asked_s >= MODE_REQUEST_PERIOD_S):
             self._mode_asked_s = now
             self.rover.request_hold()
         return None
