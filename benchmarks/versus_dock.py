@@ -52,12 +52,20 @@ def case_config(system: str, height_m: float | None) -> Config:
     return cfg
 
 
+def docked_within(r: dict[str, Any], heading_deg: float) -> bool:
+    """e2e_rate's verdict with another heading bound (the offline simulator's is 10 deg)."""
+    return (r["final_range_m"] <= 0.5 and abs(r["final_heading_deg"]) <= heading_deg
+            and not r["passed_dock_plane"] and abs(r["final_pylon_bearing_deg"]) <= 30.0
+            and abs(r["final_speed_m_s"]) < 0.05)
+
+
 def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in runs if r["docked"]]
     fr = [r["final_range_m"] for r in runs]
     fh = [abs(r["final_heading_deg"]) for r in runs]
     ts = [r["drive_s"] for r in ok]
     return {"docked": len(ok), "runs": len(runs),
+            "docked_10deg": sum(docked_within(r, 10.0) for r in runs),
             "final_range_median_m": float(np.median(fr)), "final_range_min_m": min(fr),
             "final_range_max_m": max(fr), "heading_abs_median_deg": float(np.median(fh)),
             "heading_abs_max_deg": max(fh), "passed": sum(r["passed_dock_plane"] for r in runs),
@@ -98,12 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()
     print(f"\nversus_dock: {args.runs} starts per case, realism profile with --esc-brake on; load "
           f"average {load0[0]:.2f} -> {load1[0]:.2f}")
-    print("| size range | system | docked | final range, median (min-max) | \\|heading\\|, median "
-          "(max) | past the dock plane | time to dock, median | runtime's outcomes |")
+    print("| size range | system | docked (\\|heading\\| <= 5° / 10°) | final range, median (min-max) "
+          "| \\|heading\\|, median (max) | past the dock plane | time to dock, median "
+          "| runtime's outcomes |")
     print("|---|---|---|---|---|---|---|---|")
     for label, system, s in rows:
         name = "LQD, GUIDED" if system == "lqd" else "DOCK, LANDING_TARGET"
-        print(f"| {label} | {name} | {s['docked']}/{s['runs']} | {s['final_range_median_m']:.2f} m "
+        print(f"| {label} | {name} | {s['docked']}/{s['runs']} / {s['docked_10deg']}/{s['runs']} | "
+              f"{s['final_range_median_m']:.2f} m "
               f"({s['final_range_min_m']:.2f}-{s['final_range_max_m']:.2f}) | "
               f"{s['heading_abs_median_deg']:.1f}° ({s['heading_abs_max_deg']:.1f}°) | {s['passed']} | "
               f"{s['time_median_s']:.1f} s | {', '.join(s['outcomes'])} |")
