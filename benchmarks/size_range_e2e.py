@@ -23,6 +23,9 @@ from e2e_rate import one_run  # benchmarks/ is the script's directory
 from lqd_hil.config import Config
 from lqd_hil.sim.montecarlo import pin_blas_threads
 
+#: the paper's Fig. 11/12 start on the emulator's ideal profile with its tuned gains
+START = {"profile": "ideal", "pylon_north_m": 6.0, "pylon_east_m": 0.0, "tuning": "tuned"}
+MAX_HEADING_DEG = 10.0
 CASES = (("off", None), ("on, correct height", 0.46), ("on, height 20 % too high", 0.46 * 1.2),
          ("on, height 20 % too low", 0.46 * 0.8))
 
@@ -43,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
                 cfg = cfg.replace(estimator={"size_range": True}, vision={"pylon_height_m": height})
             runs = []
             for k in range(args.seeds):
-                r = one_run(cfg, 6.0, args.first_seed + k, "tuned")
+                r = one_run(cfg, START, args.first_seed + k, MAX_HEADING_DEG)
                 runs.append(r)
                 print(f"  {kind} {label:<26} seed {args.first_seed + k}: "
                       f"{'DOCKED' if r['docked'] else 'missed'} range {r['final_range_m']:.2f} m "

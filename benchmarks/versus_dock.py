@@ -3,6 +3,7 @@ emulator's realism profile, from the same starts, with the size-based range corr
 and absent.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/versus_dock.py [--runs 10] [--first-seed 1001]
+        [--only lqd|dock] [--case correct|"20 % wrong"|absent]
 
 Starts: ``e2e_rate.realism_start`` (the pylon 5-7 m ahead and up to 0.6 m to the side, a crab of
 -2..+2 deg, a gyro bias of -0.3..+0.3 deg/s), the same for every case; the filter starts at 5 m.
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-heading-deg", type=float, default=5.0)
     p.add_argument("--json", metavar="FILE", help="also write every run's figures here")
     p.add_argument("--only", choices=SYSTEMS, default=None, help="one system only")
+    p.add_argument("--case", choices=[c[0] for c in CASES], default=None, help="one case only")
     args = p.parse_args(argv)
     pin_blas_threads()
     load0 = os.getloadavg()
@@ -87,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     starts = [{**realism_start(args.first_seed, i), "extra": EMULATOR_EXTRA} for i in range(args.runs)]
     rows: list[tuple[str, str, dict[str, Any]]] = []
     every: list[dict[str, Any]] = []
-    for label, height in CASES:
+    for label, height in CASES if args.case is None else [c for c in CASES if c[0] == args.case]:
         for system in SYSTEMS if args.only is None else (args.only,):
             cfg = case_config(system, height)
             runs = []

@@ -775,6 +775,14 @@ class ArduPilotRover:
         self.set_param("DOCK_SPEED", speed_m_s)
         self.set_param("DOCK_STOP_DIST", stop_dist_m)
 
+    def set_dock_direction(self, azimuth_ned_rad: float) -> None:
+        """DOCK's heading correction along an approach direction: DOCK_HDG_CORR_EN = 1 and
+        DOCK_DIR = the azimuth in compass degrees [0, 360) (DOCK reads both when it is entered).
+        Beyond 3 m DOCK then steers at a point on the approach line short of the dock by
+        DOCK_HDG_CORR_WT x the along-line distance, which brings the rover onto that line."""
+        self.set_param("DOCK_DIR", math.degrees(azimuth_ned_rad) % 360.0)
+        self.set_param("DOCK_HDG_CORR_EN", 1)
+
     def send_landing_target(self, bearing_left_rad: float, below_rad: float,
                             distance_m: float) -> LandingTargetSent:
         """One LANDING_TARGET in MAV_FRAME_BODY_FRD with ``position_valid = 0`` (one write):

@@ -7,7 +7,8 @@ DOCK mode fed LANDING_TARGET (docs/dock_mode.md).
 the runtime checks PLND_ENABLED = 1, PLND_TYPE = 1, PLND_ORIENT = 0 (read at boot: it says what
 to set rather than set them), sets DOCK_SPEED = ``vehicle.design_speed_m_s`` and DOCK_STOP_DIST
 (``docking.stop_range_m``, plus ``runtime.dock_slide_m`` when DOCK_SPEED is below 0.5 m/s, where
-DOCK skips its slow-down and slides on), holds the rover in HOLD and arms. After acquisition it
+DOCK skips its slow-down and slides on), holds the rover in HOLD and arms. At acquisition it
+sets DOCK's heading correction along the dock axis (DOCK_DIR, DOCK_HDG_CORR_EN = 1). Then it
 sends one LANDING_TARGET per fresh frame in which the pylon is seen and touches no image border
 (a cut-off pylon's size range saturates), with ``angle_x = -bearing``, ``angle_y`` from the
 blob's centre row and ``distance`` = the filter's range (a fused estimate, not one frame's), and
@@ -26,6 +27,7 @@ from lqd_hil.config import Config
 from lqd_hil.docking import Phase, Reason
 from lqd_hil.link.ardupilot import ArduPilotRover, LandingTargetSent, RoverMode, SteeringSetpoint
 from lqd_hil.link.connection import MavlinkConnection
+from lqd_hil.link.errors import ParamUnavailable
 from lqd_hil.runtime.vision_worker import Sighting
 from lqd_hil.vision.camera_model import CameraModel
 
@@ -62,6 +64,9 @@ class GuidedOutput:
         outcome = self.rover.set_guided(timeout_s=cfg.link.mode_timeout_s)
         if outcome.reasons:
             log.info("GUIDED after %d attempts: %s", outcome.attempts, "; ".join(outcome.reasons))
+
+    def acquired(self, dock_axis_ned_rad: float) -> None:
+        """The dock axis is known; the controller steers along it itself."""
 
     def idle(self) -> SteeringSetpoint | None:
         """A tick before acquisition: the stop setpoint keeps GUIDED's target fresh."""
@@ -112,6 +117,16 @@ class LandingTargetOutput:
         self._dock_timeout_s = cfg.link.mode_timeout_s
         self.rover.hold(timeout_s=cfg.link.mode_timeout_s)
         self._texts_seq = max((t.seq for t in self.conn.statustext_since(0)), default=0)
+
+    def acquired(self, dock_axis_ned_rad: float) -> None:
+        """The dock axis is known (before DOCK is first asked for): DOCK's heading correction
+        along it, DOCK_DIR = the axis's azimuth and DOCK_HDG_CORR_EN = 1, so that DOCK, like the
+        controller, approaches along the axis instead of pursuing the pylon from wherever it
+        starts. An autopilot without them (or refusing them) docks without the correction."""
+        try:
+            self.rover.set_dock_direction(dock_axis_ned_rad)
+        except ParamUnavailable as exc:
+            log.warning("DOCK heading correction not set (DOCK pursues the pylon): %s", exc)
 
     def idle(self) -> SteeringSetpoint | None:
         """Before acquisition nothing is sent: HOLD keeps the rover still."""

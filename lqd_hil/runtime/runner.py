@@ -511,6 +511,7 @@ class Runtime:
             rho0 = float(s.detection.range_m)
         x0 = np.array([rho0, frames.wrap_angle(psi + bearing), psi, speed])
         self.alpha = alpha
+        self.output.acquired(alpha)
         self.core = DockingCore(cfg, x0, t_run)
         self._set_phase(t_run, Phase.APPROACH, "target_acquired")
         self._event(t_run, "info", "acquired", {

@@ -40,6 +40,9 @@ def test_dock_mode_docks_on_landing_target_with_the_filters_range(start_docking)
     # the runtime set DOCK's parameters: DOCK_STOP_DIST = 0.3 + the 0.2 m slide below 0.5 m/s
     assert rec["params"]["DOCK_SPEED"] == pytest.approx(0.3)
     assert rec["params"]["DOCK_STOP_DIST"] == pytest.approx(0.5)
+    # ... and the heading correction along the dock axis, the line of sight at acquisition
+    assert rec["params"]["DOCK_HDG_CORR_EN"] == 1
+    assert rec["params"]["DOCK_DIR"] == pytest.approx(math.degrees(math.atan2(0.3, 6.0)), abs=2.0)
     heading = math.degrees(math.remainder(
         t["yaw_ned_rad"] - math.atan2(0.3, 6.0), 2 * math.pi))
     assert abs(heading) <= 10.0

@@ -167,3 +167,36 @@ def test_a_distance_20_percent_long_drives_on_past_the_stop() -> None:
         assert ap.dock.complete
     # DOCK stops where 1.2 x the true range reaches DOCK_STOP_DIST: 0.5 / 1.2 = 0.42 m
     assert finals[1.2] == pytest.approx(0.5 / 1.2 - (0.5 - finals[1.0]), abs=0.03)
+
+
+def test_heading_correction_needs_dock_dir() -> None:
+    world, ap = rover("--profile", "ideal", *PLND, "--param", "DOCK_HDG_CORR_EN=1")
+    fly(world, ap, 4.0)
+    assert ap.mode != Mode.DOCK
+    assert "Dock: Set DOCK_DIR or disable heading correction" in texts(ap)
+
+
+def offset_from_line_at(range_m: float, *argv: str) -> tuple[float, float]:
+    """Pylon 7 m north and 1 m east, the rover facing north: DOCK flown until the true range
+    is ``range_m``; returns the east offset from the approach line north along east = 1 m, and
+    the heading (deg, from north)."""
+    world, ap = rover("--profile", "ideal", *PLND, "--param", "DOCK_SPEED=0.3", *argv,
+                      pylon=(7.0, 1.0))
+    t = 0.0
+    while math.hypot(7.0 - world.state.north_m, 1.0 - world.state.east_m) > range_m:
+        t += 0.5
+        assert t < 40.0, "DOCK never came within range"
+        fly(world, ap, t)
+    assert ap.mode == Mode.DOCK
+    return world.state.east_m - 1.0, math.degrees(world.state.yaw_ned_rad)
+
+
+def test_heading_correction_brings_the_rover_onto_the_approach_line() -> None:
+    # mode_dock.cpp: beyond 3 m DOCK steers at a point DOCK_HDG_CORR_WT x the along-line
+    # distance short of the dock on the DOCK_DIR line; pure pursuit instead aims at the dock
+    pursuit, _ = offset_from_line_at(3.2)
+    corrected, _ = offset_from_line_at(3.2, "--param", "DOCK_HDG_CORR_EN=1", "--param", "DOCK_DIR=0")
+    # straight pursuit from 7 m: still about 1 m x 3.2 / 7 to the west of the line
+    assert pursuit < -0.3
+    # the correction turns it onto the line (and a little over: WT 0.75 is aggressive)
+    assert abs(corrected) < 0.5 * abs(pursuit)
