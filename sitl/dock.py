@@ -30,6 +30,10 @@ DOCK (:class:`DockMode`):
 * Each loop: the dock's position (the estimator's, or the last one it had) and the distance to
   it; docking is complete ("Dock: Docking complete", then the vehicle stops) once the distance
   is <= DOCK_STOP_DIST, or, within 3 m, as soon as the estimator has lost the target.
+* Heading correction (DOCK_HDG_CORR_EN = 1, DOCK_DIR read at entry): beyond 3 m the position
+  target is not the dock but the dock moved back along DOCK_DIR by DOCK_HDG_CORR_WT x the
+  vehicle's distance to the dock projected on DOCK_DIR (its absolute value), a virtual target
+  that runs towards the dock and draws the vehicle onto the approach line.
 * The approach law is AR_PosControl's: a position target shaped towards the dock at
   DOCK_SPEED (WP_SPEED when 0) with the acceleration limit, the desired velocity = the shaped
   velocity + PSC_POS_P x position error, a lateral acceleration PSC_VEL_P x (desired - measured
