@@ -249,15 +249,23 @@ def _add_live(p: argparse.ArgumentParser) -> None:
                    "(default port 8765; 0: a free port; needs the 'live' extra)")
     p.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
                    help="address the live view listens on (0.0.0.0: reachable from the network)")
+OUTPUTS = ("guided", "landing-target")
+OUTPUT_HELP = ("override runtime.output: steer in GUIDED (guided), or feed ArduPilot's DOCK mode "
+               "LANDING_TARGET (landing-target; needs PLND_ENABLED=1, PLND_TYPE=1, PLND_ORIENT=0)")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from lqd_hil.runtime.session import EmulatorError, demo
 
     _setup_logging(args.verbose)
-    cfg = _load(args, controller={"kind": args.controller})
+    over: dict[str, dict[str, Any]] = {"controller": {"kind": args.controller}}
+    if args.output:
+        over["runtime"] = {"output": args.output}
+    cfg = _load(args, **over)
     sitl_args = ["--profile", args.profile, "--seed", str(args.seed),
                  f"--start-north={5.0 - args.true_range}"]
+    if cfg.runtime.output == "landing-target":  # DOCK's target estimator, set up as at boot
+        sitl_args += ["--param", "PLND_ENABLED=1", "--param", "PLND_TYPE=1"]
     if args.profile == "realism":
         sitl_args += ["--prearm-gyro-delay", "0.5"]  # the 30 s of arming refusals, scaled down
     if args.tuning:
@@ -283,8 +291,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     over: dict[str, dict[str, Any]] = {}
     if args.connect:
         over["link"] = {"url": args.connect}
-    if args.camera:
-        over["runtime"] = {"camera": args.camera}
+    if args.camera or args.output:
+        over["runtime"] = {k: v for k, v in (("camera", args.camera), ("output", args.output)) if v}
     if args.controller:
         over["controller"] = {"kind": args.controller}
     cfg = _load(args, **over)
@@ -460,6 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--tuning", choices=("default", "tuned"), default=None,
                    help="emulated autopilot's steering/speed gains (default: the profile's, "
                    "ArduPilot's defaults)")
+    d.add_argument("--output", choices=OUTPUTS, default=None, help=OUTPUT_HELP)
     d.add_argument("-v", "--verbose", action="store_true")
     _add_live(d)
 
@@ -469,6 +478,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--camera", metavar="SRC", help="camera index, MJPEG/RTSP URL, video file or "
                    "image folder (overrides runtime.camera)")
     g.add_argument("--controller", choices=("lqd", "ce"), default=None)
+    g.add_argument("--output", choices=OUTPUTS, default=None, help=OUTPUT_HELP)
     g.add_argument("--log", metavar="FILE", help="flight log (.mcap; a .tlog is written beside it)")
     g.add_argument("-q", "--quiet", action="store_true")
     _add_live(g)

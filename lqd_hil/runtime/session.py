@@ -169,7 +169,8 @@ def run_docking(
             on_event=camera_event, frame_decimation=decimation, jpeg_quality=keep.jpeg_quality)
         conn = MavlinkConnection(endpoint, source_system=cfg.link.system_id, signing_key=key,
                                  link_timeout_s=cfg.link.link_timeout_s, raw_hook=hook)
-        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0, live=live)
+        runtime = Runtime(cfg, conn, detector, writer, stop_event, t0_s=t0, live=live,
+                          camera=camera)
         runtime_ref.append(runtime)
         worker = detector
         detector.start()
