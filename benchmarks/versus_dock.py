@@ -18,7 +18,7 @@ the same vision and filter, its range as LANDING_TARGET's distance, DOCK steers 
 Verdict from the emulator's truth as in benchmarks/e2e_rate.py (at rest within 0.5 m, pylon
 within 30 deg of the heading, |heading| <= 5 deg from the dock axis, never past the dock plane);
 ``time`` is from the first to the last motion of the emulator's track. One run after another in
-real time (~30 s each): run it under ``flock /tmp/lqd-heavy.lock``.
+real time (~30 s each): run it on an otherwise quiet machine (timing and verdicts depend on load).
 """
 
 from __future__ import annotations
