@@ -25,7 +25,8 @@ sleeps until the next one (a waiting frame goes out with it, or after :data:`FRA
 without ticks), so that its work and the tick seldom compete for the interpreter. The SDK's
 server (native threads, outside the interpreter) sends the bytes to every subscribed client; with
 no client subscribed nothing is encoded. Frames are rate-limited where they are offered (the
-vision thread), before any copy. Drops are reported on ``/lqd/events`` as an ``error`` event
+vision receiver thread: JPEG bytes from the vision process, decoded on the publisher thread, or
+an image array), before any copy. Drops are reported on ``/lqd/events`` as an ``error`` event
 ``live_queue_overflow`` and in :meth:`LiveView.close`'s :class:`LiveStats`.
 
 The ``foxglove-sdk`` package is an optional extra (``pip install 'lqd-hil[live]'``); without it
