@@ -421,11 +421,9 @@ class FilterModel:
 
     def bound_range(self, x: np.ndarray, s: np.ndarray, use_inv: bool) -> tuple[np.ndarray, np.ndarray]:
         """Mean (n,) and square root (n, n) in the step's coordinate conditioned on
-        ``rho <= max_range_m`` when more than ``inverse_range.TRUNCATION_MASS`` (2.5 %) of the
-        range's marginal lies beyond it, the mean inside or not: ``w >= 1 / max_range_m`` in
-        inverse range, ``rho <= max_range_m`` in range
-        (:func:`~lqd_hil.estimation.inverse_range.truncate_below`, the truncated Gaussian's exact
-        mean and covariance); unchanged otherwise."""
+        ``rho <= max_range_m`` when the mean lies beyond it: ``w >= 1 / max_range_m`` in inverse
+        range, ``rho <= max_range_m`` in range (:func:`~lqd_hil.estimation.inverse_range.truncate_below`,
+        the truncated Gaussian's exact mean and covariance); unchanged otherwise."""
         if use_inv:
             return inv.truncate_below(x, s, 1.0 / self.max_range_m)
         return inv.truncate_below(x, s, self.max_range_m, sign=-1.0)

@@ -36,11 +36,10 @@ Auxiliary states (docs/estimation.md), after the paper's four, each enabled by a
 * ``gyro_bias`` b (rad/s, dock frame): with a measured yaw rate r the heading is predicted by
   ``psi_dot = r - b``; b is a random walk, observable against the compass.
 
-A prediction or update after which more than 2.5 % of the range's marginal lies beyond
-``estimator.max_range_m`` is conditioned on the bound
-(:meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`: the truncated Gaussian's mean and
-square root, in the step's coordinate), so mean and S stay consistent where a clip of the mean
-alone did not.
+A prediction or update whose range mean ends beyond ``estimator.max_range_m`` is conditioned on
+the bound (:meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`: the truncated
+Gaussian's mean and square root, in the step's coordinate), so mean and S stay consistent where
+a clip of the mean alone did not.
 
 Angle innovations are wrapped to [-pi, pi). A measurement that is NaN or infinite (or a range
 that is not > 0) is rejected (its row is dropped and counted), never propagated. The functions

@@ -42,9 +42,8 @@ switch range): the filter runs on y = [w = 1/rho, beta, psi, V, aux] and keeps t
 root in :attr:`Estimate.native`. The controller's [rho, beta, psi, V] and S are the unscented
 transform of y through ``rho = 1 / w`` (no additive noise), which replaces the first-order map
 ``sigma_rho = sigma_w / w^2`` of the EKF: its mean is ``E[1/w]`` over the sigma points, not ``1 /
-w_hat``. An estimate with more than 2.5 % of its w-marginal beyond the range bound
-(``estimator.max_range_m``) is first conditioned on it as in the EKF (the truncated Gaussian,
-:meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`),
+w_hat``. A mean beyond the range bound (``estimator.max_range_m``) is first conditioned on it as in
+the EKF (the truncated Gaussian, :meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`),
 and the sigma points that still lie beyond it map to the bound, so the reported rho-hat stays
 within it (when alpha^2 (n + kappa) >= 1, as with the defaults;
 :meth:`SquareRootUKF.range_transform`). An estimate that arrives without the native pair (the
