@@ -32,16 +32,6 @@ from scipy.special import erfcx
 #: on an estimate that never went through a filter step.
 MIN_INVERSE_RANGE = 0.01
 
-#: Probability mass of the range's marginal beyond the range bound above which
-#: :func:`truncate_below` conditions on the bound: 0.025, i.e. the bound lies within 1.96
-#: standard deviations of the mean (the one-sided tail of a 95 % band). The truncation is applied
-#: at every filter step to a moment-matched Gaussian, so it re-conditions on the same fact each
-#: time; at a smaller mass it keeps pulling an estimate whose tail merely touches the bound inwards
-#: (with 1e-6 the default prior, 1.3 % beyond 15 m, is truncated for 119 ticks and LQD's NEES at
-#: 15 s rises 3.8 -> 23 on 20 fig8 runs; docs/estimation.md).
-TRUNCATION_MASS = 0.025
-_TRUNCATION_A = -1.959963984540054  # Phi^-1(TRUNCATION_MASS)
-
 
 def truncated_moments(mu: float, sd: float, bound: float) -> tuple[float, float]:
     """Mean and standard deviation of N(mu, sd^2) truncated to ``x >= bound`` (units of x).
@@ -66,12 +56,9 @@ def truncated_moments(mu: float, sd: float, bound: float) -> tuple[float, float]
 def truncate_below(x: np.ndarray, s: np.ndarray, bound: float,
                    sign: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Condition the Gaussian N(x, S S^T) (x (n,), S (n, n) lower-triangular, positive diagonal)
-    on ``sign * x[0] >= sign * bound`` (``sign`` -1: an upper bound) when more than
-    :data:`TRUNCATION_MASS` of x[0]'s marginal lies beyond it (``Phi(a) > TRUNCATION_MASS`` with
-    ``a = sign (bound - x[0]) / S[0, 0]``), whether or not the mean does: the bound is a fact
-    about the world, and a Gaussian straddling it describes ranges that cannot be. The truncated
-    moments of x[0]'s marginal (:func:`truncated_moments`) are carried to the other states
-    through their correlation; an estimate with less mass beyond is returned as it is (the same
+    on ``sign * x[0] >= sign * bound`` (``sign`` -1: an upper bound) when its mean violates it,
+    by the truncated moments of x[0]'s marginal (:func:`truncated_moments`) carried to the other
+    states through their correlation; a mean inside the bound is returned as it is (the same
     objects).
 
     The truncated joint density keeps the conditional of the other states given x[0], so its
@@ -83,10 +70,10 @@ def truncate_below(x: np.ndarray, s: np.ndarray, bound: float,
     ``x' = x + S[:, 0] (mu' - mu) / sigma`` and column 0 of S scaled by ``sigma' / sigma``,
     which keeps S lower-triangular with a positive diagonal (no refactorisation)."""
     mu = float(x[0])
+    if sign * (mu - bound) >= 0.0:
+        return x, s
     sd = float(s[0, 0])
     if not (sd > 0.0 and math.isfinite(sd) and math.isfinite(mu)):
-        return x, s
-    if sign * (bound - mu) < _TRUNCATION_A * sd:
         return x, s
     m_t, sd_t = truncated_moments(sign * mu, sd, sign * bound)
     mean = sign * m_t

@@ -73,20 +73,11 @@ def test_truncate_below_matches_rejection_sampling(sign):
     assert sign * x_t[0] > sign * bound
 
 
-def test_truncate_below_acts_on_the_mass_beyond_the_bound_not_the_mean():
-    s = np.array([[0.1, 0.0], [0.05, 0.2]])
+def test_truncate_below_leaves_a_mean_inside_the_bound_alone():
+    s = np.diag([0.1, 0.2])
     x = np.array([0.5, 1.0])
-    # less than 2.5 % beyond (the bound 4.8 sd from the mean): the same objects back
-    assert truncate_below(x, s, 0.5 - 0.48) == (x, s)
-    assert truncate_below(x, s, 0.5 + 0.48, sign=-1.0) == (x, s)
-    # a mean inside the bound with 16 % beyond it: conditioned, the correlated state follows
-    for sign, bound in ((1.0, 0.4), (-1.0, 0.6)):
-        x_t, s_t = truncate_below(x, s, bound, sign=sign)
-        m_t, sd_t = truncated_moments(sign * 0.5, 0.1, sign * bound)
-        assert x_t[0] == pytest.approx(sign * m_t, rel=1e-12)
-        assert s_t[0, 0] == pytest.approx(sd_t, rel=1e-12)
-        assert x_t[1] == pytest.approx(1.0 + 0.05 * (x_t[0] - 0.5) / 0.1, rel=1e-12)
-        assert sign * (x_t[0] - 0.5) > 0.02 and s_t[0, 0] < 0.09
+    assert truncate_below(x, s, 0.4) == (x, s)
+    assert truncate_below(x, s, 0.6, sign=-1.0) == (x, s)
 
 
 def _estimate_beyond(kind: str, parameterisation: str, max_range_m: float):
