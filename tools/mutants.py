@@ -97,9 +97,9 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     Mutant(
         "tick_log_time_unit", "lqd_hil/flightlog/writer.py",
-        "self._mcap.add_message(self._channel[TOPIC_TICK], t_ns, data, t_ns, item.seq)",
-        "self._mcap.add_message(self._channel[TOPIC_TICK], t_ns // 1000, data, t_ns // 1000, "
-        "item.seq)",
+        "self._mcap.add_message(self._channel[TOPIC_TICK], t_ns, record_message(item), t_ns,",
+        "self._mcap.add_message(self._channel[TOPIC_TICK], t_ns // 1000, record_message(item), "
+        "t_ns // 1000,",
         (RT + "test_flight_log_ticks_are_numbered_and_timed_in_nanoseconds",),
         "the MCAP tick log_time in microseconds instead of nanoseconds",
     ),

@@ -7,7 +7,7 @@ Phases (the supervisor of :mod:`lqd_hil.docking`, extended):
                  the autopilot's reasons shown). With ``runtime.output = "landing-target"`` the
                  PLND parameters are checked and DOCK's set, HOLD instead of GUIDED, and the
                  commands go to ArduPilot's DOCK mode as LANDING_TARGET
-                 (:mod:`lqd_hil.runtime.output`).
+                 (:mod:`lqd_hil.runtime.command_output`).
 ``WAIT_TARGET``  tick at the control rate sending stop setpoints until the pylon has been seen in
                  ``runtime.acquire_frames`` consecutive fresh frames; then the dock axis is fixed
                  (the line of sight at acquisition, heading - bearing, unless
@@ -74,8 +74,8 @@ from lqd_hil.link.errors import (
 from lqd_hil.link.telemetry import TelemetrySnapshot
 from lqd_hil.observation import Observation, TravelOffsetTracker
 from lqd_hil.plausibility import TelemetryLimits
+from lqd_hil.runtime.command_output import make_output
 from lqd_hil.runtime.live import LiveView
-from lqd_hil.runtime.output import make_output
 from lqd_hil.runtime.realtime import tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
@@ -161,7 +161,7 @@ class Runtime:
     frames and MAVLink packets of the log share. ``stop_event``
     ends the run cleanly (the signal handlers set it). ``clock`` is the monotonic clock
     (injectable for tests). ``camera`` (default: the default camera) gives LANDING_TARGET its
-    vertical angle with ``runtime.output = "landing-target"`` (:mod:`lqd_hil.runtime.output`).
+    vertical angle with ``runtime.output = "landing-target"`` (:mod:`lqd_hil.runtime.command_output`).
     """
 
     def __init__(
