@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from conftest import REPO, Client, Sitl
+from sitl_harness import REPO, Client, Sitl
 from waiting import wait_for
 
 from lqd_hil.vision import CameraModel, PylonDetector, VisionConfig

@@ -19,8 +19,8 @@ import serial
 os.environ["MAVLINK20"] = "1"
 import itertools
 
-from conftest import WaitTimeout, wait_for
 from pymavlink import mavutil
+from waiting import WaitTimeout, wait_for
 
 ML = mavutil.mavlink
 GUIDED, HOLD, MANUAL = 15, 4, 0
