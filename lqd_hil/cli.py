@@ -279,7 +279,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except EmulatorError as exc:
         print(f"lqd-hil demo: {exc}", file=sys.stderr)
         return 1
-    print(f"flight log {log_path}; plots {', '.join(map(str, pngs))}")
+    if pngs:
+        print(f"flight log {log_path}; plots {', '.join(map(str, pngs))}")
+    else:
+        print(f"flight log {log_path}; no plots: they need matplotlib, pip install "
+              f"'lqd-hil[research]' (in the repository '.[research]'), then lqd-hil plot {log_path}")
     print(outcome.summary())
     return outcome.exit_code
 

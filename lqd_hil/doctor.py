@@ -107,8 +107,8 @@ def check_packages() -> list[Check]:
     if missing:
         return [Check("packages", Status.FAIL, f"missing: {', '.join(missing)}",
                       "reinstall: pip install . (in the repository) or pip install lqd-hil")]
-    plots = ("matplotlib installed (plot, demo, reproduce)" if importlib.util.find_spec("matplotlib")
-             else "matplotlib not installed: plot, demo and reproduce need the 'research' extra")
+    plots = ("matplotlib installed (plot, reproduce, demo's plots)" if importlib.util.find_spec("matplotlib")
+             else "matplotlib not installed: plot, reproduce and demo's plots need the 'research' extra")
     return [_ok("packages", f"runtime dependencies present; {plots}")]
 
 

@@ -299,9 +299,9 @@ def demo(
     ``live``: the live view to stream the run to.
 
     Everything goes into ``out``: the flight log, the plots, and the emulator's files in
-    ``out/emulator/`` (no temporary directory, so a killed demo leaves nothing elsewhere)."""
-    from lqd_hil.flightlog.plots import plot_log
-
+    ``out/emulator/`` (no temporary directory, so a killed demo leaves nothing elsewhere).
+    Without matplotlib (a rover install leaves the ``research`` extra out) the rover still docks
+    and the log is written; the plots list is empty."""
     ensure_folder("--out", out)
     with emulator(
         # The emulated autopilot set up as firmware/ardupilot/ recommends for a real rover: its
@@ -316,5 +316,18 @@ def demo(
         emu.proc.send_signal(signal.SIGTERM)
         emu.proc.wait(timeout=10)
         record = json.loads(emu.record.read_text()) if emu.record.exists() else None
-        pngs = list(plot_log(log_path, out, record))
+        pngs = demo_plots(log_path, out, record)
     return outcome, log_path, pngs
+
+
+def demo_plots(log_path: Path, out: Path, record: dict[str, Any] | None) -> list[Path]:
+    """The demo's plots of ``log_path`` (and the emulator's true track ``record``) into ``out``;
+    none, with a warning, when matplotlib is not installed."""
+    try:
+        from lqd_hil.flightlog.plots import plot_log
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").partition(".")[0] != "matplotlib":
+            raise
+        log.warning("no plots: matplotlib is not installed (the 'research' extra)")
+        return []
+    return list(plot_log(log_path, out, record))
