@@ -125,7 +125,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                       f"+-{limit:g}", file=sys.stderr)
                 return 2
             imp = dataclasses.replace(imp, **{name: math.radians(value)})
-    scenario = dataclasses.replace(scenario, imperfections=imp)
+    scenario = dataclasses.replace(scenario, imperfections=imp, truth_from_prior=args.truth_from_prior)
     try:
         results = run_many(cfg, scenario, args.runs, args.seed, args.workers, args.horizon,
                            cluster=args.cluster, results=Path(args.results) if args.results else None)
@@ -425,6 +425,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="direction of travel minus camera axis, deg (overrides --realism's)")
     s.add_argument("--gyro-bias-deg-s", type=float, default=None,
                    help="measured minus true yaw rate, deg/s (overrides --realism's)")
+    s.add_argument("--truth-from-prior", action="store_true",
+                   help="draw each run's truth (range, bearing, heading, speed, travel offset, gyro "
+                   "bias) from the filter's prior instead of the scenario's start: a consistency "
+                   "campaign for the NEES (docs/estimation.md)")
     s.add_argument("--json", action="store_true", help="print the figures as JSON")
     s.add_argument("--per-run", action="store_true", help="include every run's figures in the JSON")
 

@@ -56,7 +56,8 @@ class Scenario:
     range is fixed or drawn from N(mean, sd^2) (clipped to ``[1.5, 10]`` m); the true heading is
     drawn from the prior N(0, P0_psi). ``pylon_height_error``: relative error of the configured
     pylon height (``vision.pylon_height_m`` = true height * (1 + error)), seen only by the
-    size-based range (``estimator.size_range``)."""
+    size-based range (``estimator.size_range``). ``truth_from_prior``: instead, the truth is
+    drawn from the filter's prior (:meth:`draw_from_prior`), for consistency campaigns."""
 
     name: ScenarioName
     filter_range_m: float = 5.0
@@ -64,6 +65,7 @@ class Scenario:
     true_range_sd_m: float = 0.0
     pylon_height_error: float = 0.0
     imperfections: Imperfections = field(default_factory=Imperfections)
+    truth_from_prior: bool = False
 
     @classmethod
     def named(cls, name: str) -> Scenario:
@@ -78,6 +80,28 @@ class Scenario:
         rho = min(max(rho, 1.5), 10.0)
         psi = math.sqrt(cfg.estimator.initial_covariance[2]) * rng.standard_normal()
         return TruePose(-rho, 0.0, psi, 0.0, 0.0)
+
+    def draw_from_prior(self, cfg: Config, rng: np.random.Generator) -> tuple[TruePose, Imperfections]:
+        """A truth drawn from the filter's prior: ``[rho, beta, psi, V] ~ N([filter_range_m, 0, 0,
+        0], diag(estimator.initial_covariance))`` (m, rad, rad, m/s; rho redrawn until it lies in
+        [1, max_range_m] m, which keeps all but 0.4 % of the default prior) and, for each auxiliary
+        state the filter runs, the truth's crab (travel direction minus body heading, rad) ~
+        N(travel_offset_deg, travel_offset_sd_deg^2) and gyro bias (rad/s) ~ N(0,
+        gyro_bias_sd_deg_s^2); the scenario's own values where the filter runs no such state."""
+        ec = cfg.estimator
+        sd = np.sqrt(np.asarray(ec.initial_covariance, dtype=float))
+        rho = -1.0
+        while not 1.0 <= rho <= ec.max_range_m:
+            rho = self.filter_range_m + float(sd[0]) * rng.standard_normal()
+        beta, psi, speed = (sd[1:] * rng.standard_normal(3)).tolist()
+        imp = self.imperfections
+        crab, bias = rng.standard_normal(2).tolist()
+        if ec.travel_offset:
+            crab_deg = ec.travel_offset_deg + ec.travel_offset_sd_deg * crab
+            imp = dataclasses.replace(imp, crab_rad=math.radians(crab_deg))
+        if ec.gyro_bias:
+            imp = dataclasses.replace(imp, gyro_bias_rad_s=math.radians(ec.gyro_bias_sd_deg_s * bias))
+        return TruePose(-rho * math.cos(beta), -rho * math.sin(beta), psi, speed, 0.0), imp
 
 
 @dataclass(slots=True)
@@ -170,9 +194,12 @@ def run_once(
     rover = Rover(cfg.vehicle.wheelbase_m, cfg.vehicle.speed_time_constant_s, cfg.vehicle.max_steer_rad)
     sd = np.sqrt(np.asarray(cfg.estimator.measurement_noise))
     sensors = Sensors(cfg.camera.half_view_rad, float(sd[0]), float(sd[1]), float(sd[2]))
-    observer = Observer(sensors, scenario.imperfections, dt, np.random.default_rng([seed, run_index, 2]))
     q = np.asarray(cfg.estimator.process_noise, dtype=float)
     pose = scenario.draw_truth(cfg, rng)
+    imperfections = scenario.imperfections
+    if scenario.truth_from_prior:  # its own stream: the sensor noise is that of the run without
+        pose, imperfections = scenario.draw_from_prior(cfg, np.random.default_rng([seed, run_index, 3]))
+    observer = Observer(sensors, imperfections, dt, np.random.default_rng([seed, run_index, 2]))
     rho0 = pose.range_m
     x0 = np.array([scenario.filter_range_m, 0.0, 0.0, 0.0])
     core = DockingCore(cfg, x0, 0.0)

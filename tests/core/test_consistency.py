@@ -243,3 +243,47 @@ def test_a_run_whose_filter_fails_is_marked_and_carries_no_figures(monkeypatch):
     monkeypatch.undo()
     ok, _ = run_once(Config(), Scenario.named("fig8"), seed=2, run_index=0, horizon_s=8.0)
     assert not ok.filter_failed and ok.nees_at[0] is not None and ok.camera_updates > 0
+
+
+# ---- a consistency campaign: the truth drawn from the filter's prior --------------------------
+def test_truth_from_prior_has_the_prior_moments():
+    """4000 seeded draws: the truth's [rho, beta, psi, V], crab and gyro bias have the prior's
+    means and standard deviations (within 4 standard errors; rho's redraw outside [1, 15] m moves
+    its moments by less than that)."""
+    cfg = Config()
+    ec = cfg.estimator
+    sc = dataclasses.replace(Scenario.named("range-offset"), truth_from_prior=True)
+    rng = np.random.default_rng(11)
+    rows = []
+    for _ in range(4000):
+        pose, imp = sc.draw_from_prior(cfg, rng)
+        rows.append([pose.range_m, pose.bearing_rad, pose.theta_rad, pose.speed_m_s, imp.crab_rad,
+                     imp.gyro_bias_rad_s])
+    a = np.array(rows)
+    mean = np.array([sc.filter_range_m, 0.0, 0.0, 0.0, math.radians(ec.travel_offset_deg), 0.0])
+    sd = np.array([*np.sqrt(ec.initial_covariance), math.radians(ec.travel_offset_sd_deg),
+                   math.radians(ec.gyro_bias_sd_deg_s)])
+    se = sd / math.sqrt(a.shape[0])
+    assert np.all(np.abs(a.mean(axis=0) - mean) < 4.0 * se)
+    assert np.all(np.abs(a.std(axis=0) / sd - 1.0) < 4.0 / math.sqrt(2.0 * a.shape[0]))
+    assert a[:, 0].min() >= 1.0
+    # without the auxiliary states the scenario's sensors stay as they are
+    plain = cfg.replace(estimator={"travel_offset": False, "gyro_bias": False})
+    _pose, imp = sc.draw_from_prior(plain, rng)
+    assert imp == sc.imperfections
+
+
+def test_truth_from_prior_changes_only_the_truth(capsys):
+    """The same seed with and without --truth-from-prior: another true start (not range-offset's
+    fixed 6 m), the default campaign as before."""
+    sc = Scenario.named("range-offset")
+    base, _ = run_once(Config(), sc, 1, 0, horizon_s=1.0)
+    again, _ = run_once(Config(), sc, 1, 0, horizon_s=1.0)
+    drawn, _ = run_once(Config(), dataclasses.replace(sc, truth_from_prior=True), 1, 0, horizon_s=1.0)
+    untimed = lambda r: dataclasses.replace(r, median_step_ms=0.0)  # noqa: E731
+    assert untimed(base) == untimed(again) and base.true_initial_range_m == 6.0
+    assert drawn.true_initial_range_m != 6.0
+    assert main(["simulate", "--scenario", "range-offset", "--runs", "1", "--workers", "1", "--json",
+                 "--per-run", "--horizon", "1", "--truth-from-prior"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["per_run"][0]["true_initial_range_m"] == pytest.approx(drawn.true_initial_range_m)
