@@ -100,6 +100,64 @@ def tria(a: np.ndarray) -> np.ndarray:
     return l_mat * signs  # flip columns so the diagonal is positive
 
 
+def chol_update(l_mat: np.ndarray, v: np.ndarray, sign: float = 1.0) -> np.ndarray:
+    """Rank-one update (``sign`` > 0) or downdate (``sign`` < 0) of a Cholesky factor: the
+    lower-triangular L' with positive diagonal and ``L' L'^T = L L^T + sign v v^T``, for L (n, n)
+    lower-triangular with positive diagonal and v (n,). O(n^2) rotations, no refactorisation.
+    Raises :class:`EstimatorError` when a downdate would leave the matrix not positive definite."""
+    # Plain floats: for the filter's n <= 6 the O(n^2) loop is cheaper than array slices.
+    lo: list[list[float]] = np.asarray(l_mat, dtype=float).tolist()
+    w: list[float] = np.asarray(v, dtype=float).tolist()
+    sgn = 1.0 if sign >= 0.0 else -1.0
+    n = len(w)
+    for k in range(n):
+        lkk = lo[k][k]
+        if not lkk > 0.0:
+            raise EstimatorError("Cholesky factor with a non-positive diagonal")
+        wk = w[k]
+        r2 = lkk * lkk + sgn * wk * wk
+        if not r2 > 0.0:
+            raise EstimatorError("Cholesky downdate lost positive definiteness")
+        r = math.sqrt(r2)
+        c = r / lkk
+        sk = wk / lkk
+        lo[k][k] = r
+        for i in range(k + 1, n):
+            lik = (lo[i][k] + sgn * sk * w[i]) / c
+            lo[i][k] = lik
+            w[i] = c * w[i] - sk * lik
+    return np.array(lo)
+
+
+def range_moments_sqrt(x: np.ndarray, s: np.ndarray, rho_mean: float, rho_sd: float, k: float,
+                       w_shift: float = 0.0, w_var_ratio: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The reported mean (n,) and lower-triangular square root (n, n) in [rho, beta, psi, V, aux]
+    from a Gaussian N(x, S S^T) in w = 1/rho (x (n,), S (n, n) lower-triangular, positive
+    diagonal) and the moments of its image in rho: ``rho_mean`` (m), ``rho_sd`` (m),
+    ``k = cov(rho, w) / (sigma_w rho_sd)`` (sigma_w = S[0, 0]), and, where w's own distribution was
+    conditioned (truncated), its mean's shift ``w_shift`` (1/m) and variance ratio
+    ``w_var_ratio = var(w)' / sigma_w^2``.
+
+    Row 0 of S is ``[sigma_w, 0, ...]``, so the other states are ``x_j + (S[j, 0] / sigma_w)
+    (w - w_hat)`` plus a part independent of w: their means shift by ``S[j, 0] w_shift /
+    sigma_w``, ``cov(rho, x_j) = k rho_sd S[j, 0]``, and their covariance is ``S[1:, 1:]
+    S[1:, 1:]^T + w_var_ratio S[1:, 0] S[1:, 0]^T``. The square root: ``rho_sd`` and
+    ``k S[1:, 0]`` in column 0 and, below, the factor of ``S[1:, 1:] S[1:, 1:]^T + (w_var_ratio -
+    k^2) S[1:, 0] S[1:, 0]^T``, one rank-one Cholesky update of ``S[1:, 1:]`` (a downdate when
+    the coefficient is negative, possible only for the sigma-point transform with a negative
+    zeroth weight; for an exact distribution it is >= 0 by Cauchy-Schwarz)."""
+    y = x.copy()
+    y[0] = rho_mean
+    if w_shift != 0.0:
+        y[1:] += s[1:, 0] * (w_shift / float(s[0, 0]))
+    s_y = np.zeros_like(s)
+    s_y[0, 0] = rho_sd
+    s_y[1:, 0] = k * s[1:, 0]
+    coef = w_var_ratio - k * k
+    s_y[1:, 1:] = chol_update(s[1:, 1:], math.sqrt(abs(coef)) * s[1:, 0], 1.0 if coef >= 0.0 else -1.0)
+    return y, s_y
+
+
 @dataclass(frozen=True, slots=True)
 class UpdateInfo:
     """What one measurement update used: the rows applied, those rejected, the innovation.
@@ -290,9 +348,33 @@ class FilterModel:
         return Estimate.from_full(y, s, t_s, self.in_view(y[:4], y[4:]), native)
 
     def _use_inverse(self, est: Estimate) -> bool:
-        """Whether this step runs on 1/rho (S[0, 0] is sigma_rho: row 0 of S has one entry)."""
-        rho = float(est.x[0])
-        return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
+        """Whether this step runs on 1/rho (S[0, 0] is sigma_rho: row 0 of S has one entry). On an
+        estimate that carries the filter's own mean in w (:attr:`Estimate.native`), decided on its
+        ``1 / w_hat`` and ``sigma_w / w_hat^2`` (the first-order image, which is what it entered
+        w with): the reported range (a sigma-point or a conditioned mean) differs from it, and
+        deciding on that would switch back to rho at once and ratchet the range at every switch."""
+        if est.native is None:
+            rho = float(est.x[0])
+            return rho < self.inverse_below_m and float(est.S[0, 0]) < self.inverse_max_relative_sd * rho
+        w = float(est.native[0][0])
+        rho = 1.0 / w
+        return rho < self.inverse_below_m and float(est.native[1][0, 0]) / (w * w) < (
+            self.inverse_max_relative_sd * rho)
+
+    def native(self, est: Estimate) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The mean, square root and coordinate (True: w = 1/rho) this step runs on: the filter's
+        own pair in w where the estimate carries it, else the reported one (mapped to w by the
+        first-order map, :func:`~lqd_hil.estimation.inverse_range.to_inverse`, exact for the
+        EKF's reports)."""
+        use_inv = self._use_inverse(est)
+        if not use_inv:
+            y, s = est.full()
+            return y, s, False
+        if est.native is not None:
+            return est.native[0], est.native[1], True
+        y, s = est.full()
+        w, s_w = inv.to_inverse(y, s)
+        return w, s_w, True
 
     # ---- process model --------------------------------------------------------------------------
     def _base_model(self, use_inv: bool) -> tuple[Field, Field]:
@@ -427,6 +509,41 @@ class FilterModel:
         if use_inv:
             return inv.truncate_below(x, s, 1.0 / self.max_range_m)
         return inv.truncate_below(x, s, self.max_range_m, sign=-1.0)
+
+    def bounded_report(self, x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The range conditioned on the bound, from the filter's Gaussian N(x, S S^T) in w = 1/rho
+        (x (n,), S (n, n) lower-triangular): what a filter reports where its usual map to rho
+        fails near the bound (:meth:`first_order_fails`, the UKF's sigma points beyond it). The
+        filter's own mean and square root are not changed (they are kept as
+        :attr:`Estimate.native`), so the bound is not counted again at every step.
+
+        The reported moments are those of the joint Gaussian truncated to ``w >= b = 1 /
+        max_range_m``, mapped by ``rho = 1 / w`` exactly: ``rho_hat = E[1/w | w >= b]``,
+        ``var(rho) = E[1/w^2 | w >= b] - rho_hat^2``
+        (:func:`~lqd_hil.estimation.inverse_range.truncated_inverse_moments`),
+        ``cov(rho, w) = 1 - rho_hat E[w | w >= b]`` (since ``E[w / w] = 1``), and w's truncated
+        mean and variance (:func:`~lqd_hil.estimation.inverse_range.truncated_moments`) carried to
+        the other states by their regression on w (:func:`range_moments_sqrt`)."""
+        b = 1.0 / self.max_range_m
+        mu, sd = float(x[0]), float(s[0, 0])
+        rho_mean, rho_var = inv.truncated_inverse_moments(mu, sd, b)
+        w_mean, w_sd = inv.truncated_moments(mu, sd, b)
+        rho_sd = math.sqrt(max(rho_var, 1e-12 * rho_mean * rho_mean))
+        k = (1.0 - rho_mean * w_mean) / (sd * rho_sd)
+        return range_moments_sqrt(x, s, rho_mean, rho_sd, k, w_mean - mu, (w_sd / sd) ** 2)
+
+    def first_order_fails(self, w: float, sd_w: float) -> bool:
+        """Whether the first-order map of N(w, sd_w^2) (1/m) to range, ``rho = 1/w`` with
+        ``sigma_rho = sd_w / w^2``, describes no distribution of ranges within ``[0,
+        max_range_m]``: any such distribution with mean rho has ``var <= rho (max_range_m - rho)``
+        (the Bhatia-Davis inequality), so the map fails when
+        ``sigma_rho^2 > rho (max_range_m - rho)``. With the default 15 m it holds for 1.5 m at
+        5 m (2.25 <= 50) and fails for the w-Gaussian that reported 818 m at 14.7 m."""
+        if not (w > 0.0 and math.isfinite(w) and math.isfinite(sd_w)):
+            return False
+        rho = 1.0 / w
+        sd_rho = sd_w * rho * rho
+        return sd_rho * sd_rho > rho * (self.max_range_m - rho)
 
     # ---- measurement update ---------------------------------------------------------------------
     def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:

@@ -32,6 +32,9 @@ from scipy.special import erfcx
 #: on an estimate that never went through a filter step.
 MIN_INVERSE_RANGE = 0.01
 
+# Gauss-Legendre nodes and weights on [-1, 1] for the truncated inverse moments.
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(64)
+
 
 def truncated_moments(mu: float, sd: float, bound: float) -> tuple[float, float]:
     """Mean and standard deviation of N(mu, sd^2) truncated to ``x >= bound`` (units of x).
@@ -51,6 +54,29 @@ def truncated_moments(mu: float, sd: float, bound: float) -> tuple[float, float]
     var_ratio = 1.0 - lam * (lam - a)
     var_ratio = max(var_ratio, 1.0 / (a * a + 2.0) ** 2 if a > 0.0 else 0.0, 1e-12)
     return mu + sd * lam, sd * math.sqrt(var_ratio)
+
+
+def truncated_inverse_moments(mu: float, sd: float, bound: float) -> tuple[float, float]:
+    """Mean and variance of ``rho = 1 / w`` for w ~ N(mu, sd^2) truncated to ``w >= bound > 0``
+    (units: 1/w's, i.e. m and m^2 for w in 1/m)::
+
+        E[w^-k] = int_b^inf w^-k phi((w - mu) / sd) dw / int_b^inf phi((w - mu) / sd) dw,  k = 1, 2
+
+    with no closed form; computed by 64-point Gauss-Legendre quadrature in ``u = ln w`` over
+    ``[ln max(b, mu - 12 sd), ln(max(mu, b) + 12 sd)]`` (the integrands ``phi(e^u) e^{(1 - k) u}``
+    are smooth in u however far the density reaches towards the bound), the normaliser by the
+    same nodes. Tests: against adaptive integration to 1e-8 relative for sd / mu from 0.003 to
+    1500."""
+    lo = math.log(max(bound, mu - 12.0 * sd))
+    hi = math.log(max(mu, bound) + 12.0 * sd)
+    half = 0.5 * (hi - lo)
+    u = lo + half * (_GL_NODES + 1.0)
+    w = np.exp(u)
+    dens = np.exp(-0.5 * ((w - mu) / sd) ** 2) * _GL_WEIGHTS  # the constant half cancels
+    z = float(dens @ w)
+    m1 = float(np.sum(dens)) / z
+    m2 = float(dens @ (1.0 / w)) / z
+    return m1, max(m2 - m1 * m1, 0.0)
 
 
 def truncate_below(x: np.ndarray, s: np.ndarray, bound: float,

@@ -103,13 +103,8 @@ class SquareRootEKF(FilterModel):
         The auxiliary states are random walks. Square root: ``S' = tria([Phi S, sqrt(Q dt)])``
         with ``Phi = I + F dt + (F dt)^2 / 2`` at the prior mean.
         """
-        use_inv = self._use_inverse(est)
-        y_in, s_full = est.full()
-        n = y_in.shape[0]
-        if use_inv:
-            x, s_in = inv.to_inverse(y_in, s_full)
-        else:
-            x, s_in = y_in, s_full
+        x, s_in, use_inv = self.native(est)
+        n = x.shape[0]
         fx, jac = self.field(n, use_inv, yaw_rate_dock_rad_s, speed_m_s)
         q = self.noise_density(x, use_inv, speed_m_s)
         k1 = fx(x, u)
@@ -122,10 +117,7 @@ class SquareRootEKF(FilterModel):
         s_new = tria(np.hstack((phi @ s_in, np.diag(np.sqrt(q * dt_s)))))
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
             raise EstimatorError("prediction produced a non-finite state")
-        x_new, s_new = self.bound_range(x_new, s_new, use_inv)
-        if use_inv:
-            x_new, s_new = inv.from_inverse(x_new, s_new)
-        return self._from_full(x_new, s_new, est.t_s + dt_s)
+        return self._report(x_new, s_new, use_inv, est.t_s + dt_s)
 
     def update(
         self,
@@ -138,16 +130,23 @@ class SquareRootEKF(FilterModel):
         range and the measured travel offset (:meth:`FilterModel.sqrt_update`), in the step's
         coordinate; the estimate comes back in [rho, beta, psi, V] (unchanged when no row
         applies)."""
-        use_inv = self._use_inverse(est)
-        y_in, s_full = est.full()
-        if use_inv:
-            x, s_in = inv.to_inverse(y_in, s_full)
-        else:
-            x, s_in = y_in, s_full
+        x, s_in, use_inv = self.native(est)
         post, info = self.sqrt_update(x, s_in, use_inv, float(est.x[0]), z, range_m, track_offset_rad)
         if post is None:
             return est, info
-        x_new, s_new = self.bound_range(post[0], post[1], use_inv)
+        return self._report(post[0], post[1], use_inv, est.t_s), info
+
+    def _report(self, x: np.ndarray, s: np.ndarray, use_inv: bool, t_s: float) -> Estimate:
+        """The estimate in [rho, beta, psi, V, aux] from the step's mean and square root, bounded
+        (:meth:`FilterModel.bound_range`): in w, the first-order map to rho
+        (:func:`~lqd_hil.estimation.inverse_range.from_inverse`), or, where that map describes no
+        distribution of ranges within the bound (:meth:`FilterModel.first_order_fails`), the
+        moments conditioned on the bound (:meth:`FilterModel.bounded_report`) with the filter's own
+        pair kept as :attr:`Estimate.native`."""
+        x, s = self.bound_range(x, s, use_inv)
         if use_inv:
-            x_new, s_new = inv.from_inverse(x_new, s_new)
-        return self._from_full(x_new, s_new, est.t_s), info
+            if self.first_order_fails(float(x[0]), float(s[0, 0])):
+                y, s_y = self.bounded_report(x, s)
+                return self._from_full(y, s_y, t_s, native=(x, s))
+            x, s = inv.from_inverse(x, s)
+        return self._from_full(x, s, t_s)

@@ -44,16 +44,18 @@ transform of y through ``rho = 1 / w`` (no additive noise), which replaces the f
 ``sigma_rho = sigma_w / w^2`` of the EKF: its mean is ``E[1/w]`` over the sigma points, not ``1 /
 w_hat``. A mean beyond the range bound (``estimator.max_range_m``) is first conditioned on it as in
 the EKF (the truncated Gaussian, :meth:`~lqd_hil.estimation.estimator.FilterModel.bound_range`),
-and the sigma points that still lie beyond it map to the bound, so the reported rho-hat stays
-within it (when alpha^2 (n + kappa) >= 1, as with the defaults;
-:meth:`SquareRootUKF.range_transform`). An estimate that arrives without the native pair (the
-prior, a switch from range to inverse range) is mapped to w as the EKF maps it
-(:func:`~lqd_hil.estimation.inverse_range.to_inverse`, ``sigma_w = sigma_rho / rho^2``): the
+and where a sigma point still lies beyond it (``w_hat - gamma sigma_w < 1 / max_range_m``) the
+filter reports the exact moments of 1/w under its Gaussian truncated at the bound instead of the
+sigma-point transform (:meth:`~lqd_hil.estimation.estimator.FilterModel.bounded_report`; its own
+mean and square root stay as they are), so the reported rho-hat stays within it. An estimate that
+arrives without the native pair (the prior, a switch from range to inverse range) is mapped to w
+as the EKF maps it (:func:`~lqd_hil.estimation.inverse_range.to_inverse`,
+``sigma_w = sigma_rho / rho^2``): the
 configured prior in rho is read as the EKF reads it, so both filters start from the same belief in
 w. (Its sigma-point image in rho then has a mean above ``1 / w_hat``: a Gaussian in w is skewed
 towards long ranges in rho.) With ``"hybrid"`` the switch is decided on ``1 / w_hat`` while the
-filter runs on w (:meth:`SquareRootUKF._use_inverse`); a switch back to rho starts from the
-sigma-point estimate.
+filter runs on w (:meth:`~lqd_hil.estimation.estimator.FilterModel._use_inverse`); a switch back
+to rho starts from the sigma-point estimate.
 
 Angles are not wrapped inside the sigma-point set: the spread in beta and psi is a few degrees.
 """
@@ -67,7 +69,6 @@ from functools import lru_cache
 import numpy as np
 
 from lqd_hil.config import Config, ConfigError
-from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.estimator import (
     EstimatorError,
@@ -75,6 +76,8 @@ from lqd_hil.estimation.estimator import (
     FilterModel,
     Measurement,
     UpdateInfo,
+    chol_update,
+    range_moments_sqrt,
     tria,
 )
 
@@ -112,35 +115,6 @@ def sigma_points(x: np.ndarray, s: np.ndarray, gamma: float) -> np.ndarray:
     """The 2n + 1 sigma points (n, 2n + 1) as columns: ``[x, x + gamma S, x - gamma S]``."""
     gs = gamma * s
     return np.hstack((x[:, None], x[:, None] + gs, x[:, None] - gs))
-
-
-def chol_update(l_mat: np.ndarray, v: np.ndarray, sign: float = 1.0) -> np.ndarray:
-    """Rank-one update (``sign`` > 0) or downdate (``sign`` < 0) of a Cholesky factor: the
-    lower-triangular L' with positive diagonal and ``L' L'^T = L L^T + sign v v^T``, for L (n, n)
-    lower-triangular with positive diagonal and v (n,). O(n^2) rotations, no refactorisation.
-    Raises :class:`EstimatorError` when a downdate would leave the matrix not positive definite."""
-    # Plain floats: for the filter's n <= 6 the O(n^2) loop is cheaper than array slices.
-    lo: list[list[float]] = np.asarray(l_mat, dtype=float).tolist()
-    w: list[float] = np.asarray(v, dtype=float).tolist()
-    sgn = 1.0 if sign >= 0.0 else -1.0
-    n = len(w)
-    for k in range(n):
-        lkk = lo[k][k]
-        if not lkk > 0.0:
-            raise EstimatorError("Cholesky factor with a non-positive diagonal")
-        wk = w[k]
-        r2 = lkk * lkk + sgn * wk * wk
-        if not r2 > 0.0:
-            raise EstimatorError("Cholesky downdate lost positive definiteness")
-        r = math.sqrt(r2)
-        c = r / lkk
-        sk = wk / lkk
-        lo[k][k] = r
-        for i in range(k + 1, n):
-            lik = (lo[i][k] + sgn * sk * w[i]) / c
-            lo[i][k] = lik
-            w[i] = c * w[i] - sk * lik
-    return np.array(lo)
 
 
 def unscented_sqrt(y_sigma: np.ndarray, weights: SigmaWeights,
@@ -198,31 +172,6 @@ class SquareRootUKF(FilterModel):
         """The sigma-point weights for this filter's n states."""
         return SigmaWeights.make(self.n, self.alpha, self.beta, self.kappa)
 
-    # ---- coordinates ----------------------------------------------------------------------------
-    def _use_inverse(self, est: Estimate) -> bool:
-        """As the EKF decides, but on an estimate in w from its own ``1 / w_hat`` and
-        ``sigma_w / w_hat^2`` (the first-order image, which is what it entered w with): the
-        sigma-point mean E[1/w] lies above ``1 / w_hat``, and deciding on it would switch back
-        to rho at once and ratchet the range up at every switch."""
-        if est.native is None:
-            return FilterModel._use_inverse(self, est)
-        w = float(est.native[0][0])
-        rho = 1.0 / w
-        return rho < self.inverse_below_m and float(est.native[1][0, 0]) / (w * w) < (
-            self.inverse_max_relative_sd * rho)
-
-    def native(self, est: Estimate) -> tuple[np.ndarray, np.ndarray, bool]:
-        """The mean, square root and coordinate (True: w = 1/rho) this step runs on."""
-        use_inv = self._use_inverse(est)
-        if not use_inv:
-            y, s = est.full()
-            return y, s, False
-        if est.native is not None:
-            return est.native[0], est.native[1], True
-        y, s = est.full()
-        w, s_w = inv.to_inverse(y, s)
-        return w, s_w, True
-
     def _report(self, x: np.ndarray, s: np.ndarray, use_inv: bool, t_s: float) -> Estimate:
         """The estimate in [rho, beta, psi, V, aux] from the step's mean and square root."""
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(s))):
@@ -230,13 +179,19 @@ class SquareRootUKF(FilterModel):
         x, s = self.bound_range(x, s, use_inv)
         if not use_inv:
             return self._from_full(x, s, t_s)
-        y, s_y = self.range_transform(x, s)
+        if float(x[0]) - self.weights().gamma * float(s[0, 0]) < 1.0 / self.max_range_m:
+            y, s_y = self.bounded_report(x, s)  # a sigma point beyond the bound
+        else:
+            y, s_y = self.range_transform(x, s)
         return self._from_full(y, s_y, t_s, native=(x, s))
 
     def range_transform(self, x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The unscented transform of N(x, S S^T) in w = 1/rho (x (n,), S (n, n) lower-triangular)
         through ``rho = 1 / max(w, 1 / max_range_m)``, the other states unchanged: the mean (n,)
-        and lower-triangular square root (n, n) the controller sees, in O(n^2).
+        and lower-triangular square root (n, n) the controller sees, in O(n^2). (Where the minus
+        point ``w - gamma sigma_w`` lies beyond the bound the filter reports the exact moments
+        conditioned on it instead, :meth:`FilterModel.bounded_report`; the cap below then only
+        serves direct calls.)
 
         Row 0 of S is ``[sigma_w, 0, ...]``, so of the 2n + 1 sigma points only ``X_1`` and
         ``X_{n+1}`` differ from the mean in w: ``rho_0 = g(w)`` at the other 2n - 1 and
@@ -273,16 +228,7 @@ class SquareRootUKF(FilterModel):
         if not var > 0.0:
             raise EstimatorError("the unscented transform to range lost positive definiteness")
         sd_rho = math.sqrt(var)
-        k = wi * wts.gamma * (rp - rm) / sd_rho
-        y = x.copy()
-        y[0] = mean
-        s_y = np.zeros_like(s)
-        s_y[0, 0] = sd_rho
-        s_y[1:, 0] = k * s[1:, 0]
-        one_minus = 1.0 - k * k
-        s_y[1:, 1:] = chol_update(s[1:, 1:], math.sqrt(abs(one_minus)) * s[1:, 0],
-                                  1.0 if one_minus >= 0.0 else -1.0)
-        return y, s_y
+        return range_moments_sqrt(x, s, mean, sd_rho, wi * wts.gamma * (rp - rm) / sd_rho)
 
     # ---- the interface --------------------------------------------------------------------------
     def predict(

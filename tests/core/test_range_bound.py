@@ -15,7 +15,7 @@ from lqd_hil.config import Config, ConfigError
 from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.estimator import make_estimator
-from lqd_hil.estimation.inverse_range import truncate_below, truncated_moments
+from lqd_hil.estimation.inverse_range import truncate_below, truncated_inverse_moments, truncated_moments
 
 
 @pytest.mark.parametrize("a", [-5.0, -1.0, 0.0, 0.5, 2.0, 5.0, 10.0, 20.0, 40.0])
@@ -39,6 +39,24 @@ def test_truncated_moments_match_integration(mu, sd, bound):
     assert mean == pytest.approx(m1, rel=1e-8)
     assert sd_t == pytest.approx(math.sqrt(m2), rel=1e-6)
     assert mean > bound
+
+
+@pytest.mark.parametrize("mu, sd", [(0.068, 3.8), (0.2, 0.06), (0.1, 0.1), (0.07, 100.0),
+                                    (0.5, 0.0015), (0.0667, 0.001), (0.3, 0.02)])
+def test_truncated_inverse_moments_match_integration(mu, sd):
+    """E[1/w] and var(1/w) for w ~ N(mu, sd^2) truncated at 1/15, against adaptive integration
+    (sd / mu from 0.003 to 1500: a range known to 0.3 % to one known not at all)."""
+    bound = 1.0 / 15.0
+    pdf = lambda w: math.exp(-0.5 * ((w - mu) / sd) ** 2)  # noqa: E731
+    lo, hi = max(bound, mu - 40.0 * sd), max(mu, bound) + 40.0 * sd
+    kw = {"epsabs": 0, "epsrel": 1e-12, "limit": 500, "points": [max(mu, lo)]}
+    z = integrate.quad(pdf, lo, hi, **kw)[0]
+    m1 = integrate.quad(lambda w: pdf(w) / w, lo, hi, **kw)[0] / z
+    m2 = integrate.quad(lambda w: pdf(w) / (w * w), lo, hi, **kw)[0] / z
+    mean, var = truncated_inverse_moments(mu, sd, bound)
+    assert mean == pytest.approx(m1, rel=1e-8)
+    assert var == pytest.approx(m2 - m1 * m1, rel=1e-8)
+    assert mean <= 15.0
 
 
 def _random_sqrt(rng, n):
@@ -121,6 +139,7 @@ def test_ekf_update_at_the_bound_is_the_truncated_gaussian():
     want = inv.from_inverse(*truncate_below(post[0], post[1], 0.1))
     got, _info = f.update(est, (0.5, 0.0, 0.3))
     assert np.allclose(got.x, want[0], rtol=1e-12) and np.allclose(got.S, want[1], rtol=1e-12)
+    assert got.native is None  # its first-order image is a possible range distribution
 
 
 @pytest.mark.parametrize("value", [0.5, 101.0, math.nan])
@@ -132,3 +151,69 @@ def test_max_range_out_of_range_is_a_config_error(value):
 def test_max_range_must_exceed_the_initial_range():
     with pytest.raises(ConfigError, match=r"estimator\.max_range_m"):
         Config().replace(estimator={"max_range_m": 5.0, "initial_range_m": 5.0})
+
+
+def test_bounded_report_is_the_truncated_joint_through_one_over_w():
+    """The reported [rho, beta, psi, V] and S where w's Gaussian reaches the bound (the EKF's
+    fig8 run that reported rho_hat 14.7 m, sigma_rho 818 m, in a correlated 4-state form):
+    the moments of rho = 1/w and the other states under the Gaussian truncated to w >= 1/15,
+    against 400 000 samples (within 5 Monte Carlo sd)."""
+    f = make_estimator(Config().replace(estimator={"travel_offset": False, "gyro_bias": False}))
+    rng = np.random.default_rng(5)
+    s = _random_sqrt(rng, 4)
+    s[0, 0] = 0.3
+    x = np.array([0.12, 0.1, -0.2, 0.3])
+    y, s_y = f.bounded_report(x, s)
+    samples = x + rng.standard_normal((400_000, 4)) @ s.T
+    kept = samples[samples[:, 0] >= 1.0 / 15.0]
+    kept[:, 0] = 1.0 / kept[:, 0]
+    mean_mc, cov_mc = kept.mean(axis=0), np.cov(kept.T)
+    se = np.sqrt(np.diag(cov_mc) / kept.shape[0])
+    assert np.all(np.abs(y - mean_mc) < 5.0 * se)
+    d = np.diag(cov_mc)
+    se_cov = np.sqrt((np.outer(d, d) + cov_mc**2) / kept.shape[0])
+    # rho's variance has a heavy-tailed sample (1/w^2 near the bound): compare it to 2 %
+    assert s_y[0] @ s_y[0] == pytest.approx(cov_mc[0, 0], rel=0.02)
+    off = ~np.eye(4, dtype=bool)
+    assert np.all(np.abs((s_y @ s_y.T - cov_mc)[off]) < 5.0 * se_cov[off])
+    assert np.all(np.abs(np.diag(s_y @ s_y.T - cov_mc)[1:]) < 5.0 * np.diag(se_cov)[1:])
+    assert np.allclose(np.triu(s_y, 1), 0.0) and np.all(np.diag(s_y) > 0.0)
+    # the first-order map reports more than five times the spread (20.8 m against 3.0 m)
+    assert s[0, 0] / x[0] ** 2 > 5.0 * s_y[0, 0]
+
+
+def test_first_order_map_fails_where_no_range_distribution_within_the_bound_has_its_moments():
+    """Bhatia-Davis: a distribution on [0, 15] m with mean rho has variance <= rho (15 - rho)."""
+    f = make_estimator(Config())
+    assert not f.first_order_fails(0.2, 0.06)  # the default prior: 5 +- 1.5 m
+    assert not f.first_order_fails(0.25, 0.094)  # 4 +- 1.5 m
+    assert f.first_order_fails(0.068, 3.8)  # 14.7 +- 818 m
+    rho = 10.0  # at 10 m the largest sd is sqrt(50) = 7.07 m
+    assert not f.first_order_fails(1.0 / rho, 7.0 / rho**2)
+    assert f.first_order_fails(1.0 / rho, 7.1 / rho**2)
+
+
+@pytest.mark.parametrize("kind", ["srekf", "srukf"])
+def test_the_report_leaves_the_filter_state_alone(kind):
+    """A wide w-Gaussian near the bound: the filter reports the conditioned moments but keeps
+    its own mean and square root (Estimate.native), and the next step starts from those, so
+    the bound is not counted again at every step: two predictions without information give
+    the filter's own w-Gaussian, not one conditioned twice."""
+    cfg = Config().replace(estimator={"kind": kind, "travel_offset": False, "gyro_bias": False})
+    f = make_estimator(cfg)
+    s = np.diag([0.08, 0.05, 0.01, 0.05])  # 10 +- 8 m to first order: beyond Bhatia-Davis's 7.07
+    s[1, 0] = 0.02
+    w = np.array([0.1, 0.1, 0.0, 0.3])
+    est = Estimate(x=np.array([1.0 / w[0], *w[1:]]), S=np.diag([0.08 / w[0] ** 2, 0.05, 0.01, 0.05]),
+                   t_s=0.0, native=(w, s))
+    u = np.array([0.0, 0.3])
+    one = f.predict(est, u, 0.05)
+    assert one.native is not None
+    rep = f.bounded_report(*one.native)
+    assert np.allclose(one.x, rep[0]) and np.allclose(one.S, rep[1])
+    assert float(one.x[0]) < 15.0
+    # the native pair moved by the model only: its w-mean is where the prediction put it,
+    # not pulled up to the conditioned mean (which is > 0.1 + 0.08 * 0.5)
+    assert abs(float(one.native[0][0]) - 0.1) < 1e-3
+    two = f.predict(one, u, 0.05)
+    assert abs(float(two.native[0][0]) - 0.1) < 2e-3
