@@ -512,8 +512,8 @@ class FilterModel:
 
     def bounded_report(self, x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The range conditioned on the bound, from the filter's Gaussian N(x, S S^T) in w = 1/rho
-        (x (n,), S (n, n) lower-triangular): what a filter reports where its usual map to rho
-        fails near the bound (:meth:`first_order_fails`, the UKF's sigma points beyond it). The
+        (x (n,), S (n, n) lower-triangular): what the unscented filter reports where a sigma point
+        lies beyond the bound (its transform would move that point onto the bound). The
         filter's own mean and square root are not changed (they are kept as
         :attr:`Estimate.native`), so the bound is not counted again at every step.
 
@@ -532,18 +532,13 @@ class FilterModel:
         k = (1.0 - rho_mean * w_mean) / (sd * rho_sd)
         return range_moments_sqrt(x, s, rho_mean, rho_sd, k, w_mean - mu, (w_sd / sd) ** 2)
 
-    def first_order_fails(self, w: float, sd_w: float) -> bool:
-        """Whether the first-order map of N(w, sd_w^2) (1/m) to range, ``rho = 1/w`` with
-        ``sigma_rho = sd_w / w^2``, describes no distribution of ranges within ``[0,
-        max_range_m]``: any such distribution with mean rho has ``var <= rho (max_range_m - rho)``
-        (the Bhatia-Davis inequality), so the map fails when
-        ``sigma_rho^2 > rho (max_range_m - rho)``. With the default 15 m it holds for 1.5 m at
-        5 m (2.25 <= 50) and fails for the w-Gaussian that reported 818 m at 14.7 m."""
-        if not (w > 0.0 and math.isfinite(w) and math.isfinite(sd_w)):
-            return False
-        rho = 1.0 / w
-        sd_rho = sd_w * rho * rho
-        return sd_rho * sd_rho > rho * (self.max_range_m - rho)
+    def range_sd_cap(self, rho_m: float) -> float:
+        """The largest standard deviation (m) of any distribution of ranges within ``[0,
+        max_range_m]`` whose mean is ``rho_m``: ``sqrt(rho (max_range_m - rho))`` (the
+        Bhatia-Davis inequality ``var <= (M - mean)(mean - m)`` with m = 0, M = max_range_m). With
+        the default 15 m: 7.07 m at 5 m and 10 m (a first-order 1.5 m at 5 m is far inside it),
+        2.1 m at 14.7 m, where the EKF's first-order map once reported 818 m."""
+        return math.sqrt(max(rho_m * (self.max_range_m - rho_m), 0.0))
 
     # ---- measurement update ---------------------------------------------------------------------
     def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:

@@ -139,14 +139,18 @@ class SquareRootEKF(FilterModel):
     def _report(self, x: np.ndarray, s: np.ndarray, use_inv: bool, t_s: float) -> Estimate:
         """The estimate in [rho, beta, psi, V, aux] from the step's mean and square root, bounded
         (:meth:`FilterModel.bound_range`): in w, the first-order map to rho
-        (:func:`~lqd_hil.estimation.inverse_range.from_inverse`), or, where that map describes no
-        distribution of ranges within the bound (:meth:`FilterModel.first_order_fails`), the
-        moments conditioned on the bound (:meth:`FilterModel.bounded_report`) with the filter's own
-        pair kept as :attr:`Estimate.native`."""
+        (:func:`~lqd_hil.estimation.inverse_range.from_inverse`), with sigma_rho at most
+        :meth:`FilterModel.range_sd_cap` (the largest spread of any range distribution within the
+        bound that has the mean rho_hat). Where the cap acts, only ``S[0, 0]`` changes (sigma_rho
+        and its covariances with the other states scale together; the correlations and rho_hat
+        stay), and the filter's own pair is kept as :attr:`Estimate.native`, so its state is
+        never changed by the report."""
         x, s = self.bound_range(x, s, use_inv)
-        if use_inv:
-            if self.first_order_fails(float(x[0]), float(s[0, 0])):
-                y, s_y = self.bounded_report(x, s)
-                return self._from_full(y, s_y, t_s, native=(x, s))
-            x, s = inv.from_inverse(x, s)
-        return self._from_full(x, s, t_s)
+        if not use_inv:
+            return self._from_full(x, s, t_s)
+        y, s_y = inv.from_inverse(x, s)
+        cap = self.range_sd_cap(float(y[0]))
+        if not float(s_y[0, 0]) > cap:
+            return self._from_full(y, s_y, t_s)
+        s_y[0, 0] = cap  # row 0 is [sigma_rho, 0, ...]: cov(rho, .) scales with it, correlations stay
+        return self._from_full(y, s_y, t_s, native=(x, s))

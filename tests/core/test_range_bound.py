@@ -182,26 +182,51 @@ def test_bounded_report_is_the_truncated_joint_through_one_over_w():
     assert s[0, 0] / x[0] ** 2 > 5.0 * s_y[0, 0]
 
 
-def test_first_order_map_fails_where_no_range_distribution_within_the_bound_has_its_moments():
-    """Bhatia-Davis: a distribution on [0, 15] m with mean rho has variance <= rho (15 - rho)."""
+def test_range_sd_cap_is_the_largest_spread_of_a_range_distribution_within_the_bound():
+    """Bhatia-Davis: a distribution on [0, 15] m with mean rho has variance <= rho (15 - rho),
+    with equality for the two-point distribution on 0 and 15 m."""
     f = make_estimator(Config())
-    assert not f.first_order_fails(0.2, 0.06)  # the default prior: 5 +- 1.5 m
-    assert not f.first_order_fails(0.25, 0.094)  # 4 +- 1.5 m
-    assert f.first_order_fails(0.068, 3.8)  # 14.7 +- 818 m
-    rho = 10.0  # at 10 m the largest sd is sqrt(50) = 7.07 m
-    assert not f.first_order_fails(1.0 / rho, 7.0 / rho**2)
-    assert f.first_order_fails(1.0 / rho, 7.1 / rho**2)
+    for rho in (0.5, 5.0, 10.0, 14.7):
+        p15 = rho / 15.0  # two points, 0 and 15 m, with mean rho
+        assert f.range_sd_cap(rho) == pytest.approx(math.sqrt(p15 * (1 - p15)) * 15.0, rel=1e-12)
+    assert f.range_sd_cap(5.0) > 1.5  # the default prior is far inside it
+    assert f.range_sd_cap(14.7) == pytest.approx(2.1, abs=0.01)  # the EKF once reported 818 m
 
 
-@pytest.mark.parametrize("kind", ["srekf", "srukf"])
-def test_the_report_leaves_the_filter_state_alone(kind):
+def test_ekf_caps_sigma_rho_and_keeps_its_own_state():
+    """The EKF in inverse range where its first-order sigma_rho = sigma_w / w^2 exceeds the cap
+    (fig8 run 11 with CE: w 0.068, sigma_w 3.8, i.e. 14.7 +- 818 m): rho_hat is 1/w as before,
+    sigma_rho is the cap, the correlations of rho with the other states are kept, and the
+    filter's own pair stays in w; two predictions without information start from that pair
+    (the report is not fed back)."""
+    f = make_estimator(Config().replace(estimator={"travel_offset": False, "gyro_bias": False}))
+    s = np.diag([3.8, 0.05, 0.01, 0.05])
+    s[1, 0] = 1.0
+    w = np.array([0.068, 0.1, 0.0, 0.3])
+    x_in, s_in = inv.from_inverse(w, s)
+    u = np.array([0.0, 0.3])
+    one = f.predict(Estimate(x=x_in, S=s_in, t_s=0.0, native=(w, s)), u, 0.05)
+    assert one.native is not None
+    x_fo, s_fo = inv.from_inverse(*one.native)
+    assert one.x[0] == x_fo[0] and np.array_equal(one.S[1:], s_fo[1:])
+    assert one.S[0, 0] == pytest.approx(f.range_sd_cap(float(one.x[0])), rel=1e-12)
+    assert one.S[0, 0] < 0.01 * s_fo[0, 0]
+    corr = lambda m: (m @ m.T)[0, 1] / math.sqrt((m @ m.T)[0, 0] * (m @ m.T)[1, 1])  # noqa: E731
+    assert corr(one.S) == pytest.approx(corr(s_fo), rel=1e-12)
+    two = f.predict(one, u, 0.05)
+    assert two.native is not None
+    plain = f.predict(Estimate(x=x_fo, S=s_fo, t_s=0.05), u, 0.05)  # from the filter's own pair
+    assert np.allclose(two.native[0], inv.to_inverse(plain.x, plain.S)[0], rtol=1e-12)
+
+
+def test_the_ukf_report_leaves_the_filter_state_alone():
     """A wide w-Gaussian near the bound: the filter reports the conditioned moments but keeps
     its own mean and square root (Estimate.native), and the next step starts from those, so
     the bound is not counted again at every step: two predictions without information give
     the filter's own w-Gaussian, not one conditioned twice."""
-    cfg = Config().replace(estimator={"kind": kind, "travel_offset": False, "gyro_bias": False})
+    cfg = Config().replace(estimator={"kind": "srukf", "travel_offset": False, "gyro_bias": False})
     f = make_estimator(cfg)
-    s = np.diag([0.08, 0.05, 0.01, 0.05])  # 10 +- 8 m to first order: beyond Bhatia-Davis's 7.07
+    s = np.diag([0.08, 0.05, 0.01, 0.05])  # w - gamma sigma_w = 0.002 < 1/15: a sigma point beyond
     s[1, 0] = 0.02
     w = np.array([0.1, 0.1, 0.0, 0.3])
     est = Estimate(x=np.array([1.0 / w[0], *w[1:]]), S=np.diag([0.08 / w[0] ** 2, 0.05, 0.01, 0.05]),
