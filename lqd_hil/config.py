@@ -226,7 +226,9 @@ class EstimatorConfig:
 
     ``max_range_m`` bounds the range estimate: a step whose mean ends beyond it is conditioned
     on ``rho <= max_range_m`` (a truncated Gaussian: mean and square root together), in either
-    coordinate; see docs/estimation.md, "The range bound".
+    coordinate; in inverse range the range a filter reports (not its state) is kept a possible
+    distribution within it (EKF: sigma_rho capped, UKF: moments conditioned on the bound where a
+    sigma point lies beyond it); see docs/estimation.md, "The range bound".
 
     ``camera_gate_sd`` (0 = off, the default) gates the camera bearing row: an innovation
     beyond that many standard deviations of its predicted spread ``sqrt(h P h^T + r)`` is not
