@@ -42,6 +42,9 @@ class VisionConfig:
     not checked when the blob touches the image border; 0 disables the check."""
     pylon_height_m: float = 0.46
     pylon_base_diameter_m: float = 0.28
+    pylon_top_diameter_m: float = 0.04
+    """Diameter of the cone's flat top (a traffic cone is truncated): the apex of a cone rebuilt
+    from one side of its outline is this far inside the side line's top (0: a pointed cone)."""
     camera_height_m: float = 0.20
     """Camera above the ground (m): the size-based range counts the base seen from above
     (:mod:`lqd_hil.vision.pylon_geometry`); 0 gives the plain fy H / height."""
@@ -99,7 +102,7 @@ class VisionConfig:
         need(_is_int(self.min_area_px) and self.min_area_px >= 1, "min_area_px",
              "must be an integer >= 1")
         for key in ("aspect_min", "aspect_max", "fill_min", "fill_max", "taper_min",
-                    "pylon_height_m", "pylon_base_diameter_m"):
+                    "pylon_height_m", "pylon_base_diameter_m", "pylon_top_diameter_m"):
             val = getattr(self, key)
             need(_is_real(val) and math.isfinite(val) and val >= 0, key,
                  "must be a finite number >= 0")
@@ -109,6 +112,8 @@ class VisionConfig:
         need(0.01 <= self.pylon_height_m <= 20.0, "pylon_height_m", "must be 0.01..20 m")
         need(0.005 <= self.pylon_base_diameter_m <= 20.0, "pylon_base_diameter_m",
              "must be 0.005..20 m")
+        need(self.pylon_top_diameter_m < self.pylon_base_diameter_m, "pylon_top_diameter_m",
+             "must be smaller than pylon_base_diameter_m")
         need(_is_real(self.camera_height_m) and 0.0 <= self.camera_height_m <= 10.0,
              "camera_height_m", "must be 0..10 m")
         need(self.camera_file is None or isinstance(self.camera_file, str), "camera_file",

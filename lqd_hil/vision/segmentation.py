@@ -18,7 +18,12 @@ Pipeline per frame (see docs/vision.md):
    and with the taper check on they lie near base radius / height. Rows off either line (a
    same-colour object joined to one side, a post hiding one edge) are left out of the bearing;
    when fewer than 60 % of the rows are on both lines, or the slopes are not a mirror pair, the
-   blob is reported unreliable (``Detection.unreliable``) and gives no bearing;
+   blob is reported unreliable (``Detection.unreliable``) and gives no bearing, unless the cone
+   can be rebuilt from one side: a blob (failing 3 or this check) of which one side is a
+   straight line of the cone's slope from the rim of its flat top down to its base, and whose
+   other side lies on or outside that line's mirror image about the axis (a same-colour object
+   in front of or beside the cone only adds pixels), gives the bearing of the rebuilt cone's
+   axis (:func:`_cone_from_side`);
 5. a component that yields no plausible blob (a pylon joined to a wall, floor or object of a
    similar colour: the joined region fails the shape checks, or its outline the check above) is
    split along the colour edges inside it (``cv2.Canny``, upper threshold ``edge_split``, on the
@@ -363,18 +368,19 @@ class PylonDetector:
         r0, height, has = shape.top_row, shape.height_px, shape.row_has
         left, right = shape.left, shape.right
         aspect, fill, taper = shape.aspect, shape.fill, shape.taper
-        if not cfg.aspect_min <= aspect <= cfg.aspect_max:
-            return None
-        if not cfg.fill_min <= fill <= cfg.fill_max:
-            return None
-        if cfg.taper_min > 0 and (blob.part or not blob.touches) and taper < cfg.taper_min:
-            return None
-
         # Bearing: median angular centre of the row edges (outer pixel boundaries), rows whose
         # edges are both inside the image when there are enough of them.
         v_rows = (blob.y0 + r0 + np.arange(height))[has].astype(np.float64)
         ul = (blob.x0 + left[has]).astype(np.float64) - 0.5
         ur = (blob.x0 + right[has]).astype(np.float64) + 0.5
+        # A cone joined to a same-colour object in front of or beside one side: rebuilt from
+        # its other side (module doc, step 4) when the blob as a whole is not a cone's shape.
+        rebuild = cfg.outline_check and cfg.taper_min > 0 and not blob.touches
+        if not (cfg.aspect_min <= aspect <= cfg.aspect_max
+                and cfg.fill_min <= fill <= cfg.fill_max
+                and not (cfg.taper_min > 0 and (blob.part or not blob.touches)
+                         and taper < cfg.taper_min)):
+            return self._one_sided(blob, v_rows, ul, ur) if rebuild else None
         inside = (ul > 0.0) & (ur < cam.width - 1.0)
         clipped = np.count_nonzero(inside) < max(3, len(ul) // 4)
         if clipped:
@@ -392,7 +398,8 @@ class PylonDetector:
                 k_exp = 0.5 * cfg.pylon_base_diameter_m / cfg.pylon_height_m
                 on_lines = _outline_rows(v_rows, ul, ur, k_exp if cfg.taper_min > 0 else None)
                 if on_lines is None:
-                    return UNRELIABLE
+                    one_sided = self._one_sided(blob, v_rows, ul, ur) if rebuild else None
+                    return one_sided if one_sided is not None else UNRELIABLE
                 v_rows, ul, ur = v_rows[on_lines], ul[on_lines], ur[on_lines]
         pts = np.concatenate([np.column_stack([ul, v_rows]), np.column_stack([ur, v_rows])])
         b = cam.bearings(pts)
@@ -413,6 +420,180 @@ class PylonDetector:
         conf = (size_s * fill_s * aspect_s * taper_s) ** 0.25 * (0.6 if blob.touches else 1.0)
         return Detection(True, bearing, u_c, v_c, float(height), float(range_m),
                          float(min(max(conf, 0.0), 1.0)), blob.touches, bool(clipped))
+
+
+    def _one_sided(self, blob: _Blob, v: NDArray[np.float64], ul: NDArray[np.float64],
+                   ur: NDArray[np.float64]) -> Detection | None:
+        """Detection of a cone rebuilt from one side of ``blob``'s outline (:func:`_cone_from_side`),
+        or None."""
+        cfg, cam = self.config, self.camera
+        top = cfg.pylon_top_diameter_m / cfg.pylon_base_diameter_m
+        k_side = 0.5 * (cfg.pylon_base_diameter_m - cfg.pylon_top_diameter_m) / cfg.pylon_height_m
+        cone = _cone_from_side(blob.mask, blob.x0, blob.y0, v, ul, ur, k_side * cam.fx / cam.fy,
+                               top)
+        if cone is None:
+            return None
+        if np.count_nonzero(cone.both) >= 6:  # rows of the two sides near the tip: as step 7
+            pts = np.concatenate([np.column_stack([ul[cone.both], v[cone.both]]),
+                                  np.column_stack([ur[cone.both], v[cone.both]])])
+            b = cam.bearings(pts)
+            n = len(pts) // 2
+            bearing = float(np.median(0.5 * (b[:n] + b[n:])))
+        else:
+            bearing = cam.bearing(cone.u_apex, cone.v_apex)
+        height = cone.v_base - cone.v_apex + 1.0
+        range_m = range_from_height_px(height, bearing, cam.fy, cfg.pylon_height_m,
+                                       0.5 * cfg.pylon_base_diameter_m, cfg.camera_height_m)
+        size_s = min(max((height - 6.0) / 24.0, 0.0), 1.0)
+        conf = 0.8 * size_s ** 0.25 * cone.agreement
+        return Detection(True, bearing, cone.u_apex, cone.v_apex + 2.0 * height / 3.0, height,
+                         float(range_m), float(min(max(conf, 0.0), 1.0)), False, False)
+
+
+@dataclass(frozen=True, slots=True)
+class _Cone:
+    """A cone rebuilt from one side of an outline: apex (frame px), base row, the share of its
+    rows whose open side is on the fitted line, and the rows (of the outline) whose other side
+    is on the mirrored line too."""
+
+    u_apex: float
+    v_apex: float
+    v_base: float
+    agreement: float
+    both: NDArray[np.bool_]
+
+
+def _cone_from_side(mask: NDArray[np.bool_], x0: int, y0: int, v: NDArray[np.float64],
+                    ul: NDArray[np.float64], ur: NDArray[np.float64],
+                    k_px: float, top: float) -> _Cone | None:
+    """The upright (truncated) cone whose one side is a straight side of the outline, when the
+    rest of the blob is consistent with a same-colour object in front of or beside its other side.
+
+    ``v`` (frame rows), ``ul``/``ur`` (outer edges, frame px) per outline row of ``mask`` (placed
+    at ``x0``, ``y0``); ``k_px`` the expected outward slope of a side, px of half-width per row,
+    ``(R - r) / H * fx / fy`` for base radius R, top radius r, height H; ``top`` = r / R.
+
+    For each side: the line ``x = a + b v`` (:func:`_side_line`, outward slope within [0.7, 1.4]
+    ``k_px``); its longest run of rows (gaps of up to 3 rows, and longer gaps where the edge is
+    outside the line: an object joined to that side) goes from the top row ``v_t`` (the rim of
+    the flat top) to the base row ``v_b``. The rim's radius there is ``b (v_b - v_t) r / (R - r)``
+    px, so the apex (on the axis) is ``u_a = a + b v_t -/+ that``, and the other side of the
+    silhouette is the mirror line ``2 u_a - (a + b v)``. Accepted when the run is at least 24
+    rows and 45 % of the blob's height, at least half its rows on the line and at most 15 %
+    inside it; no more than max(12, 30 %) rows above it on the line (else the side goes on
+    above: the run's top is not the rim); on 95 % of the rows ``v_t..v_b`` the blob's other
+    edge on or outside the mirror line (an object in front only adds pixels; one of another
+    colour removes them and is refused); the blob filling 90 % of the rebuilt silhouette, which
+    is at least 20 % of the blob; nothing beyond the line's top on the open side in the 3 rows
+    above it; and below the base, the open side's edge not outside the line (the run ended at
+    the base, not at a joined object). Of the two sides, the one with the longer run wins.
+    ``both`` marks the rows from the apex down on which the other side is on the mirror line
+    too (the cone's two sides seen above the object in front)."""
+    n = len(v)
+    if n < 24:
+        return None
+    tol = 1.0 + 0.03 * float(v[-1] - v[0])
+    area = float(np.count_nonzero(mask))
+    rows = (v - y0).astype(np.intp)
+    csum = np.concatenate([np.zeros((mask.shape[0], 1), np.int64),
+                           np.cumsum(mask, axis=1, dtype=np.int64)], axis=1)
+    best: _Cone | None = None
+    best_len = 0
+    for x, other, out in ((ul, ur, -1.0), (ur, ul, 1.0)):
+        fit = _side_line(v, x, out, k_px)
+        if fit is None:
+            continue
+        a, b, on = fit
+        line = a + b * v
+        # A same-colour object joined to this side adds pixels outside the line: bridged.
+        i_t, i_b = _longest_run(on, 3, out * (x - line) > 0)
+        length = i_b - i_t + 1
+        tall = float(v[i_b] - v[i_t] + 1)
+        inside = ~on[i_t: i_b + 1] & (out * (x - line) <= 0)[i_t: i_b + 1]
+        if (tall < 24 or tall < 0.45 * float(v[-1] - v[0] + 1)
+                or np.count_nonzero(on[i_t: i_b + 1]) < 0.5 * length
+                or np.count_nonzero(inside) > 0.15 * length):
+            continue
+        if length <= best_len:
+            continue
+        if np.count_nonzero(on[:i_t]) > max(12.0, 0.3 * length):
+            continue  # the side goes on above the run: its top is not the apex
+        # The side line's top is the rim of the flat top (``top`` = top / base diameter): the
+        # axis lies that rim's radius inside it, top / (1 - top) of the side's run in height.
+        r_top = out * b * float(v[i_b] - v[i_t]) * top / (1.0 - top)
+        u_a = a + b * float(v[i_t]) - out * r_top
+        mirror = 2.0 * u_a - line
+        span = slice(i_t, i_b + 1)
+        if np.count_nonzero(out * (other[span] - mirror[span]) <= tol) < 0.95 * length:
+            continue
+        lo = np.clip(np.minimum(line, mirror)[span] + 0.5 - x0, 0, mask.shape[1]).astype(np.intp)
+        hi = np.clip(np.maximum(line, mirror)[span] + 0.5 - x0, 0, mask.shape[1]).astype(np.intp)
+        r = rows[span]
+        filled = float(np.sum(csum[r, hi] - csum[r, lo])) / max(float(np.sum(hi - lo)), 1.0)
+        if filled < 0.9 or float(np.sum(hi - lo)) < 0.2 * area:
+            continue
+        r_t = int(rows[i_t])
+        above = mask[max(r_t - 3, 0): r_t]
+        cut = int(np.clip(line[i_t] + out * 1.5 + 0.5 - x0, 0, mask.shape[1]))
+        if np.any(above[:, cut:] if out > 0 else above[:, :cut]):
+            continue  # the run's top is not the apex: the blob goes on beyond it
+        below = slice(i_b + 1, n)
+        if np.any(out * (x[below] - line[below]) > tol):
+            continue  # the run's bottom is not the base: something joins the open side there
+        both = np.zeros(n, np.bool_)
+        near = (np.abs(other[span] - mirror[span]) <= tol) & on[span]
+        k = int(np.argmin(near)) if not near.all() else len(near)
+        both[i_t: i_t + k] = True  # the rows from the apex down where both sides are the cone's
+        best_len = length
+        best = _Cone(float(u_a), float(v[i_t]), float(v[i_b]),
+                     float(np.count_nonzero(on[span])) / length, both)
+    return best
+
+
+def _side_line(v: NDArray[np.float64], x: NDArray[np.float64], out: float,
+               k_px: float) -> tuple[float, float, NDArray[np.bool_]] | None:
+    """The straight cone side ``x = a + b v`` among the edge points ``x`` (px) per row ``v``:
+    of the lines through two of up to 24 evenly spaced rows whose outward slope ``out b`` is in
+    [0.7, 1.4] ``k_px``, the one with most rows within 1.5 px, refitted twice by least squares
+    on those rows. Returns (a, b, rows on it), or None when no line has 8 rows."""
+    idx = np.unique(np.linspace(0, len(v) - 1, min(len(v), 24)).round().astype(np.intp))
+    i, j = np.triu_indices(len(idx), 1)
+    vi, vj, xi, xj = v[idx[i]], v[idx[j]], x[idx[i]], x[idx[j]]
+    b = (xj - xi) / (vj - vi)
+    ok = (out * b >= 0.7 * k_px) & (out * b <= 1.4 * k_px)
+    if not ok.any():
+        return None
+    b, a = b[ok], xi[ok] - b[ok] * vi[ok]
+    counts = (np.abs(x[None, :] - (a[:, None] + b[:, None] * v[None, :])) <= 1.5).sum(axis=1)
+    best = int(np.argmax(counts))
+    a_f, b_f = float(a[best]), float(b[best])
+    on = np.abs(x - (a_f + b_f * v)) <= 1.5
+    for _ in range(2):
+        if np.count_nonzero(on) < 8:
+            return None
+        b_f, a_f = (float(c) for c in np.polyfit(v[on], x[on], 1))
+        on = np.abs(x - (a_f + b_f * v)) <= 1.5
+    if not 0.7 * k_px <= out * b_f <= 1.4 * k_px:
+        return None
+    return a_f, b_f, on
+
+
+def _longest_run(on: NDArray[np.bool_], gap: int,
+                 bridge: NDArray[np.bool_]) -> tuple[int, int]:
+    """First and last index of the longest run of True in ``on`` that bridges gaps of up to
+    ``gap`` entries, and longer gaps made of ``bridge`` entries only ((0, -1) when there is no
+    True)."""
+    idx = np.flatnonzero(on)
+    if len(idx) == 0:
+        return 0, -1
+    # entries between two consecutive True that are not bridge entries
+    blocked = np.concatenate([[0], np.cumsum(~bridge & ~on)])
+    cut = (np.diff(idx) > gap + 1) & (blocked[idx[1:]] - blocked[idx[:-1] + 1] > 0)
+    breaks = np.flatnonzero(cut)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(idx) - 1]])
+    j = int(np.argmax(idx[ends] - idx[starts]))
+    return int(idx[starts[j]]), int(idx[ends[j]])
 
 
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
