@@ -211,6 +211,8 @@ class PylonDetector:
         for idx in order[: cfg.max_candidates]:
             if areas[idx] < cfg.min_area_px:
                 break
+            if best is not None and areas[idx] < 0.7 * best[0]:
+                break  # the largest plausible blob wins: this and the smaller ones cannot
             k = int(idx) + 1
             group = _stacked_group(stats, order[:64] + 1, k)
             # A cone split by a reflective band is one blob; if the group is implausible (an
@@ -261,11 +263,12 @@ class PylonDetector:
         lo, hi = cfg.edge_split / 2, cfg.edge_split
         # The saturation too: a pylon against a duller wall of its own hue differs mostly there.
         sat = np.ascontiguousarray(cv2.cvtColor(smooth, cv2.COLOR_BGR2HSV)[:, :, 1])
-        edges = (cv2.Canny(smooth, lo, hi, L2gradient=True) > 0) | (
-            cv2.Canny(sat, lo, hi, L2gradient=True) > 0)
+        edges = cv2.bitwise_or(cv2.Canny(smooth, lo, hi, L2gradient=True),
+                               cv2.Canny(sat, lo, hi, L2gradient=True))
         # Eroded once more: a strip of mixed pixels along another edge (a wall's foot, the
         # horizon) must not join the parts; each part is grown back by two pixels below.
-        inner = cv2.erode((blob.mask & ~edges).astype(np.uint8), _CROSS)
+        inner = cv2.erode(cv2.bitwise_and(blob.mask.view(np.uint8), cv2.bitwise_not(edges)),
+                          _CROSS)
         _, labels_, stats_, _ = cv2.connectedComponentsWithStats(inner, connectivity=4)
         labels = np.asarray(labels_, np.int32)
         stats = np.asarray(stats_, np.int32)
@@ -495,8 +498,6 @@ def _cone_from_side(mask: NDArray[np.bool_], x0: int, y0: int, v: NDArray[np.flo
     tol = 1.0 + 0.03 * float(v[-1] - v[0])
     area = float(np.count_nonzero(mask))
     rows = (v - y0).astype(np.intp)
-    csum = np.concatenate([np.zeros((mask.shape[0], 1), np.int64),
-                           np.cumsum(mask, axis=1, dtype=np.int64)], axis=1)
     best: _Cone | None = None
     best_len = 0
     for x, other, out in ((ul, ur, -1.0), (ur, ul, 1.0)):
@@ -529,7 +530,10 @@ def _cone_from_side(mask: NDArray[np.bool_], x0: int, y0: int, v: NDArray[np.flo
         lo = np.clip(np.minimum(line, mirror)[span] + 0.5 - x0, 0, mask.shape[1]).astype(np.intp)
         hi = np.clip(np.maximum(line, mirror)[span] + 0.5 - x0, 0, mask.shape[1]).astype(np.intp)
         r = rows[span]
-        filled = float(np.sum(csum[r, hi] - csum[r, lo])) / max(float(np.sum(hi - lo)), 1.0)
+        csum = np.zeros((len(r), mask.shape[1] + 1), np.int32)
+        np.cumsum(mask[r], axis=1, dtype=np.int32, out=csum[:, 1:])
+        at = np.arange(len(r))
+        filled = float(np.sum(csum[at, hi] - csum[at, lo])) / max(float(np.sum(hi - lo)), 1.0)
         if filled < 0.9 or float(np.sum(hi - lo)) < 0.2 * area:
             continue
         r_t = int(rows[i_t])
