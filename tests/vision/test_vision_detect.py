@@ -37,8 +37,9 @@ def _errors_deg(detector: PylonDetector, samples, max_unreliable: int = 0) -> np
 def test_median_bearing_error_within_0p3_deg(rendered) -> None:
     detector = PylonDetector()
     clear = [s for s in rendered if not s.occluded_part]
-    # One view has the orange wrong-shape box, of the pylon's very colour, joined to its side.
-    errs = np.abs(_errors_deg(detector, clear, max_unreliable=1))
+    # One view has the orange wrong-shape box, of the pylon's very colour, joined to its side:
+    # the cone is rebuilt from its other side.
+    errs = np.abs(_errors_deg(detector, clear))
     assert len(clear) >= 60
     assert np.median(errs) <= 0.3, np.median(errs)
     assert np.percentile(errs, 90) <= 0.6, np.percentile(errs, 90)
