@@ -10,7 +10,8 @@ Conditions (``CONDITIONS``; ``make_scenes(condition, count, seed)``):
 - ``floor_dh{2,5,9}``: the ground itself of such a colour (a wooden or brick-red floor).
 - ``touching``: an orange box or drum of another shade beside the pylon, touching it in the image.
 - ``cut``: a box of exactly the pylon's colour in front of one side of the pylon, hiding up to
-  half of it: no edge separates them, the detector must find the pylon or say it is unreliable.
+  half of it, often rising above its tip: no edge separates them; the detector must rebuild the
+  pylon from its free side or say it is unreliable, never give a biased bearing.
 - ``shadow``: a strong cast shadow (40-65 % darker, bluish) whose edge crosses the pylon.
 - ``highlight``: a specular streak on the pylon (blended towards white), as on glossy plastic.
 - ``white_balance``: the whole frame's colour balance off by up to +-25 % per channel (sunset
