@@ -43,3 +43,12 @@ def range_from_height_px(height_px: float, bearing_rad: float, fy_px: float, pyl
     disc = b * b - 4.0 * a * (pylon_height_m - camera_height_m) * base_radius_m
     depth = (b + math.sqrt(max(disc, 0.0))) / (2.0 * a)
     return depth / max(math.cos(bearing_rad), 1e-6)
+
+
+def side_slope(pylon_height_m: float, base_diameter_m: float, top_diameter_m: float) -> float:
+    """Outward slope of a truncated cone's side in the image: half-width gained per unit of
+    height, ``(R - r) / H`` for base radius R, top radius r and height H (dimensionless; times
+    fx / fy it is px of half-width per image row) for a level camera far from the cone; near
+    it, perspective (the camera below the tip, the base seen from above) changes the slope of the
+    silhouette's sides by some per cent (the detector accepts 0.7-1.4 times it)."""
+    return 0.5 * (base_diameter_m - top_diameter_m) / pylon_height_m

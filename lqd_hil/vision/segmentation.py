@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.images import validate_frame
-from lqd_hil.vision.pylon_geometry import range_from_height_px
+from lqd_hil.vision.pylon_geometry import range_from_height_px, side_slope
 
 __all__ = ["BlobShape", "Detection", "PylonDetector", "blob_shape"]
 
@@ -431,7 +431,8 @@ class PylonDetector:
         or None."""
         cfg, cam = self.config, self.camera
         top = cfg.pylon_top_diameter_m / cfg.pylon_base_diameter_m
-        k_side = 0.5 * (cfg.pylon_base_diameter_m - cfg.pylon_top_diameter_m) / cfg.pylon_height_m
+        k_side = side_slope(cfg.pylon_height_m, cfg.pylon_base_diameter_m,
+                            cfg.pylon_top_diameter_m)
         cone = _cone_from_side(blob.mask, blob.x0, blob.y0, v, ul, ur, k_side * cam.fx / cam.fy,
                                top)
         if cone is None:
