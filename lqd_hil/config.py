@@ -127,6 +127,7 @@ RANGES: dict[str, Range] = {
     "runtime.max_consecutive_late": Range(1, 10000),
     "runtime.late_factor": Range(1.0, 100.0),
     "runtime.dock_slide_m": Range(0.0, 1.0),
+    "runtime.dock_align_deg": Range(0.0, 30.0),
 }
 
 
@@ -407,6 +408,7 @@ class RuntimeConfig:
     realtime_priority: int = 10
     output: Literal["guided", "landing-target"] = "guided"
     dock_slide_m: float = 0.2
+    dock_align_deg: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.camera:

@@ -384,7 +384,8 @@ class DockMode:
         v_min = min(v, turn_speed_min)
         des = min(-v_min, v_fwd) if self._reversed else max(v_min, v_fwd)
         des = self._accel_limited(des, dt, t_s, speed_m_s)
-        lat = max(-self._lat_accel_max(), min(self._lat_accel_max(), lat))
+        # AR_PosControl::update passes the lateral acceleration on unclamped; the turn rate is
+        # limited downstream (the steering controller's rate limit)
         steer_speed = des if abs(des) >= STEER_SPEED_MIN_M_S else math.copysign(
             STEER_SPEED_MIN_M_S, des if des != 0 else 1.0)
         turn_rate = lat / steer_speed

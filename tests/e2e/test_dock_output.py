@@ -29,12 +29,17 @@ def test_dock_mode_docks_on_landing_target_with_the_filters_range(start_docking)
     assert "DOCK" in out.message
     assert t["range_m"] <= 0.5, f"stopped {t['range_m']:.2f} m from the pylon"
     assert max(p["north_m"] for p in rec["track"]) < PYLON_NORTH, "passed the dock plane"
-    # DOCK drove it: no GUIDED setpoint was taken, LANDING_TARGETs were, mode 8 then HOLD
-    assert not any(s.get("accepted") for s in rec["setpoints"])
+    # GUIDED turned it onto the dock axis (runtime.dock_align_deg), then DOCK drove it: no
+    # setpoint was taken after DOCK came, LANDING_TARGETs were, GUIDED, mode 8, then HOLD
+    axis = math.atan2(0.3, 6.0)
+    modes = [p["mode"] for p in rec["track"]]
+    assert 15 in modes and 8 in modes and modes.index(15) < modes.index(8) and modes[-1] == 4
+    handover = rec["track"][modes.index(8)]
+    assert abs(math.degrees(math.remainder(handover["yaw_ned_rad"] - axis, 2 * math.pi))) <= 2.0
+    taken = [s["t_s"] for s in rec["setpoints"] if s.get("accepted")]
+    assert taken and max(taken) <= handover["t_s"]
     assert rec["stats"]["landing_targets"] > 50
     assert rec["stats"]["landing_targets_ignored"] == 0
-    modes = [p["mode"] for p in rec["track"]]
-    assert 8 in modes and modes[-1] == 4
     texts = [e["text"] for e in rec["events"] if e.get("kind") == "statustext"]
     assert "Dock: Docking complete" in texts
     # the runtime set DOCK's parameters: DOCK_STOP_DIST = 0.3 + the 0.2 m slide below 0.5 m/s
@@ -43,8 +48,7 @@ def test_dock_mode_docks_on_landing_target_with_the_filters_range(start_docking)
     # ... and the heading correction along the dock axis, the line of sight at acquisition
     assert rec["params"]["DOCK_HDG_CORR_EN"] == 1
     assert rec["params"]["DOCK_DIR"] == pytest.approx(math.degrees(math.atan2(0.3, 6.0)), abs=2.0)
-    heading = math.degrees(math.remainder(
-        t["yaw_ned_rad"] - math.atan2(0.3, 6.0), 2 * math.pi))
+    heading = math.degrees(math.remainder(t["yaw_ned_rad"] - axis, 2 * math.pi))
     assert abs(heading) <= 10.0
 
 
