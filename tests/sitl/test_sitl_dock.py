@@ -200,3 +200,18 @@ def test_heading_correction_brings_the_rover_onto_the_approach_line() -> None:
     assert pursuit < -0.3
     # the correction turns it onto the line (and a little over: WT 0.75 is aggressive)
     assert abs(corrected) < 0.5 * abs(pursuit)
+
+
+def test_the_lateral_acceleration_reaches_the_turn_rate_unclamped() -> None:
+    # AR_PosControl::update: turn rate = lateral acceleration / max(speed, 1 m/s), the
+    # acceleration not clamped to ATC_TURN_MAX_G (the steering controller limits the rate later)
+    world, ap = rover("--profile", "ideal", *PLND, "--param", "ATC_TURN_MAX_G=0.1")
+    fly(world, ap, 3.0)
+    assert ap.mode == Mode.DOCK
+    st = world.state
+    # facing north at 1.5 m/s but sliding east at 1.5 m/s: PSC_VEL_P x 1.5 m/s to the left
+    out = ap.dock.update(world.t_s, TICK_S, (st.north_m, st.east_m), (1.5, 1.5), 0.0, 1.5)
+    assert out is not None
+    lat_max = 0.1 * 9.80665
+    # DOCK_SPEED 0.3 m/s: divided by the 1 m/s floor; clamped it would be at most lat_max
+    assert out[1] < -1.2 * lat_max
