@@ -14,10 +14,12 @@ the real SITL does not do: docs/dock_mode.md) and with PLND_ENABLED = 1, PLND_TY
 Cases (``estimator.size_range`` and ``vision.pylon_height_m`` of the runtime; the emulator's cone
 is 0.46 m): correct (0.46 m), 20 % wrong (0.552 m: every size range 20 % long), absent
 (bearing-only). Systems: ``lqd`` (GUIDED, the default output) and ``dock`` (``landing-target``:
-the same vision and filter, its range as LANDING_TARGET's distance, DOCK steers and stops).
+the same vision and filter, its range as LANDING_TARGET's distance, DOCK steers and stops, after
+the runtime's turn onto the dock axis in GUIDED, ``runtime.dock_align_deg`` = 1 deg).
 Verdict from the emulator's truth as in benchmarks/e2e_rate.py (at rest within 0.5 m, pylon
 within 30 deg of the heading, |heading| <= 5 deg from the dock axis, never past the dock plane);
-``time`` is from the first to the last motion of the emulator's track. One run after another in
+``time`` is from the first to the last motion of the emulator's track (for ``dock``
+including the turn in GUIDED). One run after another in
 real time (~30 s each): run it on an otherwise quiet machine (timing and verdicts depend on load).
 """
 
