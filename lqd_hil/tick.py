@@ -157,7 +157,7 @@ class DockingCore:
         #: integrated over the ticks; and its value at ``seen_range``'s frame
         self.odometer_m = 0.0
         self.seen_odometer_m = 0.0
-        self._u_max = np.array([cfg.vehicle.max_steer_rad, cfg.vehicle.design_speed_m_s])
+        self._u_max = (cfg.vehicle.max_steer_rad, cfg.vehicle.design_speed_m_s)
 
     @property
     def phase(self) -> Phase:
@@ -303,10 +303,11 @@ class DockingCore:
     def _limited(self, u: np.ndarray) -> np.ndarray:
         """``u`` within the vehicle's limits: |steering| <= ``vehicle.max_steer_deg``, speed in
         [0, ``vehicle.design_speed_m_s``] (NaN kept: the link refuses it)."""
-        lim = self._u_max
-        if bool(np.all((np.abs(u) <= lim) & (u[1] >= 0.0))) or not bool(np.all(np.isfinite(u))):
+        d, v = u.tolist()  # two Python floats: cheaper than half a dozen numpy calls on a 2-vector
+        d_max, v_max = self._u_max
+        if (abs(d) <= d_max and 0.0 <= v <= v_max) or not (math.isfinite(d) and math.isfinite(v)):
             return u
-        return _readonly(np.clip(u, [-lim[0], 0.0], lim))
+        return _readonly(np.array([min(max(d, -d_max), d_max), min(max(v, 0.0), v_max)]))
 
     def _recorded(self, z: tuple[float | None, float | None, float | None],
                   range_m: float | None) -> tuple[float | None, ...]:

@@ -52,21 +52,24 @@ _SEL = TRIL_ROWS + N_X * TRIL_COLS
 _VQ, _VR = np.divmod(np.arange(N_X * N_X), N_X)  # v = i + 4 j: quotient j, remainder i
 _TRANSPOSE = _VR * N_X + _VQ  # vec(X^T)[i + 4 j] = X[j, i] = vec(X)[j + 4 i]
 _PHI_VEC = PHI_LOWER.T.reshape(-1)  # PHI_LOWER in column-major vec order
-_EYE = np.eye(N_X)
 # dS Phi(M) along dS = E_rc, at tril entry (i, j): delta_ir Phi(M)[c, j]. Row m' = (i, j), column
 # m = (r, c) of the (10, 10) block: a constant mask and an index pair into Phi(M).
 _SAME_ROW = (TRIL_ROWS[:, None] == TRIL_ROWS[None, :]).astype(float)
 _PHI_M_IDX = (TRIL_COLS[None, :].repeat(N_LAM, 0), TRIL_COLS[:, None].repeat(N_LAM, 1))
+# The Kronecker operators restricted to the lambda entries, as index arrays into their 4x4 factors
+# (built once; the same entries as ``kron(.)[:, _SEL]`` and ``kron(I, S)[_SEL]``, without the 16x16):
+# kron(I, X)[v, m] = [j_v == c_m] X[i_v, r_m] and kron(Y, Z)[v, m] = Y[j_v, c_m] Z[i_v, r_m]
+# for row v = i_v + 4 j_v and lambda entry m = (r_m, c_m); kron(I, S)[_SEL] is the former's transpose.
+_KI = _VR[:, None].repeat(N_LAM, 1)  # i_v (16, 10)
+_KJ = _VQ[:, None].repeat(N_LAM, 1)  # j_v (16, 10)
+_KR = TRIL_ROWS[None, :].repeat(N_X * N_X, 0)  # r_m (16, 10)
+_KC = TRIL_COLS[None, :].repeat(N_X * N_X, 0)  # c_m (16, 10)
+_K_SAME_COL = (_KJ == _KC).astype(float)
 
 
 def phi_lower(u: np.ndarray) -> np.ndarray:
     """The corrected ``[U]^{+/2}`` (docs/paper.md): strict lower part of U plus half its diagonal, (4, 4)."""
     return u * PHI_LOWER
-
-
-def _kron(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """kron(a, b) for 4x4 factors (16, 16), one broadcast multiply instead of np.kron's overhead."""
-    return (a[:, None, :, None] * b[None, :, None, :]).reshape(N_X * N_X, N_X * N_X)
 
 
 def uncertainty_weight(state_weight: np.ndarray) -> np.ndarray:
@@ -180,9 +183,11 @@ class AugmentedSystem:
         st_c = s.T @ info
         m = n + n.T - st_c @ s + y
         # d/d lambda
-        k = (_kron(_EYE, sf - st_c) - _kron(n.T + y, s_inv))[:, _SEL]  # vec(dN - X - Z), (16, 10)
+        k = (sf - st_c)[_KI, _KR] * _K_SAME_COL  # vec(dN - X - Z) along each dS = E_rc, (16, 10)
+        k -= (n.T + y)[_KJ, _KC] * s_inv[_KI, _KR]
         lm = k + k[_TRANSPOSE]  # vec(dM)
-        g_s = _kron(_EYE, s)[_SEL] @ (_PHI_VEC[:, None] * lm)
+        lm *= _PHI_VEC[:, None]
+        g_s = (s[_KR, _KI] * _K_SAME_COL).T @ lm
         g_s += _SAME_ROW * (m * PHI_LOWER)[_PHI_M_IDX]
         # d/dx and d/du through F
         d_x, d_u = model.jac_x_derivatives(x, u)

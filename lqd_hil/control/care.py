@@ -89,11 +89,13 @@ def _fro(a: np.ndarray) -> float:
     return math.sqrt(float(np.vdot(a, a)))
 
 
-def _relative_residual(a: np.ndarray, q: np.ndarray, p: np.ndarray, quad: np.ndarray) -> float:
-    """Relative CARE residual; ``quad`` = P B R^-1 B^T P = K^T R K (n, n)."""
+def _relative_residual(a: np.ndarray, q: np.ndarray, q_norm: float, p: np.ndarray, quad: np.ndarray) -> float:
+    """Relative CARE residual; ``quad`` = P B R^-1 B^T P = K^T R K (n, n), ``q_norm`` = ||Q||_F."""
     atp = a.T @ p
-    res = atp + atp.T + q - quad
-    scale = 2.0 * _fro(atp) + _fro(q) + _fro(quad)
+    res = atp + atp.T
+    res += q
+    res -= quad
+    scale = 2.0 * _fro(atp) + q_norm + _fro(quad)
     return _fro(res) / scale if scale > 0.0 else _fro(res)
 
 
@@ -136,12 +138,15 @@ def solve_care(
     r_chol, info = lapack.dpotrf(r, lower=1, clean=1)
     if info != 0:
         raise ValueError(f"R must be symmetric positive definite (Cholesky failed, info {info})")
-    r_inv_bt, info = lapack.dpotrs(r_chol, b.T, lower=1)
+    l_inv_bt, _ = lapack.dtrtrs(r_chol, b.T, lower=1)  # L^-1 B^T (m, n)
+    r_inv_bt, _ = lapack.dtrtrs(r_chol, l_inv_bt, lower=1, trans=1)  # R^-1 B^T = L^-T L^-1 B^T
+    q_norm = _fro(q)
     if k0 is not None:
-        newton = _newton_kleinman(a, b, q, r_chol.T, r_inv_bt, k0, tol, max_iter)
+        newton = _newton_kleinman(a, q, q_norm, r_chol.T @ k0, l_inv_bt, tol, max_iter)
         if newton is not None:
-            p, k, quad, iterations, max_eig = newton
-            residual = _relative_residual(a, q, p, quad)
+            p, quad, iterations, max_eig = newton
+            k = r_inv_bt @ p
+            residual = _relative_residual(a, q, q_norm, p, quad)
             if residual <= check_tol and max_eig < 0.0:
                 return CareResult(p, k, "newton", iterations, residual, max_eig)
     return _solve_scipy(a, b, q, r, r_inv_bt, check_tol)
@@ -149,35 +154,43 @@ def solve_care(
 
 def _newton_kleinman(
     a: np.ndarray,
-    b: np.ndarray,
     q: np.ndarray,
-    r_chol_t: np.ndarray,
-    r_inv_bt: np.ndarray,
-    k: np.ndarray,
+    q_norm: float,
+    m_k: np.ndarray,
+    l_inv_bt: np.ndarray,
     tol: float,
     max_iter: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float] | None:
-    """Newton-Kleinman from gain k (R = L L^T, ``r_chol_t`` = L^T, ``r_inv_bt`` = R^-1 B^T).
+) -> tuple[np.ndarray, np.ndarray, int, float] | None:
+    """Newton-Kleinman from the gain K_0 given as ``m_k`` = L^T K_0 (m, n), R = L L^T,
+    ``l_inv_bt`` = L^-1 B^T (m, n).
 
-    Returns (P, K, K^T R K, iterations, max Re eig(A - B K_last)) or None: not stabilising,
-    not finite or not converged. Tracks M = L^T K so that K^T R K = M^T M; the identity residual
-    ||dK^T R dK||_F is bounded above by ||dM||_F^2 (converged when that bound passes).
+    Returns (P, K^T R K, iterations, max Re eig(A - B K_last)) or None: not stabilising,
+    not finite or not converged. Works on M = L^T K throughout: ``B K = (L^-1 B^T)^T M``,
+    ``K^T R K = M^T M`` and ``M_{k+1} = L^-1 B^T P_{k+1}``, so K itself (= L^-T M) is formed
+    once, by the caller; P_{k+1} = U X U^T only at the last iteration (M from ``(L^-1 B^T U) X U^T``
+    before). The identity residual ||dK^T R dK||_F is bounded above by ||dM||_F^2 (converged when
+    that bound passes).
     """
-    q_norm = _fro(q)
-    inv_sqrt_m = 1.0 / math.sqrt(k.shape[0])
-    m_k = r_chol_t @ k
+    inv_sqrt_m = 1.0 / math.sqrt(m_k.shape[0])
+    neg_q = -q
+    bt_t = l_inv_bt.T
     for it in range(1, max_iter + 1):
         t, _sdim, wr, _wi, u, _work, info = lapack.dgees(
-            _no_sort, a - b @ k, compute_v=1, sort_t=0, overwrite_a=1
+            _no_sort, a - bt_t @ m_k, compute_v=1, sort_t=0, overwrite_a=1
         )
         if info != 0:
             return None
         max_eig = float(wr.max())
         if not max_eig < 0.0:  # also catches nan
             return None
-        p = lyapunov_schur(t, u, q + m_k.T @ m_k)
-        k = r_inv_bt @ p
-        m_new = r_chol_t @ k
+        # T^T X + X T = -U^T (Q + M^T M) U  (scale = 1 unless dtrsyl had to avoid overflow)
+        x, scale, info = lapack.dtrsyl(t, t, u.T @ (neg_q - m_k.T @ m_k) @ u,
+                                       trana="T", tranb="N", isgn=1, overwrite_c=1)
+        if info < 0:  # pragma: no cover - argument error, a programming bug
+            raise ValueError(f"dtrsyl argument {-info} invalid")
+        if scale != 1.0:
+            x *= 1.0 / scale
+        m_new = (l_inv_bt @ u) @ x @ u.T
         m_dk = m_new - m_k
         m_k = m_new
         # Conservative bounds, no products: ||dK^T R dK||_F <= tr = ||dM||_F^2, and for the
@@ -187,8 +200,10 @@ def _newton_kleinman(
         if not math.isfinite(res_bound + quad_bound):
             return None
         if res_bound <= tol * (q_norm + quad_bound):
-            p = 0.5 * (p + p.T)
-            return p, k, m_k.T @ m_k, it, max_eig
+            p = u @ x @ u.T
+            p += p.T
+            p *= 0.5
+            return p, m_k.T @ m_k, it, max_eig
     return None
 
 
@@ -203,7 +218,7 @@ def _solve_scipy(
         raise CareError("non_finite", "scipy returned a non-finite P")
     p = 0.5 * (p + p.T)
     k = r_inv_bt @ p
-    residual = _relative_residual(a, q, p, k.T @ (r @ k))
+    residual = _relative_residual(a, q, _fro(q), p, k.T @ (r @ k))
     max_eig = float(np.linalg.eigvals(a - b @ k).real.max())
     if not residual <= check_tol:
         raise CareError("residual", f"relative residual {residual:.3g} > {check_tol:.3g}", residual)

@@ -130,19 +130,21 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _validated(estimate: Estimate) -> tuple[np.ndarray, np.ndarray]:
+def _validated(estimate: Estimate) -> tuple[list[float], np.ndarray]:
+    """x_hat as 4 Python floats (the per-tick arithmetic on them is scalar) and S (4, 4), checked."""
     x = np.asarray(estimate.x, dtype=float)
     s = np.asarray(estimate.S, dtype=float)
     if x.shape != (N_X,) or s.shape != (N_X, N_X):
         raise ControlInputError(f"estimate needs x (4,) and S (4, 4), got {x.shape} and {s.shape}")
     # on Python floats: a handful of numpy reductions on a 4x4 cost more than the checks
     (s0, s1, s2, s3) = rows = s.tolist()
-    if not math.isfinite(sum(x.tolist()) + sum(map(sum, rows))):  # a nan or inf anywhere propagates
+    xs = x.tolist()
+    if not math.isfinite(sum(xs) + sum(map(sum, rows))):  # a nan or inf anywhere propagates
         raise ControlInputError(f"estimate is not finite: x = {x}, S diagonal = {s.diagonal()}")
     if (s0[1] or s0[2] or s0[3] or s1[2] or s1[3] or s2[3]
             or not (s0[0] > 0.0 and s1[1] > 0.0 and s2[2] > 0.0 and s3[3] > 0.0)):
         raise ControlInputError("estimate.S must be lower-triangular with a positive diagonal")
-    return x, s
+    return xs, s
 
 
 class _GainController:
@@ -173,18 +175,18 @@ class _GainController:
         self._gain = None
         self._failures = 0
 
-    def _x_lin(self, x: np.ndarray) -> np.ndarray:
+    def _x_lin(self, x: list[float]) -> np.ndarray:
         """Linearisation point: rho >= rho_lin, V >= V_s, angles relative to psi_f with the
         bearing error beta - psi wrapped to [-pi, pi) (the model depends on angles only through it)."""
         d_beta = wrap_angle(x[1] - self._psi_f)
         e = wrap_angle(x[1] - x[2])
         return np.array([max(x[0], self._rho_lin), d_beta, d_beta - e, max(x[3], self._v_lin)])
 
-    def _deviation(self, x: np.ndarray) -> np.ndarray:
+    def _deviation(self, x: list[float]) -> np.ndarray:
         """x_hat - x_des, x_des = [0, psi_f, psi_f, 0], angles wrapped to [-pi, pi)."""
         return np.array([x[0], wrap_angle(x[1] - self._psi_f), wrap_angle(x[2] - self._psi_f), x[3]])
 
-    def _feedforward(self, x: np.ndarray) -> float:
+    def _feedforward(self, x: list[float]) -> float:
         """PN steering delta_ff (rad): atan(-l_a N sin(beta - psi) / max(rho, floor)) below pn_range_m."""
         if not self._pn or x[0] >= self._pn_range:
             return 0.0
@@ -208,7 +210,7 @@ class _GainController:
         result: CareResult | None,
         status: ControlStatus,
         u_fb: np.ndarray,
-        x: np.ndarray,
+        x: list[float],
         lam_ss: np.ndarray | None,
         lam_src: LamSsSource,
         lam_fallbacks: int,
@@ -217,8 +219,9 @@ class _GainController:
         ff = 0.0 if result is None else self._feedforward(x)
         u_unsat = u_fb
         u_unsat[0] += ff
-        d = min(max(u_unsat[0], -self._delta_max), self._delta_max)
-        v = min(max(u_unsat[1], 0.0), self._v_max)
+        d_unsat, v_unsat = u_unsat.tolist()
+        d = min(max(d_unsat, -self._delta_max), self._delta_max)
+        v = min(max(v_unsat, 0.0), self._v_max)
         u = np.array([d, v])
         if result is None:
             k, iters, res, eig = np.zeros((2, n_gain)), 0, math.nan, math.nan
@@ -236,7 +239,7 @@ class _GainController:
             residual=res,
             max_real_eig=eig,
             feedforward_rad=ff,
-            saturated=bool(d != u_unsat[0] or v != u_unsat[1]),
+            saturated=d != d_unsat or v != v_unsat,
             solver_failures=self._failures,
             lam_ss_fallbacks=lam_fallbacks,
         )

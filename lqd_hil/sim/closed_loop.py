@@ -144,6 +144,11 @@ class RunResult:
         return cls(**values)
 
 
+def _quadratic(weights: list[float], v: tuple[float, ...] | list[float]) -> float:
+    """sum_i w_i v_i^2: x^T Q x for a diagonal Q given by its diagonal ``weights``."""
+    return sum(w * e * e for w, e in zip(weights, v, strict=True))
+
+
 def run_once(
     cfg: Config,
     scenario: Scenario,
@@ -199,8 +204,8 @@ def run_once(
     if controller is not None:
         controller.reset()
         core.controller = controller
-    qc = np.asarray(cfg.controller.state_weight)
-    rc = np.asarray(cfg.controller.control_weight)
+    qc = [float(w) for w in cfg.controller.state_weight]
+    rc = [float(w) for w in cfg.controller.control_weight]
     psi_f = cfg.controller.final_heading_rad
     trace = Trace() if keep_trace else None
 
@@ -219,7 +224,7 @@ def run_once(
     k = 0
     stopped_at: float | None = None
     res = None
-    last_x = np.zeros(4)
+    last_xq = 0.0  # x_true^T Q_c x_true at the last tick
     last_tp = 0.0
     n_max = round(horizon / dt)
     while k < n_max:
@@ -237,17 +242,17 @@ def run_once(
         if res.control is not None:
             fallbacks += int(res.control.status in ("held", "stop"))
             steps_ms.append(res.compute_s * 1e3)
-        x_true = np.array([pose.range_m, wrap_angle(pose.bearing_rad - psi_f),
-                           wrap_angle(pose.theta_rad - psi_f), pose.speed_m_s])
-        x_hat = est.x.copy()
-        x_hat[1] = wrap_angle(x_hat[1] - psi_f)
-        x_hat[2] = wrap_angle(x_hat[2] - psi_f)
-        p = est.P
-        tr_qp = float(qc @ np.diag(p))
-        u_cost = float(rc @ (u * u))
-        cost_true += (float(qc @ (x_true * x_true)) + u_cost) * dt
-        cost_14 += (float(qc @ (x_hat * x_hat)) + u_cost + tr_qp) * dt
-        last_x, last_tp = x_true, tr_qp
+        # The costs on Python floats (a dozen numpy calls on 4-vectors cost more than the sums).
+        rho_hat, beta_hat, psi_hat, v_hat = est.x.tolist()
+        x_true_q = _quadratic(qc, (pose.range_m, wrap_angle(pose.bearing_rad - psi_f),
+                                   wrap_angle(pose.theta_rad - psi_f), pose.speed_m_s))
+        x_hat_q = _quadratic(qc, (rho_hat, wrap_angle(beta_hat - psi_f), wrap_angle(psi_hat - psi_f), v_hat))
+        p_diag = [s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3 for s0, s1, s2, s3 in est.S.tolist()]  # diag(S S^T)
+        tr_qp = sum(w * pii for w, pii in zip(qc, p_diag, strict=True))
+        u_cost = _quadratic(rc, u.tolist())
+        cost_true += (x_true_q + u_cost) * dt
+        cost_14 += (x_hat_q + u_cost + tr_qp) * dt
+        last_xq, last_tp = x_true_q, tr_qp
         for tt in TRACE_TIMES_S:
             if tt not in trace_p_at and t >= tt - 1e-9:
                 trace_p_at[tt] = est.trace_p
@@ -273,7 +278,7 @@ def run_once(
             trace.truth.append((pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s))
             trace.x_hat.append(est.x.copy())
             trace.trace_p.append(est.trace_p)
-            trace.sigma_rho.append(math.sqrt(max(p[0, 0], 0.0)))
+            trace.sigma_rho.append(math.sqrt(max(p_diag[0], 0.0)))
             trace.u.append(u.copy())
             trace.phase.append(str(res.phase))
             trace.compute_ms.append(res.compute_s * 1e3)
@@ -289,10 +294,10 @@ def run_once(
     assert res is not None
     # Charge the rest of the horizon at the final state with u = 0 (stopping short keeps costing).
     remaining = max(n_max - k, 0) * dt
-    cost_true += float(qc @ (last_x * last_x)) * remaining
-    x_hat_end = res.estimate.x.copy()
-    x_hat_end[1:3] = [wrap_angle(x_hat_end[1] - psi_f), wrap_angle(x_hat_end[2] - psi_f)]
-    cost_14 += (float(qc @ (x_hat_end * x_hat_end)) + last_tp) * remaining
+    cost_true += last_xq * remaining
+    rho_end, beta_end, psi_end, v_end = res.estimate.x.tolist()
+    cost_14 += (_quadratic(qc, (rho_end, wrap_angle(beta_end - psi_f), wrap_angle(psi_end - psi_f), v_end))
+                + last_tp) * remaining
     for tt in TRACE_TIMES_S:
         trace_p_at.setdefault(tt, res.estimate.trace_p)
         range_err_at.setdefault(tt, abs(float(res.estimate.x[0]) - pose.range_m))
