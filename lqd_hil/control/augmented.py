@@ -65,6 +65,12 @@ _KJ = _VQ[:, None].repeat(N_LAM, 1)  # j_v (16, 10)
 _KR = TRIL_ROWS[None, :].repeat(N_X * N_X, 0)  # r_m (16, 10)
 _KC = TRIL_COLS[None, :].repeat(N_X * N_X, 0)  # c_m (16, 10)
 _K_SAME_COL = (_KJ == _KC).astype(float)
+# vec(Phi(X + X^T)) = _SYM_PHI vec(X) (16, 16), constant.
+_SYM_PHI = _PHI_VEC[:, None] * (np.eye(N_X * N_X) + np.eye(N_X * N_X)[_TRANSPOSE])
+# kron(S^T, S^-1)[v, w] = S[c_w, j_v] S^-1[i_v, r_w] for v = i_v + 4 j_v, w = r_w + 4 c_w (16, 16):
+# vec(S^-1 dF S) = kron(S^T, S^-1) vec(dF).
+_FI, _FJ = _VR[:, None], _VQ[:, None]
+_FR, _FC = _VR[None, :], _VQ[None, :]
 
 
 def phi_lower(u: np.ndarray) -> np.ndarray:
@@ -171,7 +177,9 @@ class AugmentedSystem:
             dN = -S^-1 dS N + S^-1 F dS,  X = S^T C dS,  Z = S^-1 dS Y,  Y = S^-1 Q S^-T
 
         and along dF = dF/dx_k or dF/du_j with S fixed: ``dM = D + D^T``, ``D = S^-1 dF S``.
-        All ten dS directions at once as 16x16 Kronecker operators on column-major vec(dS).
+        All directions at once as Kronecker operators on column-major vecs: the ten dS directions
+        (16, 10) and the six dF directions (16, 6) through one (10, 16) operator
+        ``kron(I, S)[lambda rows] Phi(X + X^T)`` (Phi of the symmetrised direction, times S).
         """
         model = self.model
         f_jac = model.jac_x(x, u)
@@ -182,18 +190,17 @@ class AugmentedSystem:
         y = s_inv @ self.process_noise @ s_inv.T
         st_c = s.T @ info
         m = n + n.T - st_c @ s + y
+        # g's rows along any vec(X) = vec(dM)/2 before symmetrising: kron(I, S)[_SEL] Phi(X + X^T)
+        g_op = (s[_KR, _KI] * _K_SAME_COL).T @ _SYM_PHI  # (10, 16)
         # d/d lambda
         k = (sf - st_c)[_KI, _KR] * _K_SAME_COL  # vec(dN - X - Z) along each dS = E_rc, (16, 10)
         k -= (n.T + y)[_KJ, _KC] * s_inv[_KI, _KR]
-        lm = k + k[_TRANSPOSE]  # vec(dM)
-        lm *= _PHI_VEC[:, None]
-        g_s = (s[_KR, _KI] * _K_SAME_COL).T @ lm
+        g_s = g_op @ k
         g_s += _SAME_ROW * (m * PHI_LOWER)[_PHI_M_IDX]
-        # d/dx and d/du through F
+        # d/dx and d/du through F: vec(D) = kron(S^T, S^-1) vec(dF) for the six dF (16, 6)
         d_x, d_u = model.jac_x_derivatives(x, u)
-        d = s_inv @ np.concatenate((d_x, d_u)) @ s  # (6, 4, 4)
-        dg = s @ ((d + d.transpose(0, 2, 1)) * PHI_LOWER)
-        dg_xu = dg[:, TRIL_ROWS, TRIL_COLS].T  # (10, 6)
+        d_f = np.concatenate((d_x, d_u)).transpose(0, 2, 1).reshape(N_X + N_U, N_X * N_X).T
+        dg_xu = g_op @ ((s[_FC, _FJ] * s_inv[_FI, _FR]) @ d_f)  # (10, 6)
         return dg_xu[:, :N_X], g_s, dg_xu[:, N_X:]
 
     def linear_model(

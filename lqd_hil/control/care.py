@@ -167,12 +167,10 @@ def _newton_kleinman(
     Returns (P, K^T R K, iterations, max Re eig(A - B K_last)) or None: not stabilising,
     not finite or not converged. Works on M = L^T K throughout: ``B K = (L^-1 B^T)^T M``,
     ``K^T R K = M^T M`` and ``M_{k+1} = L^-1 B^T P_{k+1}``, so K itself (= L^-T M) is formed
-    once, by the caller; P_{k+1} = U X U^T only at the last iteration (M from ``(L^-1 B^T U) X U^T``
-    before). The identity residual ||dK^T R dK||_F is bounded above by ||dM||_F^2 (converged when
-    that bound passes).
+    once, by the caller. The identity residual ||dK^T R dK||_F is bounded above by ||dM||_F^2
+    (converged when that bound passes).
     """
     inv_sqrt_m = 1.0 / math.sqrt(m_k.shape[0])
-    neg_q = -q
     bt_t = l_inv_bt.T
     for it in range(1, max_iter + 1):
         t, _sdim, wr, _wi, u, _work, info = lapack.dgees(
@@ -183,14 +181,8 @@ def _newton_kleinman(
         max_eig = float(wr.max())
         if not max_eig < 0.0:  # also catches nan
             return None
-        # T^T X + X T = -U^T (Q + M^T M) U  (scale = 1 unless dtrsyl had to avoid overflow)
-        x, scale, info = lapack.dtrsyl(t, t, u.T @ (neg_q - m_k.T @ m_k) @ u,
-                                       trana="T", tranb="N", isgn=1, overwrite_c=1)
-        if info < 0:  # pragma: no cover - argument error, a programming bug
-            raise ValueError(f"dtrsyl argument {-info} invalid")
-        if scale != 1.0:
-            x *= 1.0 / scale
-        m_new = (l_inv_bt @ u) @ x @ u.T
+        p = lyapunov_schur(t, u, q + m_k.T @ m_k)
+        m_new = l_inv_bt @ p
         m_dk = m_new - m_k
         m_k = m_new
         # Conservative bounds, no products: ||dK^T R dK||_F <= tr = ||dM||_F^2, and for the
@@ -200,9 +192,7 @@ def _newton_kleinman(
         if not math.isfinite(res_bound + quad_bound):
             return None
         if res_bound <= tol * (q_norm + quad_bound):
-            p = u @ x @ u.T
-            p += p.T
-            p *= 0.5
+            p = 0.5 * (p + p.T)
             return p, m_k.T @ m_k, it, max_eig
     return None
 
