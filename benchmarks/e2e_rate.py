@@ -113,14 +113,15 @@ def judge(start: dict[str, Any], final: dict[str, Any], track: list[dict[str, An
 
 def one_run(cfg: Config, start: dict[str, Any], seed: int, max_heading_deg: float,
             log_dir: Path | None = None, small_computer: int = 0,
-            live: LiveView | None = None) -> dict[str, Any]:
+            live: LiveView | None = None, emulator_apart: bool = False) -> dict[str, Any]:
     """One docking; the verdict from the emulator's truth and record. With ``log_dir`` the
     flight log and the emulator's record are kept there (``run-SEED.mcap``, ``run-SEED.sitl.json``).
     ``small_computer`` > 0: the runtime (not the emulator) confined to that many cores of a
     Raspberry Pi 4 approximated (:func:`small_computer.confined`), under normal scheduling. With
-    ``live`` the run is streamed to that live view."""
+    ``live`` the run is streamed to that live view. ``emulator_apart``: the emulator in a session
+    of its own (:func:`lqd_hil.runtime.session.emulator`), not in the runtime's scheduling group."""
     with tempfile.TemporaryDirectory(prefix="lqd-e2e-rate-") as tmp, emulator(
-            Path(tmp), sitl_args(start, seed)) as emu:
+            Path(tmp), sitl_args(start, seed), own_session=emulator_apart) as emu:
         c = cfg.replace(link={"url": emu.url}, runtime={"camera": emu.camera_url})
         if small_computer:
             c = c.replace(runtime={"realtime_priority": 0})
@@ -150,6 +151,33 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
 
+def _where_the_time_goes(runs: list[dict[str, Any]]) -> None:
+    """Split the slowest 1 % of ticks (wall time) into the loop thread's CPU time, its wait for a
+    core (run queue) and the rest (blocked: the interpreter lock held by another thread of the
+    runtime's process), and the latest 1 % of wake-ups into the wait for a core and the rest
+    (timer, interpreter lock); the means over those ticks, ms."""
+    def pooled(key: str) -> np.ndarray:
+        return np.concatenate([np.asarray(r["samples"].get(key, []), dtype=float) for r in runs])
+
+    wall, cpu, rq = pooled("compute_ms"), pooled("cpu_ms"), pooled("runqueue_ms")
+    if len(wall) == 0 or len(cpu) != len(wall) or len(rq) != len(wall):
+        return
+    slow = wall >= np.percentile(wall, 99)
+    print(f"  slowest 1 % of ticks ({slow.sum()}, wall >= {np.percentile(wall, 99):.2f} ms), mean: "
+          f"wall {wall[slow].mean():.2f} = CPU {cpu[slow].mean():.2f} + waiting for a core "
+          f"{rq[slow].mean():.2f} + blocked (GIL) {(wall - cpu - rq)[slow].mean():.2f}")
+    late = np.abs(np.concatenate([np.asarray(r["samples"]["jitter_ms"][:len(r["samples"].get(
+        "wake_runqueue_ms", []))], dtype=float) for r in runs]))
+    wake = pooled("wake_runqueue_ms")
+    ok = np.isfinite(wake)
+    if len(late) == len(wake) and ok.any():
+        lat, wk = late[ok], wake[ok]
+        worst = lat >= np.percentile(lat, 99)
+        print(f"  latest 1 % of wake-ups ({worst.sum()}, >= {np.percentile(lat, 99):.2f} ms), "
+              f"mean: late {lat[worst].mean():.2f} ms, of it waiting for a core "
+              f"{wk[worst].mean():.2f} ms")
+
+
 def print_timing(runs: list[dict[str, Any]]) -> dict[str, float]:
     """Pool the runs' per-tick samples; print and return p50/p99 of each figure (ms)."""
     pooled: dict[str, list[float]] = {}
@@ -169,6 +197,7 @@ def print_timing(runs: list[dict[str, Any]]) -> dict[str, float]:
         figures[f"{key}_max"] = max(v, default=math.nan)
         print(f"  {label:<38} {_pct(v, 50):7.2f} / {_pct(v, 99):7.2f} / "
               f"{max(v, default=math.nan):7.2f}   n={len(v)}")
+    _where_the_time_goes(runs)
     late = sum(r["late_ticks"] for r in runs)
     missed = sum(r["reason"] == "deadline_missed" for r in runs)
     print(f"  late ticks {late} of {sum(r['ticks'] for r in runs)}; runs ended by missed "

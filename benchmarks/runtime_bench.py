@@ -1,7 +1,7 @@
 """Runtime timing: tick compute, frame capture -> command on the wire, loop jitter at 20 Hz.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/runtime_bench.py [--runs 3] [--seed 2001]
-        [--realtime-priority 0] [--small-computer [CORES]] [--live]
+        [--realtime-priority 0] [--small-computer [CORES]] [--emulator-apart] [--live]
 
 1. Offline: the docking core's tick (estimator + supervisor + LQD) timed inside
    ``DockingCore.tick`` along closed-loop fig8 runs of the offline simulator (``lqd_hil.bench``),
@@ -22,6 +22,16 @@
 ``--small-computer [CORES]``: both parts with the runtime on one core (or CORES) at 1/5 of its
 time under normal scheduling, a Raspberry Pi 4 approximated (``benchmarks/small_computer.py``:
 how, and how the factor was chosen); the emulator runs outside.
+
+``--emulator-apart``: the emulator in a session of its own. Where the kernel groups processes by
+session for fair scheduling (``sched_autogroup``), the emulator otherwise shares the runtime's
+group, and its rendering and JPEG encoding count against the tick's share of the cores; on a
+rover the camera and the autopilot are other hardware. Changes the conditions: the default
+figures do not use it.
+
+Where the slow ticks' time goes: the slowest 1 % of ticks split into the loop thread's CPU time,
+its wait for a core and the rest (the interpreter lock), and the latest 1 % of wake-ups into the
+wait for a core and the rest (:class:`lqd_hil.runtime.realtime.ThreadSchedStat`).
 
 BLAS on one thread (threadpoolctl). The load average is printed: the machine is shared, and the
 live figures (jitter above all) depend on it.
@@ -53,16 +63,18 @@ MAX_HEADING_DEG = 5.0
 
 
 def _docking(cfg: Config, seed: int, log_dir: Path | None, live: bool,
-             small_computer: int = 0) -> dict[str, Any]:
+             small_computer: int = 0, emulator_apart: bool = False) -> dict[str, Any]:
     """One docking of 2.; with ``live`` streamed to a live view that a client in its own process
     (as the Foxglove app on another machine) watches."""
     if not live:
-        return one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, small_computer)
+        return one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, small_computer,
+                       emulator_apart=emulator_apart)
     from lqd_hil.runtime.live import LIVE_TOPICS, LiveOptions, LiveView
 
     with LiveView(LiveOptions(port=0)) as view:
         with client_process(view.url, lambda: view.subscribed() == set(LIVE_TOPICS)) as counts:
-            r = one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, small_computer, live=view)
+            r = one_run(cfg, START, seed, MAX_HEADING_DEG, log_dir, small_computer, live=view,
+                        emulator_apart=emulator_apart)
         r["live_received"] = counts
         r["live_stats"] = view.close()
     return r
@@ -87,6 +99,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="the runtime on CORES (default 1) cores at 1/5 of their time, normal "
                    "scheduling, offline and live (a Raspberry Pi 4 approximated: "
                    "benchmarks/small_computer.py)")
+    p.add_argument("--emulator-apart", action="store_true",
+                   help="start the emulator in a session of its own: where the kernel groups "
+                   "processes by session for scheduling, its rendering then no longer counts "
+                   "against the runtime's share (a real rover's camera and autopilot are other "
+                   "hardware); not the default, whose figures stay comparable")
     p.add_argument("--live", action="store_true",
                    help="run each docking without and with the live view and a client connected")
     args = p.parse_args(argv)
@@ -100,14 +117,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n1. offline (confined: {where}) " + report["table"], flush=True)
 
     print(f"\n2. live: {args.runs} dockings against the emulator (6 m, tuned gains, 20 Hz)"
-          + (", each without and with the live view" if args.live else ""), flush=True)
+          + (", each without and with the live view" if args.live else "")
+          + (", the emulator in a session of its own" if args.emulator_apart else ""), flush=True)
     cfg = Config().replace(runtime={"realtime_priority": args.realtime_priority})
     arms: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
     with tempfile.TemporaryDirectory(prefix="lqd-runtime-bench-") as tmp:
         for i in range(args.runs):
             for live in (False, True) if args.live else (False,):
                 r = _docking(cfg, args.seed + i, Path(tmp) if args.live else None, live,
-                             args.small_computer)
+                             args.small_computer, args.emulator_apart)
                 arms[live].append(r)
                 extra = ""
                 if live:

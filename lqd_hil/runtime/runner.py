@@ -76,7 +76,7 @@ from lqd_hil.observation import Observation, TravelOffsetTracker
 from lqd_hil.plausibility import TelemetryLimits
 from lqd_hil.runtime.command_output import make_output
 from lqd_hil.runtime.live import LiveView
-from lqd_hil.runtime.realtime import tick_thread_priority
+from lqd_hil.runtime.realtime import ThreadSchedStat, tick_thread_priority
 from lqd_hil.runtime.vision_worker import DetectionWorker, Sighting
 from lqd_hil.tick import DockingCore
 from lqd_hil.vision.camera_model import CameraModel
@@ -197,7 +197,12 @@ class Runtime:
         self._compute_ms: list[float] = []
         self._control_compute_ms: list[float] = []
         self._control_cpu_ms: list[float] = []
+        self._cpu_ms: list[float] = []
+        self._runqueue_ms: list[float] = []
+        self._wake_runqueue_ms: list[float] = []
         self._jitter_ms: list[float] = []
+        self._sched: ThreadSchedStat | None = None
+        self._runqueue_end_s = math.nan
         self._latency_ms: list[float] = []
         self._track = TravelOffsetTracker(max_speed_m_s=self.limits.max_speed_m_s,
                                           max_yaw_rate_rad_s=self.limits.max_yaw_rate(None))
@@ -288,7 +293,11 @@ class Runtime:
                     log.warning("%s", warnings[-1])
                 self._event(self.clock() - t0, "info", "scheduling",
                             {"tick_thread": scheduling.description})
-                return self._loop(outcome, t0)
+                self._sched = ThreadSchedStat()
+                try:
+                    return self._loop(outcome, t0)
+                finally:
+                    self._sched.close()
         except LinkDown as exc:  # a write failed: the transport is gone
             return self._link_lost(outcome, t0, f"link write failed: {exc}")
         except BaseException as exc:
@@ -303,7 +312,6 @@ class Runtime:
         rc = cfg.runtime
         late_budget = (rc.late_factor - 1.0) * dt
         t_wait_start = self.clock()
-        compute = self._compute_ms
         jitter = self._jitter_ms
         consecutive_late = 0
         streak = 0
@@ -336,7 +344,7 @@ class Runtime:
                 consecutive_late = 0
             t_run = now - t0
             tick_start = time.perf_counter()
-            cpu_start = time.thread_time()
+            cpu_start, runqueue_start = self._tick_start()
             snap = self.conn.snapshot()
             # --- link and telemetry failsafes ---
             if not self.conn.link_alive(now):
@@ -394,7 +402,7 @@ class Runtime:
                     return self._finish(outcome, Phase.ABORTED, Reason.TARGET_LOST,
                                         f"pylon not seen within {rc.wait_target_timeout_s:.0f} s", t0)
                 else:
-                    compute.append((time.perf_counter() - tick_start) * 1e3)
+                    self._tick_end(tick_start, cpu_start, runqueue_start)
                     k += 1
                     continue
             core = self.core
@@ -441,9 +449,8 @@ class Runtime:
                     sp = None
             else:
                 sp = self.output.halt()
-            compute.append((time.perf_counter() - tick_start) * 1e3)
-            self._control_compute_ms.append(compute[-1])
-            self._control_cpu_ms.append((time.thread_time() - cpu_start) * 1e3)
+            self._control_compute_ms.append(self._tick_end(tick_start, cpu_start, runqueue_start))
+            self._control_cpu_ms.append(self._cpu_ms[-1])
             if self.log is not None or self.live is not None:
                 det = fresh.detection.to_dict() if fresh is not None else None
                 rec = tick_record(
@@ -476,6 +483,26 @@ class Runtime:
                     if res.reason == Reason.TELEMETRY_IMPLAUSIBLE:
                         msg += f" ({', '.join(core.telemetry.implausible)})"
                     return self._finish(outcome, res.phase, res.reason, msg, t0)
+
+    def _tick_start(self) -> tuple[float, float]:
+        """The loop thread's (CPU time, run-queue wait) at a tick's start (s); records the
+        run-queue wait since the previous tick's end: the core withheld after the wake-up."""
+        assert self._sched is not None
+        cpu, runqueue = self._sched.read()
+        self._wake_runqueue_ms.append((runqueue - self._runqueue_end_s) * 1e3)
+        return cpu, runqueue
+
+    def _tick_end(self, tick_start: float, cpu_start: float, runqueue_start: float) -> float:
+        """Record a finished tick's wall time, CPU time and run-queue wait (ms); returns the
+        wall time."""
+        assert self._sched is not None
+        wall_ms = (time.perf_counter() - tick_start) * 1e3
+        cpu, runqueue = self._sched.read()
+        self._runqueue_end_s = runqueue
+        self._compute_ms.append(wall_ms)
+        self._cpu_ms.append((cpu - cpu_start) * 1e3)
+        self._runqueue_ms.append((runqueue - runqueue_start) * 1e3)
+        return wall_ms
 
     def _observe(self, t_run: float, t0: float, snap: TelemetrySnapshot, fresh: Sighting | None,
                  seen: bool) -> Observation:
@@ -583,10 +610,18 @@ class Runtime:
     def timing_samples(self) -> dict[str, list[float]]:
         """The raw per-tick figures (ms): whole-tick compute, compute of the ticks that ran the
         docking core, the CPU time of those ticks (this thread's; wall minus preemption and
-        waiting), schedule lateness (jitter), frame capture -> setpoint written."""
+        waiting), schedule lateness (jitter), frame capture -> setpoint written. Where the
+        ticks' wall time goes (:class:`ThreadSchedStat`), per tick of ``compute_ms``: the loop
+        thread's CPU time (``cpu_ms``) and its wait for a core (``runqueue_ms``), the rest being
+        blocked (the interpreter lock); per tick of ``jitter_ms``: its wait for a core between
+        the previous tick's end and its start (``wake_runqueue_ms``; NaN for the first, and
+        everywhere without ``/proc/thread-self/schedstat``)."""
         return {"compute_ms": list(self._compute_ms),
                 "control_compute_ms": list(self._control_compute_ms),
                 "control_cpu_ms": list(self._control_cpu_ms),
+                "cpu_ms": list(self._cpu_ms),
+                "runqueue_ms": list(self._runqueue_ms),
+                "wake_runqueue_ms": list(self._wake_runqueue_ms),
                 "jitter_ms": list(self._jitter_ms),
                 "capture_to_send_ms": list(self._latency_ms)}
 

@@ -251,8 +251,12 @@ def _last_line(path: Path) -> str:
 
 
 @contextlib.contextmanager
-def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> Iterator[EmulatorProcess]:
+def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0,
+             own_session: bool = False) -> Iterator[EmulatorProcess]:
     """Start the emulator on free ports with ``args``; stop it (SIGTERM, then kill) at exit.
+    ``own_session``: in a session of its own, so that where the kernel groups processes by session
+    for scheduling (``sched_autogroup``) its CPU time is not charged to the caller's group, as
+    with a real rover's autopilot and camera, which run on hardware of their own.
 
     ``workdir`` receives its ready file, its record (``sitl-record.json``) and its log
     (``sitl.log``). The emulator ends by itself when this process dies, even by SIGKILL
@@ -266,7 +270,8 @@ def emulator(workdir: Path, args: list[str], ready_timeout_s: float = 30.0) -> I
            "--tcp-port", "0", "--camera-port", "0",
            "--ready-file", str(ready), "--record", str(record), "--log-level", "WARNING", *args]
     stderr = (workdir / "sitl.log").open("wb")
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr,
+                            start_new_session=own_session)
     try:
         deadline = time.monotonic() + ready_timeout_s
         while not ready.exists():

@@ -23,6 +23,16 @@ emulator does, :mod:`lqd_hil.runtime.parent_watch`), and when it can no longer w
 :meth:`DetectionWorker.stop` asks the child to end, then terminates and finally kills it, within
 ``STOP_TIMEOUT_S`` each.
 
+Scheduling: the child starts a session of its own (``setsid``) and raises its niceness by
+``WORKER_NICE``, neither of which needs a privilege. Where the kernel groups processes by session
+for fair scheduling (``sched_autogroup``, on by default in most distributions' kernels, and here),
+its decoding and segmentation are then charged to a group of its own instead of the tick's: the
+tick's group, which uses a few per cent of a core, is never behind its fair share when its thread
+wakes up. Where both share a group (one systemd service's cgroup, autogroups off, the
+``--small-computer`` benchmark's cgroup), the niceness makes the tick's process win the core
+whenever both want it; the worker gets what the tick leaves, which on a multi-core board is a core
+of its own. Measured: docs/runtime.md#timing.
+
 A frame that cannot be segmented (corrupted, wrong size) is counted and reported, never raised.
 Repeated frames (a stream re-sending its last image) never get here: the grabber counts them
 (``GrabberStats.frames_repeated``) and does not publish them, so a repeat makes no new Sighting.
@@ -51,6 +61,8 @@ log = logging.getLogger(__name__)
 
 #: Seconds allowed to each step of the shutdown (ask, terminate, kill).
 STOP_TIMEOUT_S = 5.0
+#: Niceness the worker adds to its own (module doc, "Scheduling").
+WORKER_NICE = 19
 #: How often the child checks for a stop request or a dead parent while no frame comes (s).
 POLL_S = 0.2
 
@@ -207,10 +219,34 @@ class DetectionWorker:
 
 
 # ---- the child process ------------------------------------------------------------------------
+def _step_aside() -> None:
+    """Make the worker yield the core to the tick's process (module doc, "Scheduling"): a
+    session of its own, then :data:`WORKER_NICE` more niceness for each of its threads (at most
+    19). Neither needs a privilege; a refusal (a platform without them) is logged and the worker
+    runs as it is."""
+    try:
+        os.setsid()
+    except OSError as exc:  # already a session leader, or not on this platform
+        log.info("vision process: no session of its own: %s", exc)
+    # Linux's niceness is per thread: the native threads already running (BLAS's pool, started
+    # when numpy was imported to unpickle the arguments) get it too.
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            nice = os.getpriority(os.PRIO_PROCESS, tid)
+            os.setpriority(os.PRIO_PROCESS, tid, min(nice + WORKER_NICE, 19))
+        except OSError as exc:  # a thread that ended meanwhile, or no such API here
+            log.info("vision process: niceness of thread %d unchanged: %s", tid, exc)
+
+
 def _child_main(tx: Connection, stop: Connection, source_factory: Callable[[], FrameSource],
                 vision: VisionConfig, camera: CameraModel, frame_decimation: int,
                 jpeg_quality: int, parent_pid: int) -> None:
     """The worker process: grab, segment, encode the log's frames, send (module doc)."""
+    _step_aside()  # first: the threads started below (parent watch, grabber, OpenCV's) inherit it
     import cv2
 
     from lqd_hil.runtime.parent_watch import die_with_parent

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -76,3 +77,20 @@ def test_flight_log_ticks_are_numbered_and_timed_in_nanoseconds(tmp_path: Path) 
     assert sorted(steps)[len(steps) // 2] == pytest.approx(DT * 1e9, rel=1e-6)
     # the last tick's time is where the run clock was: the world's clock minus the run's origin
     assert times[-1] / 1e9 == pytest.approx(rig.world.clock.t - rig.t_run0_s, abs=0.1)
+
+
+def test_timing_samples_split_each_tick_into_cpu_waiting_and_blocked() -> None:
+    """Per tick, the loop thread's CPU time and its wait for a core (``ThreadSchedStat``) fit in
+    the tick's wall time; per wake-up, one wait for a core beside its lateness, none before the
+    first tick."""
+    out = make_rig().run()
+    s = out.samples
+    wall, cpu, queue = s["compute_ms"], s["cpu_ms"], s["runqueue_ms"]
+    assert len(wall) == len(cpu) == len(queue) == out.ticks > 100
+    # the two clocks are read a few microseconds apart at each end of the tick
+    assert all(c >= 0.0 and q >= 0.0 and c + q <= w + 0.1
+               for w, c, q in zip(wall, cpu, queue, strict=True))
+    assert sum(cpu) > 0.5 * sum(wall)  # simulated time never sleeps: the ticks are CPU-bound
+    wake = s["wake_runqueue_ms"]
+    assert len(wake) == len(s["jitter_ms"])
+    assert math.isnan(wake[0]) and all(w >= 0.0 for w in wake[1:])

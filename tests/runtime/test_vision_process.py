@@ -21,7 +21,7 @@ import pytest
 from waiting import wait_for
 
 from lqd_hil.flightlog.writer import FlightLogWriter, WriterOptions
-from lqd_hil.runtime.vision_worker import DetectionWorker
+from lqd_hil.runtime.vision_worker import WORKER_NICE, DetectionWorker
 from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.config import VisionConfig
 from lqd_hil.vision.sources import ImageFolderSource
@@ -65,6 +65,12 @@ def test_sightings_arrive_and_stop_ends_the_process(folder: Path) -> None:
         s = worker.latest()
         assert s is not None and s.detection.detected
         assert worker.stats().frames_read >= 3
+        # It yields the core to the tick's process: its own session (scheduling group), and
+        # niceness raised by WORKER_NICE for it and its grabber thread.
+        assert os.getsid(pid) == pid != os.getsid(0)
+        nice = min(os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICE, 19)
+        assert {os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir(f"/proc/{pid}/task")
+                } == {nice}
     finally:
         t = time.monotonic()
         worker.stop()
