@@ -224,9 +224,11 @@ def _step_aside() -> None:
     session of its own, then :data:`WORKER_NICE` more niceness for each of its threads (at most
     19). Neither needs a privilege; a refusal (a platform without them) is logged and the worker
     runs as it is."""
+    if not hasattr(os, "setsid"):  # not a POSIX system: run as it is
+        return
     try:
         os.setsid()
-    except OSError as exc:  # already a session leader, or not on this platform
+    except OSError as exc:  # already a session leader
         log.info("vision process: no session of its own: %s", exc)
     # Linux's niceness is per thread: the native threads already running (BLAS's pool, started
     # when numpy was imported to unpickle the arguments) get it too.
@@ -238,7 +240,7 @@ def _step_aside() -> None:
         try:
             nice = os.getpriority(os.PRIO_PROCESS, tid)
             os.setpriority(os.PRIO_PROCESS, tid, min(nice + WORKER_NICE, 19))
-        except OSError as exc:  # a thread that ended meanwhile, or no such API here
+        except OSError as exc:  # a thread that ended meanwhile
             log.info("vision process: niceness of thread %d unchanged: %s", tid, exc)
 
 
