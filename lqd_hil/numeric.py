@@ -1,15 +1,18 @@
 """Finite-number checks the runtime shares (the one place for them in :mod:`lqd_hil`).
 
-Two shapes: :func:`all_finite` answers (for input that is dropped or refused quietly, such as a
-telemetry field or a command argument), :func:`require_finite` raises (for an argument that is a
-programming error when it is not a number). The emulator has its own (``sitl.physics.all_finite``):
-it is written independently of the runtime and never imports it.
+Three shapes: :func:`all_finite` answers (for input that is dropped or refused quietly, such as a
+telemetry field or a command argument), :func:`arrays_finite` answers for whole arrays (the
+filters' check of each step's mean and square root), :func:`require_finite` raises (for an
+argument that is a programming error when it is not a number). The emulator has its own
+(``sitl.physics.all_finite``): it is written independently of the runtime and never imports it.
 """
 
 from __future__ import annotations
 
 import math
 from typing import SupportsFloat
+
+import numpy as np
 
 
 def all_finite(*values: SupportsFloat) -> bool:
@@ -18,6 +21,15 @@ def all_finite(*values: SupportsFloat) -> bool:
         return all(math.isfinite(float(v)) for v in values)
     except (TypeError, ValueError, OverflowError):
         return False
+
+
+def arrays_finite(*arrays: np.ndarray) -> bool:
+    """True when every entry of every array is finite (``np.all(np.isfinite(a))`` without the
+    wrapper of ``np.all``, which costs more than the test itself on the filters' small arrays)."""
+    for a in arrays:
+        if not np.isfinite(a).all():
+            return False
+    return True
 
 
 def require_finite(name: str, value: SupportsFloat) -> float:

@@ -46,9 +46,11 @@ class Estimate:
     of sight is inside the camera's half-view angle (the controller's model of the
     information it will get). ``aux`` (k,) and ``S_aux`` (k, 4 + k): the auxiliary states and the
     last k rows of the full lower-triangular square root (empty when the filter runs none).
-    ``native``: the filter's own mean (n,) and lower-triangular square root (n, n) where they are
-    not an exact re-parameterisation of the reported ones (the unscented filter on w = 1/rho
-    reports rho through a sigma-point transform, which has no exact inverse); None otherwise."""
+    ``native``: the filter's own mean (n,) and lower-triangular square root (n, n) when its last
+    step ran on w = 1/rho, the pair the next step starts from (the unscented filter reports rho
+    through a sigma-point transform, which has no exact inverse; the EKF's report is its
+    first-order map, and the range bound and the cap on sigma_rho may change it); None when the
+    step ran on rho."""
 
     x: np.ndarray
     S: np.ndarray

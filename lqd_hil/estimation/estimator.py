@@ -45,6 +45,7 @@ from lqd_hil.config import Config
 from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.model import DockingModel, H, wrap_angle
+from lqd_hil.numeric import arrays_finite
 
 _ANGLE_ROWS = (True, True, False)  # z1 = beta - psi and z2 = psi are angles
 
@@ -88,16 +89,44 @@ def tria(a: np.ndarray) -> np.ndarray:
     The QR is numpy's kernel called directly (the same arithmetic as ``numpy.linalg.qr(a.T,
     mode="r")``, bit for bit: the filters' matrices are at most 9 x 18, where that wrapper spends
     most of its time around the call)."""
-    n = a.shape[0]
-    b = np.array(a.T, dtype=float, order="C")  # a copy: the kernel overwrites it
+    return tria_rows(np.array(a.T, dtype=float, order="C"), a.shape[0])
+
+
+def tria_rows(b: np.ndarray, n: int) -> np.ndarray:
+    """:func:`tria` of ``b.T``, for a caller that builds the pre-array already transposed: ``b``
+    (k, n), C-contiguous and float, is overwritten by the QR kernel (no copy is made)."""
     _qr_r_inplace(b)
     l_mat = b[:n, :n].T
     l_mat[_upper_strict(n)] = 0.0  # below R's diagonal the kernel leaves its Householder vectors
-    d = l_mat.diagonal()
-    if np.all(d > 0.0):
-        return l_mat
-    signs = np.where(d < 0.0, -1.0, 1.0)
-    return l_mat * signs  # flip columns so the diagonal is positive
+    # Flip the columns whose diagonal is negative (multiplying by +-1 is exact, so flipping every
+    # column by its sign costs less than testing whether any needs it).
+    return l_mat * np.where(l_mat.diagonal() < 0.0, -1.0, 1.0)
+
+
+def forward_substitution(l_mat: np.ndarray, b: list[float]) -> np.ndarray:
+    """The solution v (m,) of ``L v = b`` for L (m, m) lower-triangular with non-zero diagonal,
+    by forward substitution in plain floats (for the filters' m <= 5 rows a general solver
+    costs ten times more around the same arithmetic)."""
+    lo: list[list[float]] = l_mat.tolist()
+    v: list[float] = []
+    for i, row in enumerate(lo):
+        acc = float(b[i])
+        for j in range(i):
+            acc -= row[j] * v[j]
+        v.append(acc / row[i])
+    return np.array(v)
+
+
+@lru_cache(maxsize=64)
+def _measurement_row(i: int, n: int, i_offset: int | None) -> np.ndarray:
+    """Row ``i`` of eq. 36's H on the full state (n,), read-only: the travel offset o (state
+    ``i_offset``, when the filter runs it) enters the camera row as +o and the compass row as -o."""
+    row = np.zeros(n)
+    row[:4] = H[i]
+    if i_offset is not None:
+        row[i_offset] = (1.0, -1.0, 0.0)[i]
+    row.setflags(write=False)
+    return row
 
 
 def chol_update(l_mat: np.ndarray, v: np.ndarray, sign: float = 1.0) -> np.ndarray:
@@ -541,17 +570,10 @@ class FilterModel:
         return math.sqrt(max(rho_m * (self.max_range_m - rho_m), 0.0))
 
     # ---- measurement update ---------------------------------------------------------------------
-    def _row(self, base: np.ndarray, offset_sign: float) -> np.ndarray:
-        """A measurement row on the full state: ``base`` (4,) plus ``offset_sign`` on o."""
-        n = self.n
-        if n == 4:
-            return base
-        row = np.zeros(n)
-        row[:4] = base
-        i = self._index(TRAVEL_OFFSET)
-        if i is not None:
-            row[i] = offset_sign
-        return row
+    def _row(self, i: int) -> np.ndarray:
+        """Measurement row ``i`` (camera, compass, speed) of eq. 36 on the full state, with the
+        travel offset o entering the camera row as +o and the compass row as -o."""
+        return _measurement_row(i, self.n, self._index(TRAVEL_OFFSET))
 
     def _gated(self, range_m: float, x: np.ndarray, s: np.ndarray, use_inv: bool) -> bool:
         """Whether a size-based range lies beyond the gate. The test runs on log range,
@@ -614,7 +636,6 @@ class FilterModel:
         h_rows: list[np.ndarray] = []
         sds: list[float] = []
         nus: list[float] = []
-        signs = (1.0, -1.0, 0.0)  # how o enters the camera, compass and speed rows
         camera_sd: float | None = None
         camera_gated = False
         for i in range(3):
@@ -630,7 +651,7 @@ class FilterModel:
                 used.append(False)
                 nu_all.append(None)
                 continue
-            row = self._row(H[i], signs[i])
+            row = self._row(i)
             nu = zf - float(row @ x)
             if _ANGLE_ROWS[i]:
                 nu = wrap_angle(nu)
@@ -694,18 +715,18 @@ class FilterModel:
         if not h_rows:
             return None, info
         m_rows = len(h_rows)
-        hm = np.vstack(h_rows)
-        pre = np.zeros((m_rows + n, m_rows + n))
-        pre[:m_rows, :m_rows] = np.diag(sds)
-        pre[:m_rows, m_rows:] = hm @ s_in
-        pre[m_rows:, m_rows:] = s_in
-        post = tria(pre)
+        size = m_rows + n
+        pre_t = np.zeros((size, size))  # the pre-array transposed, as the QR takes it
+        for j, (row, sd) in enumerate(zip(h_rows, sds, strict=True)):
+            pre_t[j, j] = sd
+            pre_t[m_rows:, j] = row @ s_in
+        pre_t[m_rows:, m_rows:] = s_in.T
+        post = tria_rows(pre_t, size)
         re_sqrt = post[:m_rows, :m_rows]
         k_bar = post[m_rows:, :m_rows]
         s_new = post[m_rows:, m_rows:]
-        # x+ = x + K_bar Re^-1/2 nu, with Re^1/2 lower-triangular: solve instead of inverting.
-        w = np.linalg.solve(re_sqrt, np.asarray(nus))
-        x_new = x + k_bar @ w
-        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
+        # x+ = x + K_bar Re^-1/2 nu, with Re^1/2 lower-triangular: forward substitution.
+        x_new = x + k_bar @ forward_substitution(re_sqrt, nus)
+        if not arrays_finite(x_new, s_new):
             raise EstimatorError("measurement update produced a non-finite state")
         return (x_new, s_new), info

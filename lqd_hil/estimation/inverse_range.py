@@ -135,7 +135,7 @@ def from_inverse(y: np.ndarray, s_y: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def f_inverse(y: np.ndarray, u: np.ndarray, wheelbase_m: float, speed_time_constant_s: float) -> np.ndarray:
     """y_dot for y = [w, beta, psi, V] (eq. 34 in inverse range)."""
-    w, beta, psi, v = y
+    w, beta, psi, v = np.asarray(y, dtype=float).tolist()  # Python floats: cheaper than numpy scalars
     e = beta - psi
     return np.array(
         [
@@ -151,7 +151,7 @@ def jac_inverse(
     y: np.ndarray, u: np.ndarray, wheelbase_m: float, speed_time_constant_s: float, max_inverse_range: float
 ) -> np.ndarray:
     """F_y = d y_dot / d y (4, 4), with w capped at ``max_inverse_range`` (1 / the range floor)."""
-    w0, beta, psi, v = y
+    w0, beta, psi, v = np.asarray(y, dtype=float).tolist()
     w = min(w0, max_inverse_range)
     e = beta - psi
     s, c = math.sin(e), math.cos(e)

@@ -49,6 +49,8 @@ model, measurement update) is :class:`~lqd_hil.estimation.estimator.FilterModel`
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from lqd_hil.config import Config
@@ -63,11 +65,19 @@ from lqd_hil.estimation.estimator import (
     FilterModel,
     Measurement,
     UpdateInfo,
-    tria,
+    tria_rows,
 )
+from lqd_hil.numeric import arrays_finite
 
 __all__ = ["GYRO_BIAS", "MEASURED_SPEED_WALK", "NO_UPDATE", "TRAVEL_OFFSET", "EstimatorError",
            "SquareRootEKF", "UpdateInfo"]
+
+
+@lru_cache(maxsize=16)
+def _diagonal_below(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the diagonal of the lower (n, n) block of a (2n, n) array."""
+    i = np.arange(n)
+    return i + n, i
 
 
 class SquareRootEKF(FilterModel):
@@ -113,9 +123,13 @@ class SquareRootEKF(FilterModel):
         k4 = fx(x + dt_s * k3, u)
         x_new = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         fdt = jac(x, u) * dt_s
-        phi = np.eye(n) + fdt + 0.5 * (fdt @ fdt)
-        s_new = tria(np.hstack((phi @ s_in, np.diag(np.sqrt(q * dt_s)))))
-        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(s_new))):
+        phi = fdt + np.eye(n)  # I + F dt + (F dt)^2 / 2
+        phi += 0.5 * (fdt @ fdt)
+        pre_t = np.zeros((2 * n, n))  # [Phi S, sqrt(Q dt)] transposed, as the QR takes it
+        pre_t[:n] = (phi @ s_in).T
+        pre_t[_diagonal_below(n)] = np.sqrt(q * dt_s)
+        s_new = tria_rows(pre_t, n)
+        if not arrays_finite(x_new, s_new):
             raise EstimatorError("prediction produced a non-finite state")
         return self._report(x_new, s_new, use_inv, est.t_s + dt_s)
 
@@ -143,14 +157,14 @@ class SquareRootEKF(FilterModel):
         :meth:`FilterModel.range_sd_cap` (the largest spread of any range distribution within the
         bound that has the mean rho_hat). Where the cap acts, only ``S[0, 0]`` changes (sigma_rho
         and its covariances with the other states scale together; the correlations and rho_hat
-        stay), and the filter's own pair is kept as :attr:`Estimate.native`, so its state is
-        never changed by the report."""
+        stay). In w the filter's own pair is kept as :attr:`Estimate.native`: its state is never
+        changed by the report, and the next step starts from it without mapping the report
+        back."""
         x, s = self.bound_range(x, s, use_inv)
         if not use_inv:
             return self._from_full(x, s, t_s)
         y, s_y = inv.from_inverse(x, s)
         cap = self.range_sd_cap(float(y[0]))
-        if not float(s_y[0, 0]) > cap:
-            return self._from_full(y, s_y, t_s)
-        s_y[0, 0] = cap  # row 0 is [sigma_rho, 0, ...]: cov(rho, .) scales with it, correlations stay
+        if float(s_y[0, 0]) > cap:
+            s_y[0, 0] = cap  # row 0 is [sigma_rho, 0, ...]: cov(rho, .) scales with it, correlations stay
         return self._from_full(y, s_y, t_s, native=(x, s))

@@ -80,6 +80,7 @@ from lqd_hil.estimation.estimator import (
     range_moments_sqrt,
     tria,
 )
+from lqd_hil.numeric import arrays_finite
 
 __all__ = ["SigmaWeights", "SquareRootUKF", "chol_update", "sigma_points", "unscented_sqrt"]
 
@@ -174,7 +175,7 @@ class SquareRootUKF(FilterModel):
 
     def _report(self, x: np.ndarray, s: np.ndarray, use_inv: bool, t_s: float) -> Estimate:
         """The estimate in [rho, beta, psi, V, aux] from the step's mean and square root."""
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(s))):
+        if not arrays_finite(x, s):
             raise EstimatorError("the unscented filter produced a non-finite state")
         x, s = self.bound_range(x, s, use_inv)
         if not use_inv:

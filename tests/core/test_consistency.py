@@ -228,15 +228,15 @@ def test_a_run_whose_filter_fails_is_marked_and_carries_no_figures(monkeypatch):
     estimator failure, and the run reports no NEES and no NIS."""
     from lqd_hil.estimation import srekf
 
-    real = srekf.tria
+    real = srekf.tria_rows
     calls = {"n": 0}
 
-    def nan_late(a: np.ndarray) -> np.ndarray:
+    def nan_late(b: np.ndarray, n: int) -> np.ndarray:
         calls["n"] += 1
-        out = real(a)
+        out = real(b, n)
         return np.full_like(out, math.nan) if calls["n"] > 60 else out
 
-    monkeypatch.setattr(srekf, "tria", nan_late)
+    monkeypatch.setattr(srekf, "tria_rows", nan_late)
     res, _ = run_once(Config(), Scenario.named("fig8"), seed=2, run_index=0, horizon_s=8.0)
     assert res.reason == "estimator_failure" and res.filter_failed
     assert res.nees_at == (None, None, None) and res.camera_updates == 0

@@ -139,7 +139,12 @@ def test_ekf_update_at_the_bound_is_the_truncated_gaussian():
     want = inv.from_inverse(*truncate_below(post[0], post[1], 0.1))
     got, _info = f.update(est, (0.5, 0.0, 0.3))
     assert np.allclose(got.x, want[0], rtol=1e-12) and np.allclose(got.S, want[1], rtol=1e-12)
-    assert got.native is None  # its first-order image is a possible range distribution
+    # its first-order image is a possible range distribution: the report is that image, and the
+    # filter's own pair in w (where the next step starts) is the truncated Gaussian itself
+    assert got.native is not None
+    want_w = truncate_below(post[0], post[1], 0.1)
+    assert np.allclose(got.native[0], want_w[0], rtol=1e-12)
+    assert np.allclose(got.native[1], want_w[1], rtol=1e-12)
 
 
 @pytest.mark.parametrize("value", [0.5, 101.0, math.nan])

@@ -391,3 +391,43 @@ def test_tria_is_numpys_qr_bit_for_bit():
         got = tria(a)
         assert np.array_equal(got, r * signs)
         assert np.all(np.diag(got) >= 0.0) and np.array_equal(np.triu(got, 1), np.zeros((n, n)))
+
+
+def test_tria_rows_is_tria_of_the_transpose_and_works_in_place():
+    """The filters build their pre-arrays already transposed: ``tria_rows(b, n)`` is exactly
+    ``tria(b.T)``, for every shape the filters use."""
+    from lqd_hil.estimation.estimator import tria, tria_rows
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n = int(rng.integers(1, 10))
+        b = rng.normal(size=(int(rng.integers(n, 2 * n + 8)), n)) * rng.uniform(1e-4, 1e3, (1, n))
+        want = tria(b.T)
+        got = tria_rows(b.copy(), n)  # it overwrites its argument
+        assert np.array_equal(got, want)
+        assert np.all(np.diag(got) >= 0.0) and np.allclose(got @ got.T, b.T @ b, rtol=1e-10, atol=0.0)
+
+
+def test_forward_substitution_solves_lower_triangular_systems():
+    """The update's ``Re^-1/2 nu`` by forward substitution against LAPACK's triangular solve,
+    on lower-triangular factors whose diagonal spans eight decades, and its residual of rounding
+    size."""
+    from scipy.linalg import solve_triangular
+
+    from lqd_hil.estimation.estimator import forward_substitution
+
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        m = int(rng.integers(1, 7))
+        lo = np.tril(rng.normal(size=(m, m)))
+        lo[np.diag_indices(m)] = rng.uniform(0.5, 2.0, m) * 10.0 ** rng.uniform(-4, 4, m)
+        b = rng.normal(size=m)
+        got = forward_substitution(lo, b.tolist())
+        want = solve_triangular(lo, b, lower=True)
+        assert got.shape == (m,)
+        assert np.allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+        # backward stable: the residual is rounding-sized against |L| |v|
+        assert np.all(np.abs(lo @ got - b) <= 1e-13 * (np.abs(lo) @ np.abs(got)) + 1e-300)
+    # a wrong orientation (the upper triangle used) cannot pass
+    lo = np.array([[2.0, 0.0], [1.0, 4.0]])
+    assert np.array_equal(forward_substitution(lo, [2.0, 5.0]), np.array([1.0, 1.0]))

@@ -13,6 +13,7 @@ import pytest
 
 from lqd_hil.cli import main
 from lqd_hil.config import Config, ConfigError, load_config
+from lqd_hil.estimation import inverse_range as inv
 from lqd_hil.estimation.estimate import Estimate
 from lqd_hil.estimation.estimator import EstimatorError, Field, make_estimator
 from lqd_hil.estimation.srekf import SquareRootEKF
@@ -208,7 +209,11 @@ def test_predict_and_update_match_the_dense_ukf(param, aux, alpha, beta, kappa):
         track = float(xn[4] + 0.01 * rng.standard_normal()) if aux else None
         upd, info = ukf.update(pred, (float(z[0]), float(z[1]), float(z[2])), None, track)
         assert info.used == (True, True, True) and info.track_used is aux
-        rows = [ukf._row(H[i], (1.0, -1.0, 0.0)[i]) for i in range(3)]
+        rows = [np.zeros(ukf.n) for _ in range(3)]
+        for i in range(3):
+            rows[i][:4] = H[i]
+            if aux:
+                rows[i][4] = (1.0, -1.0, 0.0)[i]  # o enters the camera row as +o, the compass as -o
         r_diag = list(sd**2)
         z_all = list(z)
         angles = [True, True, False]
@@ -316,7 +321,13 @@ def test_estimator_kind_chooses_the_filter(tmp_path):
         assert type(core.estimator) is (SquareRootEKF if kind == "srekf" else SquareRootUKF)
         for o in obs:
             res = core.tick(o)
-        assert res.estimate.native is None if kind == "srekf" else res.estimate.native is not None
+        # Both run on w = 1/rho by default and keep their own pair; the EKF's report is exactly
+        # that pair's first-order image (the cap on sigma_rho does not act here), the UKF's is not.
+        assert res.estimate.native is not None
+        x_fo, s_fo = inv.from_inverse(*res.estimate.native)
+        y_rep, s_rep = res.estimate.full()
+        first_order = np.allclose(y_rep, x_fo, rtol=1e-12) and np.allclose(s_rep, s_fo, rtol=1e-12)
+        assert first_order is (kind == "srekf")
         ests.append(res.estimate)
     assert abs(float(ests[0].x[0]) - float(ests[1].x[0])) > 1e-6
 

@@ -97,13 +97,13 @@ def _filter_diverges(mp: MonkeyPatch) -> Rig:
     """From T on, the filter's square-root factorisation gives NaN: the filter's own check of
     its prediction raises EstimatorError."""
     rig = make_rig()
-    real = srekf.tria
+    real = srekf.tria_rows
 
-    def nan_from_t(a: np.ndarray) -> np.ndarray:
-        out = real(a)
+    def nan_from_t(b: np.ndarray, n: int) -> np.ndarray:
+        out = real(b, n)
         return np.full_like(out, math.nan) if rig.world.clock.t >= T_FAULT_S else out
 
-    mp.setattr(srekf, "tria", nan_from_t)
+    mp.setattr(srekf, "tria_rows", nan_from_t)
     return rig
 
 
