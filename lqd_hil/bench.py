@@ -5,12 +5,19 @@ scenario, LQD and CE measured in the same process one after the other; medians, 
 percentiles of the wall time are reported with the LQD/CE ratio, and the median and 90th
 percentile of the tick thread's CPU time beside them (on a machine that other work loads, the wall
 time also counts the waits for a core; the CPU time does not).
+
+Back to back, each step finds the processor's caches and predictors as the previous step left
+them. The live loop sleeps between ticks, and a step that follows a sleep costs more (on the
+development machine about twice the CPU time: docs/runtime.md). ``paced`` runs the timed runs in
+real time at ``controller.dt_s``, the thread sleeping between ticks as the live loop does (each run
+then takes its simulated duration); the results of the runs are the same.
 """
 
 from __future__ import annotations
 
 import os
 import platform
+import sys
 from typing import Any
 
 import numpy as np
@@ -20,8 +27,9 @@ from lqd_hil.sim.closed_loop import Scenario, run_once
 from lqd_hil.sim.montecarlo import pin_blas_threads
 
 
-def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
+def bench_steps(cfg: Config, runs: int = 5, seed: int = 1, paced: bool = False) -> dict[str, Any]:
     pin_blas_threads()
+    period = cfg.controller.dt_s if paced else None
     scenario = Scenario.named("fig8")
     figures: dict[str, dict[str, float]] = {}
     for kind in ("lqd", "ce"):
@@ -30,7 +38,10 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
         times: list[float] = []
         cpu: list[float] = []
         for i in range(runs):
-            _, tr = run_once(c, scenario, seed, i, keep_trace=True)
+            if paced:
+                print(f"bench: {kind.upper()} run {i + 1} of {runs}, paced at "
+                      f"{1.0 / cfg.controller.dt_s:g} Hz", file=sys.stderr, flush=True)
+            _, tr = run_once(c, scenario, seed, i, keep_trace=True, tick_period_s=period)
             assert tr is not None
             moving = [ph in ("APPROACH", "STOPPING_ZONE") for ph in tr.phase]
             times.extend(m for m, mv in zip(tr.compute_ms, moving, strict=True) if mv)
@@ -49,7 +60,8 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
     table = "\n".join(
         [
             f"control step (estimator {cfg.estimator.kind} + supervisor + controller), BLAS 1 thread, "
-            f"fig8 runs, load average {load:.1f}",
+            f"fig8 runs{f', paced at {1.0 / cfg.controller.dt_s:g} Hz' if paced else ', back to back'}, "
+            f"load average {load:.1f}",
             f"{'controller':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'CPU median':>11} "
             f"{'CPU p90':>8} {'steps':>7}",
             *(
@@ -65,6 +77,7 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1) -> dict[str, Any]:
         "figures": figures,
         "lqd_over_ce": ratio,
         "estimator": cfg.estimator.kind,
+        "paced": paced,
         "load_average": load,
         "machine": f"{platform.machine()} {platform.python_implementation()} {platform.python_version()}",
         "table": table,

@@ -208,7 +208,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from lqd_hil.bench import bench_steps
 
-    report = bench_steps(_with_estimator(_load(args), args), runs=args.runs, seed=args.seed)
+    report = bench_steps(_with_estimator(_load(args), args), runs=args.runs, seed=args.seed,
+                         paced=args.paced)
     if args.json:
         json.dump(report, sys.stdout, indent=2)
         print()
@@ -460,6 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--runs", type=_in(COUNT, int), default=5)
     b.add_argument("--seed", type=_in(SEED, int), default=1)
     b.add_argument("--json", action="store_true")
+    b.add_argument("--paced", action="store_true",
+                   help="run the timed runs in real time at controller.dt_s, sleeping between ticks "
+                        "as the live loop does (each run takes its simulated duration)")
     _add_estimator_flag(b)
 
     d = add("demo", cmd_demo, "Dock the emulated rover on loopback; write the flight log and plots.")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -183,6 +184,7 @@ def run_once(
     log_path: Path | None = None,
     controller: Controller | None = None,
     label: str | None = None,
+    tick_period_s: float | None = None,
 ) -> tuple[RunResult, Trace | None]:
     """Simulate one docking with the generator ``default_rng([seed, run_index])``.
 
@@ -254,8 +256,12 @@ def run_once(
     last_xq = 0.0  # x_true^T Q_c x_true at the last tick
     last_tp = 0.0
     n_max = round(horizon / dt)
+    next_tick = time.monotonic()
     while k < n_max:
         t = k * dt
+        if tick_period_s is not None:
+            time.sleep(max(next_tick - time.monotonic(), 0.0))
+            next_tick += tick_period_s
         pose = TruePose(pose.x_m, pose.y_m, pose.theta_rad, pose.speed_m_s, t)
         obs, frame_rel, in_view = observer.observe(pose, rng)
         if size_sensor is not None and size_rng is not None and frame_rel is not None:

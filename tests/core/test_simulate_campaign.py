@@ -3,14 +3,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from lqd_hil.cli import main
+from lqd_hil.config import Config
 from lqd_hil.sim import campaign
+from lqd_hil.sim.closed_loop import Scenario, run_once
 
 #: Wall-clock figures: they differ from one execution to the next.
 TIMING = {"median_step_ms", "controller_cpu_s", "wall_s", "cpu_s"}
@@ -101,3 +105,20 @@ def test_dask_cluster_gives_the_same_figures_as_local_workers(
     assert remote == local
     assert len({r["cost_true"] for r in remote["per_run"]}) == 4  # four different runs
     assert sorted(json.loads(line)["run_index"] for line in path.read_text().splitlines()) == [0, 1, 2, 3]
+
+
+def test_a_paced_run_sleeps_between_ticks_and_gives_the_same_results() -> None:
+    """``tick_period_s`` changes when the ticks run, not what they compute: every figure but the
+    step time is the one of the run back to back, and the run took at least its ticks' periods."""
+    cfg = Config()
+    scenario = Scenario.named("fig8")
+    plain, _ = run_once(cfg, scenario, 3, 0, horizon_s=1.0)
+    start = time.monotonic()
+    paced, _ = run_once(cfg, scenario, 3, 0, horizon_s=1.0, tick_period_s=0.01)
+    elapsed = time.monotonic() - start
+    assert paced.ticks == plain.ticks == 20
+    assert elapsed >= (paced.ticks - 1) * 0.01
+    def figures(r: Any) -> str:  # JSON: NaN figures (beyond the horizon) compare equal
+        return json.dumps(dataclasses.asdict(dataclasses.replace(r, median_step_ms=0.0)))
+
+    assert figures(paced) == figures(plain)
