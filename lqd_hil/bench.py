@@ -30,6 +30,7 @@ from lqd_hil.sim.montecarlo import pin_blas_threads
 def bench_steps(cfg: Config, runs: int = 5, seed: int = 1, paced: bool = False) -> dict[str, Any]:
     pin_blas_threads()
     period = cfg.controller.dt_s if paced else None
+    cadence = f"paced at {1.0 / cfg.controller.dt_s:g} Hz" if paced else "back to back"
     scenario = Scenario.named("fig8")
     figures: dict[str, dict[str, float]] = {}
     for kind in ("lqd", "ce"):
@@ -39,8 +40,7 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1, paced: bool = False) 
         cpu: list[float] = []
         for i in range(runs):
             if paced:
-                print(f"bench: {kind.upper()} run {i + 1} of {runs}, paced at "
-                      f"{1.0 / cfg.controller.dt_s:g} Hz", file=sys.stderr, flush=True)
+                print(f"bench: {kind.upper()} run {i + 1} of {runs}, {cadence}", file=sys.stderr, flush=True)
             _, tr = run_once(c, scenario, seed, i, keep_trace=True, tick_period_s=period)
             assert tr is not None
             moving = [ph in ("APPROACH", "STOPPING_ZONE") for ph in tr.phase]
@@ -60,8 +60,7 @@ def bench_steps(cfg: Config, runs: int = 5, seed: int = 1, paced: bool = False) 
     table = "\n".join(
         [
             f"control step (estimator {cfg.estimator.kind} + supervisor + controller), BLAS 1 thread, "
-            f"fig8 runs{f', paced at {1.0 / cfg.controller.dt_s:g} Hz' if paced else ', back to back'}, "
-            f"load average {load:.1f}",
+            f"fig8 runs, {cadence}, load average {load:.1f}",
             f"{'controller':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'CPU median':>11} "
             f"{'CPU p90':>8} {'steps':>7}",
             *(

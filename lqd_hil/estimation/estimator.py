@@ -633,7 +633,7 @@ class FilterModel:
         rejected = 0
         nu_all: list[float | None] = []
         n = x.shape[0]
-        h_rows: list[np.ndarray] = []
+        hs_rows: list[np.ndarray] = []  # each applied row's H S (n,)
         sds: list[float] = []
         nus: list[float] = []
         camera_sd: float | None = None
@@ -656,14 +656,14 @@ class FilterModel:
             if _ANGLE_ROWS[i]:
                 nu = wrap_angle(nu)
             nu_all.append(nu)
+            hs = row @ s_in
             if i == 0:
-                hs = row @ s_in
                 camera_sd = math.sqrt(float(hs @ hs) + float(self.measurement_sd[0]) ** 2)
                 if abs(nu) > self.camera_gate_sd * camera_sd:
                     camera_gated = True
                     used.append(False)
                     continue
-            h_rows.append(row)
+            hs_rows.append(hs)
             sds.append(float(self.measurement_sd[i]))
             nus.append(nu)
             used.append(True)
@@ -680,9 +680,7 @@ class FilterModel:
                 if nu_o * nu_o > self.track_gate_sd ** 2 * var_nu:
                     track_gated = True
                 else:
-                    row = np.zeros(n)
-                    row[i_off] = 1.0
-                    h_rows.append(row)
+                    hs_rows.append(s_in[i_off])  # the row is the unit vector on o
                     sds.append(self.track_offset_sd_rad)
                     nus.append(nu_o)
                     track_used = True
@@ -703,23 +701,21 @@ class FilterModel:
                 if self._gated(r, x, s_in, use_inv):
                     range_gated = True
                 else:
-                    row = np.zeros(n)
-                    row[0] = 1.0
-                    h_rows.append(row)
+                    hs_rows.append(s_in[0])  # the row is the unit vector on the range state
                     sds.append(sd)
                     nus.append(nu)
                     range_used = True
         info = UpdateInfo((used[0], used[1], used[2]), rejected, tuple(nu_all),  # type: ignore[arg-type]
                           range_used, range_gated, range_nu, track_used, camera_sd, camera_gated,
                           track_gated)
-        if not h_rows:
+        if not hs_rows:
             return None, info
-        m_rows = len(h_rows)
+        m_rows = len(hs_rows)
         size = m_rows + n
         pre_t = np.zeros((size, size))  # the pre-array transposed, as the QR takes it
-        for j, (row, sd) in enumerate(zip(h_rows, sds, strict=True)):
+        for j, (hs, sd) in enumerate(zip(hs_rows, sds, strict=True)):
             pre_t[j, j] = sd
-            pre_t[m_rows:, j] = row @ s_in
+            pre_t[m_rows:, j] = hs
         pre_t[m_rows:, m_rows:] = s_in.T
         post = tria_rows(pre_t, size)
         re_sqrt = post[:m_rows, :m_rows]

@@ -49,8 +49,6 @@ model, measurement update) is :class:`~lqd_hil.estimation.estimator.FilterModel`
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
 from lqd_hil.config import Config
@@ -71,13 +69,6 @@ from lqd_hil.numeric import arrays_finite
 
 __all__ = ["GYRO_BIAS", "MEASURED_SPEED_WALK", "NO_UPDATE", "TRAVEL_OFFSET", "EstimatorError",
            "SquareRootEKF", "UpdateInfo"]
-
-
-@lru_cache(maxsize=16)
-def _diagonal_below(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the diagonal of the lower (n, n) block of a (2n, n) array."""
-    i = np.arange(n)
-    return i + n, i
 
 
 class SquareRootEKF(FilterModel):
@@ -127,7 +118,7 @@ class SquareRootEKF(FilterModel):
         phi += 0.5 * (fdt @ fdt)
         pre_t = np.zeros((2 * n, n))  # [Phi S, sqrt(Q dt)] transposed, as the QR takes it
         pre_t[:n] = (phi @ s_in).T
-        pre_t[_diagonal_below(n)] = np.sqrt(q * dt_s)
+        np.fill_diagonal(pre_t[n:], np.sqrt(q * dt_s))
         s_new = tria_rows(pre_t, n)
         if not arrays_finite(x_new, s_new):
             raise EstimatorError("prediction produced a non-finite state")

@@ -118,6 +118,7 @@ def test_a_paced_run_sleeps_between_ticks_and_gives_the_same_results() -> None:
     elapsed = time.monotonic() - start
     assert paced.ticks == plain.ticks == 20
     assert elapsed >= (paced.ticks - 1) * 0.01
+
     def figures(r: Any) -> str:  # JSON: NaN figures (beyond the horizon) compare equal
         return json.dumps(dataclasses.asdict(dataclasses.replace(r, median_step_ms=0.0)))
 
