@@ -32,6 +32,9 @@ _TWO_PI = 2.0 * math.pi
 N_X = 4
 N_U = 2
 N_Z = 3
+#: The entries (row, column) of F = df/dx that depend on x or u (:meth:`DockingModel.jac_x`).
+JAC_X_VARYING = ((0, 1), (0, 2), (0, 3), (1, 0), (1, 1), (1, 2), (1, 3), (2, 3))
+_VARYING_ROWS, _VARYING_COLS = (np.array(ix) for ix in zip(*JAC_X_VARYING, strict=True))
 
 
 def wrap_angle(a: float) -> float:
@@ -128,39 +131,43 @@ class DockingModel:
             ]
         )
 
-    def jac_x_derivatives(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Derivatives of F (as returned by :meth:`jac_x`) with respect to x and u.
+    def jac_x_derivative_entries(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Derivatives of the entries of F (as returned by :meth:`jac_x`) that vary, (8, 6).
 
-        Returns ``(dF_dx, dF_du)`` of shapes (4, 4, 4) and (2, 4, 4): ``dF_dx[k] = dF/dx_k``.
-        Below the rho floor F does not depend on rho, so its rho-derivative is zero there.
-        These feed the analytic Jacobian of the uncertainty dynamics (eq. 24).
+        Row e is the derivative of ``F[JAC_X_VARYING[e]]``, column k with respect to
+        ``[rho, beta, psi, V, delta, V_c][k]``; every other entry of F is constant. Below the
+        rho floor F does not depend on rho, so its rho-derivative is zero there.
         """
         rho, beta, psi, v = x
         e = beta - psi
-        floored = rho < self.rho_floor_m
         r = max(rho, self.rho_floor_m)
         s, c = math.sin(e), math.cos(e)
-        d = np.zeros((N_X, N_X, N_X))
-        # d/d rho (only row beta depends on rho)
-        if not floored:
-            d[0, 1] = [2.0 * v * s / r**3, -v * c / r**2, v * c / r**2, -s / r**2]
-        # d/d e, then d/d beta = d/de, d/d psi = -d/de
-        de = np.array(
-            [
-                [0.0, v * c, -v * c, s],
-                [-v * c / (r * r), -v * s / r, v * s / r, c / r],
-                [0.0, 0.0, 0.0, 0.0],
-                [0.0, 0.0, 0.0, 0.0],
-            ]
+        r2 = r * r
+        dr = rho >= self.rho_floor_m  # d/d rho: only row beta of F depends on rho
+        d_ddelta = -1.0 / (self.wheelbase_m * math.cos(u[0]) ** 2)
+        # columns d/d rho, d/d e (= d/d beta = -d/d psi), d/d V, d/d delta
+        rows = (
+            (0.0, v * c, s, 0.0),  # F[0, 1] = V sin e
+            (0.0, -v * c, -s, 0.0),  # F[0, 2] = -V sin e
+            (0.0, s, 0.0, 0.0),  # F[0, 3] = -cos e
+            (2.0 * v * s / (r2 * r) if dr else 0.0, -v * c / r2, -s / r2, 0.0),  # F[1, 0] = -V sin e / rho^2
+            (-v * c / r2 if dr else 0.0, -v * s / r, c / r, 0.0),  # F[1, 1] = V cos e / rho
+            (v * c / r2 if dr else 0.0, v * s / r, -c / r, 0.0),  # F[1, 2] = -V cos e / rho
+            (-s / r2 if dr else 0.0, c / r, 0.0, 0.0),  # F[1, 3] = sin e / rho
+            (0.0, 0.0, 0.0, d_ddelta),  # F[2, 3] = -tan(delta) / l_a
         )
-        d[1] = de
-        d[2] = -de
-        # d/d V
-        d[3, 0] = [0.0, s, -s, 0.0]
-        d[3, 1] = [-s / (r * r), c / r, -c / r, 0.0]
-        du = np.zeros((N_U, N_X, N_X))
-        du[0, 2, 3] = -1.0 / (self.wheelbase_m * math.cos(u[0]) ** 2)
-        return d, du
+        return np.array([(d_rho, d_e, -d_e, d_v, d_d, 0.0) for d_rho, d_e, d_v, d_d in rows])
+
+    def jac_x_derivatives(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Derivatives of F (as returned by :meth:`jac_x`) with respect to x and u.
+
+        Returns ``(dF_dx, dF_du)`` of shapes (4, 4, 4) and (2, 4, 4): ``dF_dx[k] = dF/dx_k``,
+        the entries of :meth:`jac_x_derivative_entries` in place.
+        These feed the analytic Jacobian of the uncertainty dynamics (eq. 24).
+        """
+        d = np.zeros((N_X + N_U, N_X, N_X))
+        d[:, _VARYING_ROWS, _VARYING_COLS] = self.jac_x_derivative_entries(x, u).T
+        return d[:N_X], d[N_X:]
 
     def sdc(self, x: np.ndarray, rho_min_m: float, v_min_m_s: float) -> tuple[np.ndarray, np.ndarray]:
         """State-dependent-coefficient factorisation f(x, u) = A(x) x + B(x) u.

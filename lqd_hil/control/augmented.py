@@ -23,7 +23,7 @@ The controller's linear model (eq. 31): ``A`` (14, 14) and ``B`` (14, 2). Its x 
 state-dependent-coefficient factorisation of f (model.sdc; docs/paper.md, pitfall 1: "raw Jacobians make the
 gain chatter"); its lambda rows are the exact analytic Jacobians of g with respect to x, lambda and u,
 computed as directional derivatives through ``S^-1`` (``d(S^-1) = -S^-1 dS S^-1``) with the linear
-operator Phi; F's derivatives come from model.jac_x_derivatives.
+operator Phi; F's derivatives come from model.jac_x_derivative_entries.
 
 Vectorisation convention used internally: ``vec`` is column-major, ``vec(X)[i + 4 j] = X[i, j]``, so
 ``vec(A X B) = kron(B^T, A) vec(X)``.
@@ -38,7 +38,7 @@ from scipy.linalg import lapack
 
 from lqd_hil.config import Config
 from lqd_hil.estimation.estimate import TRIL_COLS, TRIL_ROWS
-from lqd_hil.model import N_U, N_X, DockingModel, H
+from lqd_hil.model import JAC_X_VARYING, N_U, N_X, DockingModel, H
 
 #: Number of uncertainty states n(n+1)/2 (eq. 17) and of augmented states n(n+3)/2 (eq. 20).
 N_LAM = N_X * (N_X + 1) // 2
@@ -56,21 +56,31 @@ _PHI_VEC = PHI_LOWER.T.reshape(-1)  # PHI_LOWER in column-major vec order
 # m = (r, c) of the (10, 10) block: a constant mask and an index pair into Phi(M).
 _SAME_ROW = (TRIL_ROWS[:, None] == TRIL_ROWS[None, :]).astype(float)
 _PHI_M_IDX = (TRIL_COLS[None, :].repeat(N_LAM, 0), TRIL_COLS[:, None].repeat(N_LAM, 1))
-# The Kronecker operators restricted to the lambda entries, as index arrays into their 4x4 factors
-# (built once; the same entries as ``kron(.)[:, _SEL]`` and ``kron(I, S)[_SEL]``, without the 16x16):
+# The Kronecker operators restricted to the lambda entries, as flat (C-order) indices into their
+# 4x4 factors, built once: for row v = i_v + 4 j_v and lambda entry m = (r_m, c_m),
 # kron(I, X)[v, m] = [j_v == c_m] X[i_v, r_m] and kron(Y, Z)[v, m] = Y[j_v, c_m] Z[i_v, r_m]
-# for row v = i_v + 4 j_v and lambda entry m = (r_m, c_m); kron(I, S)[_SEL] is the former's transpose.
+# (the same entries as ``kron(.)[:, _SEL]``, without the 16x16); kron(I, S)[_SEL] is the former's
+# transpose. ``X.take(idx)`` is X[idx // 4, idx % 4].
 _KI = _VR[:, None].repeat(N_LAM, 1)  # i_v (16, 10)
 _KJ = _VQ[:, None].repeat(N_LAM, 1)  # j_v (16, 10)
 _KR = TRIL_ROWS[None, :].repeat(N_X * N_X, 0)  # r_m (16, 10)
 _KC = TRIL_COLS[None, :].repeat(N_X * N_X, 0)  # c_m (16, 10)
 _K_SAME_COL = (_KJ == _KC).astype(float)
+_AT_IR = N_X * _KI + _KR  # X[i_v, r_m]
+_AT_JC = N_X * _KJ + _KC  # X[j_v, c_m]
 # vec(Phi(X + X^T)) = _SYM_PHI vec(X) (16, 16), constant.
 _SYM_PHI = _PHI_VEC[:, None] * (np.eye(N_X * N_X) + np.eye(N_X * N_X)[_TRANSPOSE])
-# kron(S^T, S^-1)[v, w] = S[c_w, j_v] S^-1[i_v, r_w] for v = i_v + 4 j_v, w = r_w + 4 c_w (16, 16):
-# vec(S^-1 dF S) = kron(S^T, S^-1) vec(dF).
-_FI, _FJ = _VR[:, None], _VQ[:, None]
-_FR, _FC = _VR[None, :], _VQ[None, :]
+# g's rows along vec(X) = vec(dM)/2: G(S) = kron(I, S)[_SEL] _SYM_PHI (10, 16), linear in S:
+# G(S).ravel() = _G_OF_S @ S.ravel(), (160, 16).
+_G_OF_S = np.stack(
+    [((np.eye(N_X * N_X)[f].reshape(N_X, N_X)[_KR, _KI] * _K_SAME_COL).T @ _SYM_PHI).ravel()
+     for f in range(N_X * N_X)], axis=1)
+# kron(S^T, S^-1)[v, w] = S[c_w, j_v] S^-1[i_v, r_w] for v = i_v + 4 j_v and the entries
+# w = (r_w, c_w) of F that vary (model.JAC_X_VARYING), (16, 8): vec(S^-1 dF S) for those dF.
+_W_R, _W_C = (np.array(ix) for ix in zip(*JAC_X_VARYING, strict=True))
+_F_S = N_X * _W_C[None, :] + _VQ[:, None]  # S[c_w, j_v]
+_F_S_INV = N_X * _VR[:, None] + _W_R[None, :]  # S^-1[i_v, r_w]
+_PHI_M_AT = N_X * _PHI_M_IDX[0] + _PHI_M_IDX[1]
 
 
 def phi_lower(u: np.ndarray) -> np.ndarray:
@@ -190,17 +200,16 @@ class AugmentedSystem:
         y = s_inv @ self.process_noise @ s_inv.T
         st_c = s.T @ info
         m = n + n.T - st_c @ s + y
-        # g's rows along any vec(X) = vec(dM)/2 before symmetrising: kron(I, S)[_SEL] Phi(X + X^T)
-        g_op = (s[_KR, _KI] * _K_SAME_COL).T @ _SYM_PHI  # (10, 16)
+        g_op = (_G_OF_S @ s.ravel()).reshape(N_LAM, N_X * N_X)  # (10, 16)
         # d/d lambda
-        k = (sf - st_c)[_KI, _KR] * _K_SAME_COL  # vec(dN - X - Z) along each dS = E_rc, (16, 10)
-        k -= (n.T + y)[_KJ, _KC] * s_inv[_KI, _KR]
+        k = (sf - st_c).take(_AT_IR) * _K_SAME_COL  # vec(dN - X - Z) along each dS = E_rc, (16, 10)
+        k -= (n.T + y).take(_AT_JC) * s_inv.take(_AT_IR)
         g_s = g_op @ k
-        g_s += _SAME_ROW * (m * PHI_LOWER)[_PHI_M_IDX]
-        # d/dx and d/du through F: vec(D) = kron(S^T, S^-1) vec(dF) for the six dF (16, 6)
-        d_x, d_u = model.jac_x_derivatives(x, u)
-        d_f = np.concatenate((d_x, d_u)).transpose(0, 2, 1).reshape(N_X + N_U, N_X * N_X).T
-        dg_xu = g_op @ ((s[_FC, _FJ] * s_inv[_FI, _FR]) @ d_f)  # (10, 6)
+        g_s += _SAME_ROW * (m * PHI_LOWER).take(_PHI_M_AT)
+        # d/dx and d/du through F: vec(D) = kron(S^T, S^-1) vec(dF) for the six dF (16, 6), of
+        # which only the entries that vary are non-zero
+        kron_f = s.take(_F_S) * s_inv.take(_F_S_INV)  # (16, 8)
+        dg_xu = g_op @ (kron_f @ model.jac_x_derivative_entries(x, u))  # (10, 6)
         return dg_xu[:, :N_X], g_s, dg_xu[:, N_X:]
 
     def linear_model(
