@@ -44,6 +44,7 @@ from lqd_hil.vision.errors import (
     SourceOpenError,
 )
 from lqd_hil.vision.images import Frame, estimate_exposure, same_image, validate_frame
+from lqd_hil.vision.mjpeg import MjpegSource
 
 __all__ = [
     "CameraControls",
@@ -368,7 +369,10 @@ def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
                 controls: CameraControls | None = None) -> FrameSource:
     """The source for a ``--camera`` argument: an index ("0"), a URL, a video file or a folder.
 
-    The source is returned unopened. ``fps`` paces files and folders (None: as fast as read);
+    The source is returned unopened. An ``http://`` URL is read by
+    :class:`~lqd_hil.vision.mjpeg.MjpegSource` (newest part only, FFmpeg for anything that is no
+    multipart stream), every other URL, a camera index and a video file by :class:`CaptureSource`.
+    ``fps`` paces files and folders (None: as fast as read);
     ``loop`` repeats a folder;
     ``frame_latency_s`` (``vision.frame_latency_s``) dates frames without a backend timestamp;
     ``controls`` (exposure, white balance) are asked of a camera index.
@@ -381,6 +385,8 @@ def open_source(spec: int | str, expected_size: tuple[int, int] | None = None,
         if not p.exists():
             raise SourceOpenError(f"camera source {spec!r} is neither a camera index, a URL, "
                                   "an existing video file nor an image folder")
+    if isinstance(spec, str) and spec.lower().startswith("http://"):
+        return MjpegSource(spec, expected_size, frame_latency_s=frame_latency_s)
     return CaptureSource(spec, expected_size, fps=fps, frame_latency_s=frame_latency_s,
                          controls=controls)
 
