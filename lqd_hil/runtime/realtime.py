@@ -193,8 +193,9 @@ class ThreadSchedStat:
 @contextlib.contextmanager
 def _short_slice() -> Iterator[str]:
     """The calling thread under its fair policy with :data:`TICK_SLICE_NS` for the block (the
-    kernel's default slice after it); yields the description, e.g. ``"SCHED_OTHER, slice 0.5
-    ms"`` or ``"SCHED_OTHER"`` when the slice could not be set."""
+    kernel's default slice after it), the helper threads nicer (:func:`_nicer_helpers`); yields
+    the description, e.g. ``"SCHED_OTHER, slice 0.5 ms, helpers at niceness +10"``, without the
+    slice when it could not be set."""
     nicer = _nicer_helpers()
     why = _set_slice(TICK_SLICE_NS) if TICK_SLICE_NS else "off"
     if why is not None:
