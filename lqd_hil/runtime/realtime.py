@@ -29,14 +29,7 @@ kernel's default (1.4 ms on this 2-core machine). Linux's EEVDF scheduler (6.6 a
 requested slice from 6.12) serves a task with a shorter slice earlier among those due a core, and
 lets a woken task with a shorter slice pre-empt the running one, so the tick's wake-up waits less
 for whatever holds the core; its share of the CPU does not change. Older kernels ignore it. The
-description then reads ``"SCHED_OTHER, slice 0.5 ms"``. The runtime's helper threads that run by
-then (:data:`HELPER_THREADS`: the link's reader and heartbeat, the flight recorder, the vision
-receiver, the live view) get :data:`HELPER_NICE` (10) more niceness, which needs no privilege
-either: where the loop's process has less CPU than all its threads want (a slow single core, a
-CPU quota) the tick thread wins the core over them (at niceness 10 a thread weighs about a tenth
-of one at 0) instead of taking turns; they use the rest. Linux's niceness is per thread, and a
-raised one cannot be lowered again without the privilege; the helpers end with the run. The
-description then ends in ``", helpers at niceness +10"``.
+description then reads ``"SCHED_OTHER, slice 0.5 ms"``.
 
 :class:`ThreadSchedStat` splits a tick's wall time into its thread's CPU time, its wait for a core
 and the rest (the interpreter lock): the runtime's timing samples, docs/runtime.md#timing.
@@ -52,7 +45,6 @@ import math
 import os
 import platform
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -193,42 +185,14 @@ class ThreadSchedStat:
 @contextlib.contextmanager
 def _short_slice() -> Iterator[str]:
     """The calling thread under its fair policy with :data:`TICK_SLICE_NS` for the block (the
-    kernel's default slice after it), the helper threads nicer (:func:`_nicer_helpers`); yields
-    the description, e.g. ``"SCHED_OTHER, slice 0.5 ms, helpers at niceness +10"``, without the
-    slice when it could not be set."""
-    nicer = _nicer_helpers()
+    kernel's default slice after it); yields the description, e.g. ``"SCHED_OTHER, slice 0.5
+    ms"`` or ``"SCHED_OTHER"`` when the slice could not be set."""
     why = _set_slice(TICK_SLICE_NS) if TICK_SLICE_NS else "off"
     if why is not None:
         log.debug("tick thread slice not set: %s", why)
-        yield "SCHED_OTHER" + nicer
+        yield "SCHED_OTHER"
         return
     try:
-        yield f"SCHED_OTHER, slice {TICK_SLICE_NS / 1e6:g} ms" + nicer
+        yield f"SCHED_OTHER, slice {TICK_SLICE_NS / 1e6:g} ms"
     finally:
         _set_slice(0)
-
-
-#: The runtime's helper threads in the loop's process (link, recorder, vision receiver, live
-#: view), by name: under the normal policy they get :data:`HELPER_NICE` more niceness (module doc).
-HELPER_THREADS = frozenset({"mavlink-reader", "mavlink-heartbeat", "flightlog-writer", "lqd-vision-rx",
-                            "lqd-live"})
-HELPER_NICE = 10
-
-
-def _nicer_helpers() -> str:
-    """Raise the niceness of the runtime's helper threads that run now by :data:`HELPER_NICE`
-    (Linux's niceness is per thread; raising it needs no privilege). Returns ", helpers at
-    niceness +N" when any was raised, else ""."""
-    if not HELPER_NICE or sys.platform != "linux":
-        return ""
-    done = 0
-    for t in threading.enumerate():
-        if t.name not in HELPER_THREADS or t.native_id is None:
-            continue
-        try:
-            nice = os.getpriority(os.PRIO_PROCESS, t.native_id)
-            os.setpriority(os.PRIO_PROCESS, t.native_id, min(nice + HELPER_NICE, 19))
-            done += 1
-        except OSError as exc:  # a thread that ended meanwhile
-            log.debug("niceness of %s unchanged: %s", t.name, exc)
-    return f", helpers at niceness +{HELPER_NICE}" if done else ""

@@ -66,47 +66,12 @@ def test_normal_scheduling_asks_for_a_short_slice_and_gives_it_back() -> None:
     t.join(10)
     before = seen["before"]
     assert isinstance(before, tuple)
-    if not str(seen["what"]).startswith("SCHED_OTHER, slice"):  # a kernel without custom slices
+    if seen["what"] == "SCHED_OTHER":  # a kernel without custom slices (before 6.12)
         assert seen["inside"] == before
     else:
-        assert str(seen["what"]).startswith(f"SCHED_OTHER, slice {realtime.TICK_SLICE_NS / 1e6:g} ms")
+        assert seen["what"] == f"SCHED_OTHER, slice {realtime.TICK_SLICE_NS / 1e6:g} ms"
         assert seen["inside"] == (realtime.TICK_SLICE_NS, before[1])
     assert seen["after"] == before
-
-
-@pytest.mark.skipif(sys.platform != "linux", reason="per-thread niceness")
-def test_normal_scheduling_makes_the_helper_threads_nicer_and_no_other() -> None:
-    """Under the normal policy the runtime's helper threads (by name) get HELPER_NICE more
-    niceness, a thread of someone else's does not, and the description says so."""
-    release = threading.Event()
-    nice: dict[str, int] = {}
-
-    def park(name: str) -> None:
-        release.wait(10.0)
-        nice[name] = os.getpriority(os.PRIO_PROCESS, 0)
-
-    names = ("flightlog-writer", "mavlink-reader", "someone-elses")
-    threads = [threading.Thread(target=park, args=(n,), name=n) for n in names]
-    for t in threads:
-        t.start()
-    base = os.getpriority(os.PRIO_PROCESS, 0)
-    seen: dict[str, str] = {}
-
-    def loop() -> None:
-        with tick_thread_priority(0) as sched:
-            seen["what"] = sched.description
-
-    try:
-        t = threading.Thread(target=loop)
-        t.start()
-        t.join(10)
-    finally:
-        release.set()
-        for t in threads:
-            t.join(10)
-    assert seen["what"].endswith(f", helpers at niceness +{realtime.HELPER_NICE}")
-    helper = min(base + realtime.HELPER_NICE, 19)
-    assert nice == {"flightlog-writer": helper, "mavlink-reader": helper, "someone-elses": base}
 
 
 def test_schedstat_splits_cpu_from_waiting() -> None:
