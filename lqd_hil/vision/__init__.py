@@ -14,6 +14,7 @@ from lqd_hil.vision.errors import (
 )
 from lqd_hil.vision.images import Frame, estimate_exposure, same_image, validate_frame
 from lqd_hil.vision.latency import LatencyEstimate, estimate_latency
+from lqd_hil.vision.mjpeg import MjpegSource
 from lqd_hil.vision.segmentation import Detection, PylonDetector
 from lqd_hil.vision.sources import (
     CaptureSource,
@@ -39,6 +40,7 @@ __all__ = [
     "ImageFolderSource",
     "InvalidFrameError",
     "LatencyEstimate",
+    "MjpegSource",
     "PylonDetector",
     "SourceEvent",
     "SourceLostError",
