@@ -200,6 +200,7 @@ def _report_inputs(runtime: Runtime, outcome: RunOutcome, conn: MavlinkConnectio
     detail = {"link_bad_data": ls.bad_data, "link_rejected_telemetry": ls.rejected_telemetry,
               "link_losses": ls.transport_losses, "link_reconnects": ls.reconnects,
               "frames_read": gs.frames_read, "frames_repeated": gs.frames_repeated,
+              "frames_skipped": gs.frames_skipped,
               "frames_invalid": gs.invalid_frames, "camera_lost": gs.losses,
               "camera_reconnects": gs.reconnects, "frames_unsegmentable": worker.bad_frames}
     runtime.report("info", "input_stats", detail)

@@ -413,6 +413,9 @@ class GrabberStats:
     reconnects: int
     connected: bool
     ended: bool
+    frames_skipped: int = 0
+    """Stream parts the source replaced by a newer one before decoding them (the reader was
+    behind: :attr:`~lqd_hil.vision.mjpeg.MjpegSource.parts_skipped`); 0 for other sources."""
 
 
 class FrameGrabber:
@@ -476,7 +479,7 @@ class FrameGrabber:
                 frames_read=self._n_read, frames_dropped=self._n_dropped,
                 frames_repeated=self._n_repeated, invalid_frames=self._n_invalid,
                 losses=self._n_lost, reconnects=self._n_reconnect, connected=self._connected,
-                ended=self._ended)
+                ended=self._ended, frames_skipped=int(getattr(self.source, "parts_skipped", 0)))
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:

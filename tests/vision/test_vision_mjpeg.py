@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lqd_hil.vision import InvalidFrameError, SourceLostError, SourceOpenError
+from lqd_hil.vision import EndOfSourceError, Frame, InvalidFrameError, SourceLostError, SourceOpenError
 from lqd_hil.vision.mjpeg import MjpegParser, MjpegSource
 from lqd_hil.vision.sources import CaptureSource, FrameGrabber, open_source
 from sitl.camera import Renderer, SceneConfig
@@ -145,6 +145,38 @@ def test_the_newest_of_the_parts_waiting_is_read_and_a_resent_image_is_not_decod
         src.close()
     assert b"GET /stream.mjpg HTTP/1.1" in srv.request
     assert b"Authorization: Basic dXNlcjpwYSBzcw==" in srv.request  # user:pa ss
+
+
+def test_the_grabber_reports_the_parts_its_source_skipped() -> None:
+    class Skipping:
+        """A stream source that has skipped 7 parts by its first frame, then ends."""
+
+        kind, live, description, parts_skipped = "stream", False, "stream:test", 0
+
+        def __init__(self) -> None:
+            self.reads = 0
+
+        def open(self) -> None:
+            pass
+
+        def read(self) -> Frame:
+            self.reads += 1
+            if self.reads > 1:
+                raise EndOfSourceError("end")
+            self.parts_skipped = 7
+            img = cv2.imdecode(np.frombuffer(_jpeg(5), np.uint8), cv2.IMREAD_COLOR)
+            return Frame(img, time.monotonic(), 0, self.description, time.monotonic())
+
+        def close(self) -> None:
+            pass
+
+    grabber = FrameGrabber(Skipping())
+    with grabber:
+        deadline = time.monotonic() + 10.0
+        while not grabber.stats().ended and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert grabber.stats().frames_skipped == 7 and grabber.stats().frames_read == 1
+    assert FrameGrabber(MjpegSource("http://192.0.2.1/x")).stats().frames_skipped == 0
 
 
 def test_the_grabber_counts_a_resent_image_as_a_repeat(server) -> None:
