@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from camera_viewers import cpu_seconds
 from small_computer import confined
 
 from lqd_hil.config import Config
@@ -36,14 +37,6 @@ from lqd_hil.runtime.vision_worker import DetectionWorker
 from lqd_hil.vision.camera_model import CameraModel
 from lqd_hil.vision.mjpeg import MjpegSource
 from lqd_hil.vision.sources import CaptureSource
-
-HZ = os.sysconf("SC_CLK_TCK")
-
-
-def _cpu_s(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / HZ
 
 
 def measure(reader: str, url: str, seconds: float, small: bool) -> dict[str, float]:
@@ -59,14 +52,14 @@ def measure(reader: str, url: str, seconds: float, small: bool) -> dict[str, flo
             while worker.frames == 0 and time.monotonic() < t_end + 20.0:
                 time.sleep(0.05)
             assert worker.pid is not None
-            cpu0, n0, t0 = _cpu_s(worker.pid), worker.frames, time.monotonic()
+            cpu0, n0, t0 = cpu_seconds(worker.pid), worker.frames, time.monotonic()
             ages = []
             while time.monotonic() < t0 + seconds:
                 time.sleep(0.05)
                 s = worker.latest()
                 if s is not None:
                     ages.append((time.monotonic() - s.t_capture_s) * 1e3)
-            cpu1, n1, t1 = _cpu_s(worker.pid), worker.frames, time.monotonic()
+            cpu1, n1, t1 = cpu_seconds(worker.pid), worker.frames, time.monotonic()
             stats = worker.stats()
         finally:
             worker.stop()

@@ -34,7 +34,8 @@ N_U = 2
 N_Z = 3
 #: The entries (row, column) of F = df/dx that depend on x or u (:meth:`DockingModel.jac_x`).
 JAC_X_VARYING = ((0, 1), (0, 2), (0, 3), (1, 0), (1, 1), (1, 2), (1, 3), (2, 3))
-_VARYING_ROWS, _VARYING_COLS = (np.array(ix) for ix in zip(*JAC_X_VARYING, strict=True))
+#: The same entries as two index arrays, rows and columns (8,).
+JAC_X_VARYING_ROWS, JAC_X_VARYING_COLS = (np.array(ix) for ix in zip(*JAC_X_VARYING, strict=True))
 
 
 def wrap_angle(a: float) -> float:
@@ -166,7 +167,7 @@ class DockingModel:
         These feed the analytic Jacobian of the uncertainty dynamics (eq. 24).
         """
         d = np.zeros((N_X + N_U, N_X, N_X))
-        d[:, _VARYING_ROWS, _VARYING_COLS] = self.jac_x_derivative_entries(x, u).T
+        d[:, JAC_X_VARYING_ROWS, JAC_X_VARYING_COLS] = self.jac_x_derivative_entries(x, u).T
         return d[:N_X], d[N_X:]
 
     def sdc(self, x: np.ndarray, rho_min_m: float, v_min_m_s: float) -> tuple[np.ndarray, np.ndarray]:

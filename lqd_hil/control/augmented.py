@@ -38,7 +38,7 @@ from scipy.linalg import lapack
 
 from lqd_hil.config import Config
 from lqd_hil.estimation.estimate import TRIL_COLS, TRIL_ROWS
-from lqd_hil.model import JAC_X_VARYING, N_U, N_X, DockingModel, H
+from lqd_hil.model import JAC_X_VARYING_COLS, JAC_X_VARYING_ROWS, N_U, N_X, DockingModel, H
 
 #: Number of uncertainty states n(n+1)/2 (eq. 17) and of augmented states n(n+3)/2 (eq. 20).
 N_LAM = N_X * (N_X + 1) // 2
@@ -53,9 +53,9 @@ _VQ, _VR = np.divmod(np.arange(N_X * N_X), N_X)  # v = i + 4 j: quotient j, rema
 _TRANSPOSE = _VR * N_X + _VQ  # vec(X^T)[i + 4 j] = X[j, i] = vec(X)[j + 4 i]
 _PHI_VEC = PHI_LOWER.T.reshape(-1)  # PHI_LOWER in column-major vec order
 # dS Phi(M) along dS = E_rc, at tril entry (i, j): delta_ir Phi(M)[c, j]. Row m' = (i, j), column
-# m = (r, c) of the (10, 10) block: a constant mask and an index pair into Phi(M).
+# m = (r, c) of the (10, 10) block: a constant mask and the flat index of Phi(M)[c, j].
 _SAME_ROW = (TRIL_ROWS[:, None] == TRIL_ROWS[None, :]).astype(float)
-_PHI_M_IDX = (TRIL_COLS[None, :].repeat(N_LAM, 0), TRIL_COLS[:, None].repeat(N_LAM, 1))
+_PHI_M_AT = N_X * TRIL_COLS[None, :] + TRIL_COLS[:, None]  # (10, 10)
 # The Kronecker operators restricted to the lambda entries, as flat (C-order) indices into their
 # 4x4 factors, built once: for row v = i_v + 4 j_v and lambda entry m = (r_m, c_m),
 # kron(I, X)[v, m] = [j_v == c_m] X[i_v, r_m] and kron(Y, Z)[v, m] = Y[j_v, c_m] Z[i_v, r_m]
@@ -77,10 +77,8 @@ _G_OF_S = np.stack(
      for f in range(N_X * N_X)], axis=1)
 # kron(S^T, S^-1)[v, w] = S[c_w, j_v] S^-1[i_v, r_w] for v = i_v + 4 j_v and the entries
 # w = (r_w, c_w) of F that vary (model.JAC_X_VARYING), (16, 8): vec(S^-1 dF S) for those dF.
-_W_R, _W_C = (np.array(ix) for ix in zip(*JAC_X_VARYING, strict=True))
-_F_S = N_X * _W_C[None, :] + _VQ[:, None]  # S[c_w, j_v]
-_F_S_INV = N_X * _VR[:, None] + _W_R[None, :]  # S^-1[i_v, r_w]
-_PHI_M_AT = N_X * _PHI_M_IDX[0] + _PHI_M_IDX[1]
+_F_S = N_X * JAC_X_VARYING_COLS[None, :] + _VQ[:, None]  # S[c_w, j_v]
+_F_S_INV = N_X * _VR[:, None] + JAC_X_VARYING_ROWS[None, :]  # S^-1[i_v, r_w]
 
 
 def phi_lower(u: np.ndarray) -> np.ndarray:

@@ -107,7 +107,7 @@ class MjpegParser:
             if len(buf) - i > MAX_HEADER_BYTES:
                 raise ValueError("part header too long")
             return None
-        length = _content_length(bytes(buf[i:h_end]))
+        length = _content_length(_header_fields(bytes(buf[i:h_end]).split(b"\r\n")[1:]))
         body_start = h_end + 4
         if length is not None:
             if length > MAX_PART_BYTES:
@@ -122,15 +122,20 @@ class MjpegParser:
         return body_start, j, j + 2
 
 
-def _content_length(header: bytes) -> int | None:
-    for line in header.split(b"\r\n")[1:]:
+def _header_fields(lines: list[bytes]) -> dict[bytes, bytes]:
+    """``Name: value`` lines as a dict by lower-case name."""
+    fields = {}
+    for line in lines:
         name, _, value = line.partition(b":")
-        if name.strip().lower() == b"content-length":
-            try:
-                return int(value.strip())
-            except ValueError:
-                return None
-    return None
+        fields[name.strip().lower()] = value.strip()
+    return fields
+
+
+def _content_length(fields: dict[bytes, bytes]) -> int | None:
+    try:
+        return int(fields[b"content-length"])
+    except (KeyError, ValueError):
+        return None
 
 
 class MjpegSource:
@@ -170,8 +175,7 @@ class MjpegSource:
         self._ids = itertools.count()
         self._pending: bytes | None = None  # the newest complete part not yet handed out
         self._t_pending = 0.0
-        self._last_jpeg: bytes | None = None
-        self._last_image: np.ndarray | None = None
+        self._last: tuple[bytes, np.ndarray] | None = None  # the last decoded part and its image
 
     @staticmethod
     def _build_request(u: SplitResult) -> bytes:
@@ -228,12 +232,10 @@ class MjpegSource:
             raise SourceLostError(f"{self.description}: not a usable MJPEG stream ({exc})") from None
 
     def _take(self, parts: list[bytes], t: float) -> None:
-        if not parts:
-            return
-        if self._pending is not None:
-            self.parts_skipped += 1
-        self.parts_skipped += len(parts) - 1
-        self._pending, self._t_pending = parts[-1], t
+        """The newest of ``parts`` becomes the pending one; every part it replaces is skipped."""
+        if parts:
+            self.parts_skipped += len(parts) - (self._pending is None)
+            self._pending, self._t_pending = parts[-1], t
 
     def _recv(self, block: bool) -> bool:
         """Receive what is there (``block``: wait up to ``timeout_s`` for at least one byte);
@@ -258,24 +260,24 @@ class MjpegSource:
             return self._fallback.read()
         if self._sock is None:
             raise SourceLostError(f"{self.description} is not open")
-        while self._recv(block=False):  # everything already received: the newest part wins
-            pass
-        while self._pending is None:
-            self._recv(block=True)
-            while self._recv(block=False):
+        while True:
+            while self._recv(block=False):  # everything already received: the newest part wins
                 pass
+            if self._pending is not None:
+                break
+            self._recv(block=True)
         jpeg, t = self._pending, self._t_pending
         self._pending = None
-        if jpeg == self._last_jpeg and self._last_image is not None:
+        if self._last is not None and jpeg == self._last[0]:
             self.parts_reused += 1
-            image = self._last_image
+            image = self._last[1]
         else:
             decoded = cv2.imdecode(np.frombuffer(jpeg, dtype=np.uint8), cv2.IMREAD_COLOR)
             if decoded is None:
                 raise InvalidFrameError(f"{self.description}: a part of {len(jpeg)} bytes is not a "
                                         "decodable image")
             image = validate_frame(decoded, self.expected_size)
-            self._last_jpeg, self._last_image = jpeg, image
+            self._last = (jpeg, image)
         t_exp, basis = estimate_exposure(t, self.frame_latency_s)
         return Frame(image, t, next(self._ids), self.description, t_exp, basis)
 
@@ -289,7 +291,7 @@ class MjpegSource:
         self.backend = "MJPEG"
         self._parser = None
         self._pending = None
-        self._last_jpeg = self._last_image = None
+        self._last = None
 
 
 def _read_response_head(sock: socket.socket) -> tuple[bytes, dict[bytes, bytes], bytes]:
@@ -304,11 +306,7 @@ def _read_response_head(sock: socket.socket) -> tuple[bytes, dict[bytes, bytes],
             raise ValueError("response headers too long")
     head, _, rest = buf.partition(b"\r\n\r\n")
     lines = head.split(b"\r\n")
-    headers = {}
-    for line in lines[1:]:
-        name, _, value = line.partition(b":")
-        headers[name.strip().lower()] = value.strip()
-    return lines[0], headers, rest
+    return lines[0], _header_fields(lines[1:]), rest
 
 
 def _boundary(content_type: bytes) -> bytes | None:
